@@ -1,0 +1,1 @@
+//! EKF predict and update for the team belief, and the planner's virtual update.

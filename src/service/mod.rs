@@ -1,0 +1,1 @@
+//! The gRPC service: proto ↔ domain conversion with validation, error mapping, the server.

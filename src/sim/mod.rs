@@ -1,0 +1,1 @@
+//! A simulated CLAMP-LF world and the loop that drives a planner (simulation issue).
