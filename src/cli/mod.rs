@@ -1,4 +1,7 @@
-//! The `clamp-planner` command line: a thin layer over the library.
+//! The `clamp-planner` command line: a thin dispatcher; each subcommand lives in its own file.
+
+mod health;
+mod serve;
 
 use clap::{Parser, Subcommand};
 
@@ -12,16 +15,16 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Placeholder until the service lands.
-    Version,
+    /// Run the gRPC server (clamp.v1.PlannerService, health, reflection).
+    Serve(serve::ServeArgs),
+    /// Check a server's health (grpc.health.v1.Health/Check); exit code 0 iff SERVING.
+    Health(health::HealthArgs),
 }
 
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
-        Command::Version => {
-            println!("clamp-planner {}", env!("CARGO_PKG_VERSION"));
-            Ok(())
-        }
+        Command::Serve(args) => serve::run(args),
+        Command::Health(args) => health::run(args),
     }
 }

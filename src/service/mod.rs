@@ -1,1 +1,23 @@
 //! The gRPC service: proto ↔ domain conversion with validation, error mapping, the server.
+//!
+//! - [`config`]: flags, environment variables and embedded defaults;
+//! - [`convert`]: proto → domain (validating, naming field paths) and domain → proto;
+//! - [`errors`]: every failure → `tonic::Status`, in one place;
+//! - [`deadline`]: `grpc-timeout` parsing and the server-side deadline;
+//! - [`planner_service`]: the thin `clamp.v1.PlannerService` handlers;
+//! - [`message_limit`]: over-size messages → `RESOURCE_EXHAUSTED`;
+//! - [`server`]: startup, health, reflection, TLS and graceful shutdown;
+//! - [`telemetry`], [`metrics`]: logs/spans and Prometheus metrics.
+
+pub mod config;
+pub mod convert;
+pub mod deadline;
+pub mod errors;
+pub mod message_limit;
+pub mod metrics;
+pub mod planner_service;
+pub mod server;
+pub mod telemetry;
+
+pub use config::ServeConfig;
+pub use server::{RunningServer, ServeError, bind_and_start, start};

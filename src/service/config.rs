@@ -1,0 +1,178 @@
+//! Server configuration: embedded defaults, overridden by environment variables, overridden by
+//! flags (clap resolves flag > env > default). Every field has a `CLAMP_*` variable.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Log line format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable, coloured when on a terminal.
+    Pretty,
+    /// One JSON object per line, for log shippers.
+    Json,
+}
+
+/// Per-request size limits; a request over any of them is answered `RESOURCE_EXHAUSTED`
+/// naming the limit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::Args)]
+pub struct Limits {
+    /// Most links in one PredictConnectivity request.
+    #[arg(long, env = "CLAMP_MAX_LINKS", default_value_t = Limits::DEFAULT.max_links)]
+    pub max_links: usize,
+    /// Most robots in one PlanFollowers request.
+    #[arg(long, env = "CLAMP_MAX_ROBOTS", default_value_t = Limits::DEFAULT.max_robots)]
+    pub max_robots: usize,
+    /// Most anchors in one PlanFollowers request.
+    #[arg(long, env = "CLAMP_MAX_ANCHORS", default_value_t = Limits::DEFAULT.max_anchors)]
+    pub max_anchors: usize,
+    /// Most candidate actions per follower in one PlanFollowers request.
+    #[arg(long, env = "CLAMP_MAX_ACTIONS", default_value_t = Limits::DEFAULT.max_actions)]
+    pub max_actions: usize,
+    /// Largest series degree (PAPER, SERIES).
+    #[arg(long, env = "CLAMP_MAX_SERIES_DEGREE", default_value_t = Limits::DEFAULT.max_series_degree)]
+    pub max_series_degree: u32,
+    /// Most Monte Carlo samples per link (MONTE_CARLO).
+    #[arg(long, env = "CLAMP_MAX_MONTE_CARLO_SAMPLES", default_value_t = Limits::DEFAULT.max_monte_carlo_samples)]
+    pub max_monte_carlo_samples: u32,
+    /// Largest encoded request message (bytes).
+    #[arg(long, env = "CLAMP_MAX_MESSAGE_BYTES", default_value_t = Limits::DEFAULT.max_message_bytes)]
+    pub max_message_bytes: usize,
+}
+
+impl Limits {
+    /// The embedded defaults.
+    pub const DEFAULT: Limits = Limits {
+        max_links: 100_000,
+        max_robots: 32,
+        max_anchors: 32,
+        max_actions: 25,
+        max_series_degree: 1000,
+        max_monte_carlo_samples: 1_000_000,
+        max_message_bytes: 16 * 1024 * 1024,
+    };
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
+/// Optional TLS (rustls); mutual TLS when a client CA is given.
+#[derive(Debug, Clone, Default, PartialEq, Eq, clap::Args)]
+pub struct TlsOptions {
+    /// PEM certificate chain; enables TLS together with `--tls-key`.
+    #[arg(long, env = "CLAMP_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// PEM private key.
+    #[arg(long, env = "CLAMP_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
+    /// PEM CA bundle; clients must present a certificate it signed (mutual TLS).
+    #[arg(long, env = "CLAMP_TLS_CLIENT_CA", requires = "tls_cert")]
+    pub tls_client_ca: Option<PathBuf>,
+}
+
+/// Everything `clamp-planner serve` needs; [`Default`] equals running with no flags.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct ServeConfig {
+    /// Address of the gRPC listener.
+    #[arg(long, env = "CLAMP_LISTEN", default_value = "127.0.0.1:50051")]
+    pub listen: SocketAddr,
+    /// Address of the Prometheus `/metrics` listener (off when absent).
+    #[arg(long, env = "CLAMP_METRICS_ADDR")]
+    pub metrics_addr: Option<SocketAddr>,
+    /// PlannerService requests computed at once; more are shed with RESOURCE_EXHAUSTED.
+    #[arg(long, env = "CLAMP_MAX_CONCURRENT_REQUESTS", default_value_t = default_concurrency())]
+    pub max_concurrent_requests: usize,
+    /// Deadline applied when the client sends no `grpc-timeout` (e.g. 30s, 500ms).
+    #[arg(long, env = "CLAMP_DEFAULT_TIMEOUT", default_value = "30s", value_parser = parse_duration)]
+    pub default_timeout: Duration,
+    /// Time in-flight requests get to finish after SIGTERM/SIGINT.
+    #[arg(long, env = "CLAMP_DRAIN_GRACE", default_value = "10s", value_parser = parse_duration)]
+    pub drain_grace: Duration,
+    #[command(flatten)]
+    pub limits: Limits,
+    #[command(flatten)]
+    pub tls: TlsOptions,
+    /// Log format.
+    #[arg(long, env = "CLAMP_LOG_FORMAT", value_enum, default_value_t = LogFormat::Pretty)]
+    pub log_format: LogFormat,
+    /// Log filter (tracing `EnvFilter` syntax, e.g. `info` or `clamp_planner=debug`).
+    #[arg(long, env = "CLAMP_LOG_LEVEL", default_value = "info")]
+    pub log_level: String,
+}
+
+/// Two requests per core keep both cores busy while one request is being decoded/encoded.
+pub fn default_concurrency() -> usize {
+    std::thread::available_parallelism().map_or(2, |n| n.get()) * 2
+}
+
+impl Default for ServeConfig {
+    fn default() -> Self {
+        Self {
+            listen: SocketAddr::from(([127, 0, 0, 1], 50051)),
+            metrics_addr: None,
+            max_concurrent_requests: default_concurrency(),
+            default_timeout: Duration::from_secs(30),
+            drain_grace: Duration::from_secs(10),
+            limits: Limits::DEFAULT,
+            tls: TlsOptions::default(),
+            log_format: LogFormat::Pretty,
+            log_level: "info".to_owned(),
+        }
+    }
+}
+
+/// Parses `250ms`, `10s`, `2m`, `1h` (a bare number means seconds).
+pub fn parse_duration(text: &str) -> Result<Duration, String> {
+    let text = text.trim();
+    let split = text
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(text.len());
+    let (number, unit) = text.split_at(split);
+    let value: f64 = number
+        .parse()
+        .map_err(|_| format!("invalid duration {text:?}: expected e.g. 500ms, 10s, 2m"))?;
+    let seconds = match unit.trim() {
+        "ms" => value / 1000.0,
+        "" | "s" => value,
+        "m" => value * 60.0,
+        "h" => value * 3600.0,
+        other => {
+            return Err(format!(
+                "invalid duration unit {other:?} (use ms, s, m or h)"
+            ));
+        }
+    };
+    Duration::try_from_secs_f64(seconds).map_err(|e| format!("invalid duration {text:?}: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Wrapper {
+        #[command(flatten)]
+        config: ServeConfig,
+    }
+
+    #[test]
+    fn no_flags_equal_the_embedded_defaults() {
+        let parsed = Wrapper::parse_from(["serve"]).config;
+        assert_eq!(parsed, ServeConfig::default());
+    }
+
+    #[test]
+    fn durations_parse_with_units() {
+        assert_eq!(parse_duration("250ms"), Ok(Duration::from_millis(250)));
+        assert_eq!(parse_duration("10s"), Ok(Duration::from_secs(10)));
+        assert_eq!(parse_duration("2m"), Ok(Duration::from_secs(120)));
+        assert_eq!(parse_duration("3"), Ok(Duration::from_secs(3)));
+        assert!(parse_duration("ten").is_err());
+        assert!(parse_duration("5 parsecs").is_err());
+    }
+}

@@ -1,0 +1,107 @@
+//! Prometheus metrics (`clamp_*`), recorded with the `metrics` facade and exported by
+//! `metrics-exporter-prometheus` on `--metrics-addr`. Without an exporter the calls are no-ops.
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use metrics::{counter, gauge, histogram};
+use metrics_exporter_prometheus::{Matcher, PrometheusBuilder};
+
+pub const REQUESTS: &str = "clamp_requests_total";
+pub const REQUEST_DURATION: &str = "clamp_request_duration_seconds";
+pub const IN_FLIGHT: &str = "clamp_requests_in_flight";
+pub const LOAD_SHED: &str = "clamp_load_shed_total";
+pub const LINKS_PREDICTED: &str = "clamp_links_predicted_total";
+pub const STATES_EVALUATED: &str = "clamp_planner_states_evaluated_total";
+pub const ACTIONS_EVALUATED: &str = "clamp_planner_actions_evaluated_total";
+
+/// Latency buckets (s): 50 µs (an empty RPC on loopback) up to 30 s (the default timeout).
+const LATENCY_BUCKETS: &[f64] = &[
+    0.00005, 0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0,
+    2.5, 5.0, 10.0, 30.0,
+];
+
+/// Why the exporter could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum MetricsError {
+    #[error("metrics exporter: {0}")]
+    Build(#[from] metrics_exporter_prometheus::BuildError),
+    #[error("a metrics recorder is already installed in this process")]
+    AlreadyInstalled,
+}
+
+/// Installs the process-wide recorder and serves `/metrics` on `addr` (must run in a tokio
+/// runtime). One per process: the `metrics` facade has a single global recorder.
+pub fn install(addr: SocketAddr) -> Result<(), MetricsError> {
+    let (recorder, exporter) = PrometheusBuilder::new()
+        .with_http_listener(addr)
+        .set_buckets_for_metric(Matcher::Full(REQUEST_DURATION.to_owned()), LATENCY_BUCKETS)?
+        .build()?;
+    metrics::set_global_recorder(recorder).map_err(|_| MetricsError::AlreadyInstalled)?;
+    tokio::spawn(async move {
+        if let Err(error) = exporter.await {
+            tracing::error!(?error, "metrics exporter stopped");
+        }
+    });
+    describe();
+    Ok(())
+}
+
+fn describe() {
+    metrics::describe_counter!(
+        REQUESTS,
+        "PlannerService requests by rpc and gRPC status code"
+    );
+    metrics::describe_histogram!(
+        REQUEST_DURATION,
+        metrics::Unit::Seconds,
+        "PlannerService request latency by rpc and gRPC status code"
+    );
+    metrics::describe_gauge!(IN_FLIGHT, "PlannerService requests being computed");
+    metrics::describe_counter!(
+        LOAD_SHED,
+        "requests refused because max_concurrent_requests was reached"
+    );
+    metrics::describe_counter!(LINKS_PREDICTED, "links predicted by PredictConnectivity");
+    metrics::describe_counter!(STATES_EVALUATED, "link states evaluated by PlanFollowers");
+    metrics::describe_counter!(
+        ACTIONS_EVALUATED,
+        "joint actions evaluated by PlanFollowers"
+    );
+}
+
+/// One finished request.
+pub fn record_request(rpc: &'static str, code: tonic::Code, duration: Duration) {
+    let code = format!("{code:?}");
+    counter!(REQUESTS, "rpc" => rpc, "code" => code.clone()).increment(1);
+    histogram!(REQUEST_DURATION, "rpc" => rpc, "code" => code).record(duration.as_secs_f64());
+}
+
+pub fn record_load_shed(rpc: &'static str) {
+    counter!(LOAD_SHED, "rpc" => rpc).increment(1);
+}
+
+pub fn record_links_predicted(count: usize) {
+    counter!(LINKS_PREDICTED).increment(count as u64);
+}
+
+pub fn record_planner_work(states: u64, actions: u64) {
+    counter!(STATES_EVALUATED).increment(states);
+    counter!(ACTIONS_EVALUATED).increment(actions);
+}
+
+/// Counts a request in `clamp_requests_in_flight` while alive.
+pub struct InFlight(&'static str);
+
+impl InFlight {
+    pub fn start(rpc: &'static str) -> Self {
+        gauge!(IN_FLIGHT, "rpc" => rpc).increment(1.0);
+        Self(rpc)
+    }
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        gauge!(IN_FLIGHT, "rpc" => self.0).decrement(1.0);
+    }
+}

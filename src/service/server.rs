@@ -1,0 +1,214 @@
+//! Startup and shutdown: listener, TLS, health, reflection (v1 and v1alpha), PlannerService,
+//! and the drain sequence (health NOT_SERVING → stop accepting → finish in-flight requests
+//! within the grace period).
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::pin::Pin;
+use std::task::{Context, Poll};
+
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
+use tokio_stream::Stream;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
+use tonic_health::ServingStatus;
+use tonic_health::server::HealthReporter;
+
+use crate::proto::clamp_v1::planner_service_server::{PlannerServiceServer, SERVICE_NAME};
+
+use super::config::ServeConfig;
+use super::message_limit::MessageLimitLayer;
+use super::metrics;
+use super::planner_service::PlannerService;
+
+/// Why the server could not start or stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error("cannot bind {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("cannot read {path}: {source}")]
+    TlsFile {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("reflection: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    #[error(transparent)]
+    Metrics(#[from] metrics::MetricsError),
+    #[error("transport: {0}")]
+    Transport(#[from] tonic::transport::Error),
+    #[error("server task failed: {0}")]
+    Join(#[from] tokio::task::JoinError),
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// A started server.
+pub struct RunningServer {
+    /// The address actually bound (useful with port 0).
+    pub local_addr: SocketAddr,
+    task: JoinHandle<Result<(), ServeError>>,
+}
+
+impl RunningServer {
+    /// Waits until the server has drained and stopped.
+    pub async fn wait(self) -> Result<(), ServeError> {
+        self.task.await?
+    }
+}
+
+/// Binds `config.listen` and starts the server (see [`start`]).
+pub async fn bind_and_start<F>(
+    config: ServeConfig,
+    shutdown: F,
+) -> Result<RunningServer, ServeError>
+where
+    F: Future<Output = ()> + Send + 'static,
+{
+    let listener = TcpListener::bind(config.listen)
+        .await
+        .map_err(|source| ServeError::Bind {
+            addr: config.listen,
+            source,
+        })?;
+    start(config, listener, shutdown).await
+}
+
+fn read(path: &std::path::Path) -> Result<Vec<u8>, ServeError> {
+    std::fs::read(path).map_err(|source| ServeError::TlsFile {
+        path: path.display().to_string(),
+        source,
+    })
+}
+
+fn tls_config(config: &ServeConfig) -> Result<Option<ServerTlsConfig>, ServeError> {
+    let (Some(cert), Some(key)) = (&config.tls.tls_cert, &config.tls.tls_key) else {
+        return Ok(None);
+    };
+    let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(read(cert)?, read(key)?));
+    if let Some(ca) = &config.tls.tls_client_ca {
+        tls = tls.client_ca_root(Certificate::from_pem(read(ca)?));
+    }
+    Ok(Some(tls))
+}
+
+async fn set_status(health: &HealthReporter, status: ServingStatus) {
+    health.set_service_status("", status).await;
+    health.set_service_status(SERVICE_NAME, status).await;
+}
+
+/// Starts the server on an already-bound `listener`; when `shutdown` completes the server
+/// drains: health turns NOT_SERVING, the listener is closed (new connections are refused),
+/// in-flight requests get `config.drain_grace` to finish. Tests bind `127.0.0.1:0`.
+pub async fn start<F>(
+    config: ServeConfig,
+    listener: TcpListener,
+    shutdown: F,
+) -> Result<RunningServer, ServeError>
+where
+    F: Future<Output = ()> + Send + 'static,
+{
+    let local_addr = listener.local_addr()?;
+    let tls = tls_config(&config)?;
+    if let Some(addr) = config.metrics_addr {
+        metrics::install(addr)?;
+    }
+
+    let (health, health_service) = tonic_health::server::health_reporter();
+    let reflection_v1 = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(crate::proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let reflection_v1alpha = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(crate::proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1alpha()?;
+    let max_message_bytes = config.limits.max_message_bytes;
+    let planner = PlannerServiceServer::new(PlannerService::new(&config))
+        .max_decoding_message_size(max_message_bytes);
+
+    let mut builder = Server::builder().tcp_nodelay(true);
+    if let Some(tls) = tls {
+        builder = builder.tls_config(tls)?;
+    }
+    let router = builder
+        .layer(MessageLimitLayer::new(max_message_bytes))
+        .add_service(health_service)
+        .add_service(reflection_v1)
+        .add_service(reflection_v1alpha)
+        .add_service(planner);
+
+    // Drain sequence, driven by `shutdown`.
+    let (drain_tx, drain_rx) = watch::channel(false);
+    let drain_health = health.clone();
+    tokio::spawn(async move {
+        shutdown.await;
+        tracing::info!("shutdown requested: health NOT_SERVING, closing the listener, draining");
+        set_status(&drain_health, ServingStatus::NotServing).await;
+        let _ = drain_tx.send(true);
+    });
+    let incoming = UntilDrain {
+        listener: Some(TcpListenerStream::new(listener)),
+        drain: Box::pin(drained(drain_rx.clone())),
+    };
+
+    set_status(&health, ServingStatus::Serving).await;
+    tracing::info!(%local_addr, tls = config.tls.tls_cert.is_some(), "clamp.v1.PlannerService serving");
+
+    let grace = config.drain_grace;
+    let task = tokio::spawn(async move {
+        let serve = router.serve_with_incoming_shutdown(incoming, drained(drain_rx.clone()));
+        tokio::pin!(serve);
+        tokio::select! {
+            result = &mut serve => result?,
+            () = async { drained(drain_rx).await; tokio::time::sleep(grace).await } => {
+                tracing::warn!(?grace, "drain grace period over; giving up on remaining requests");
+            }
+        }
+        // Keep the health reporter alive until the end so probes see NOT_SERVING, not errors.
+        drop(health);
+        tracing::info!("server stopped");
+        Ok(())
+    });
+    Ok(RunningServer { local_addr, task })
+}
+
+async fn drained(mut rx: watch::Receiver<bool>) {
+    // An error means the sender is gone, which only happens after it sent `true`.
+    let _ = rx.wait_for(|draining| *draining).await;
+}
+
+/// Accepted connections until drain begins; then the listener is dropped (closed), so new
+/// connections are refused rather than left in the backlog.
+struct UntilDrain {
+    listener: Option<TcpListenerStream>,
+    drain: Pin<Box<dyn Future<Output = ()> + Send>>,
+}
+
+impl Stream for UntilDrain {
+    type Item = std::io::Result<TcpStream>;
+
+    fn poll_next(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Self::Item>> {
+        if self.listener.is_none() {
+            return Poll::Ready(None);
+        }
+        if self.drain.as_mut().poll(cx).is_ready() {
+            self.listener = None;
+            return Poll::Ready(None);
+        }
+        let listener = self.listener.as_mut().expect("checked above");
+        match Pin::new(listener).poll_next(cx) {
+            Poll::Ready(Some(Ok(stream))) => {
+                // Small unary messages: do not wait for Nagle.
+                let _ = stream.set_nodelay(true);
+                Poll::Ready(Some(Ok(stream)))
+            }
+            other => other,
+        }
+    }
+}
