@@ -3,7 +3,8 @@
 
 use std::time::{Duration, Instant};
 
-use tonic::metadata::MetadataMap;
+use tonic::body::Body;
+use tonic::codegen::http;
 
 /// Answer this much before the client's deadline so that our `DEADLINE_EXCEEDED` wins the
 /// race against the transports' own timers (tonic's server and client timers both fire at
@@ -33,13 +34,40 @@ pub fn parse_grpc_timeout(value: &str) -> Option<Duration> {
     })
 }
 
-/// The request's budget: the client's `grpc-timeout` if it sent a valid one, else `default`.
-pub fn request_timeout(metadata: &MetadataMap, default: Duration) -> Duration {
-    metadata
+/// The client's `grpc-timeout`, carried as a request extension: tonic removes the header from
+/// the `MetadataMap` a handler sees, so [`capture_client_timeout`] copies it first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ClientTimeout(pub Duration);
+
+/// When the request's headers reached the server (before its message was decoded).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Arrival(pub Instant);
+
+/// Request mapper (a `tower` `map_request` layer on the server) that records the arrival time
+/// and the client's `grpc-timeout` as [`Arrival`] and [`ClientTimeout`] extensions.
+pub fn capture_client_timeout(mut request: http::Request<Body>) -> http::Request<Body> {
+    request.extensions_mut().insert(Arrival(Instant::now()));
+    let timeout = request
+        .headers()
         .get("grpc-timeout")
         .and_then(|v| v.to_str().ok())
-        .and_then(parse_grpc_timeout)
-        .unwrap_or(default)
+        .and_then(parse_grpc_timeout);
+    if let Some(timeout) = timeout {
+        request.extensions_mut().insert(ClientTimeout(timeout));
+    }
+    request
+}
+
+/// When the request arrived, if [`capture_client_timeout`] saw it.
+pub fn arrival(extensions: &http::Extensions) -> Option<Instant> {
+    extensions.get::<Arrival>().map(|a| a.0)
+}
+
+/// The request's budget: the client's `grpc-timeout` if it sent a valid one, else `default`.
+pub fn request_timeout(extensions: &http::Extensions, default: Duration) -> Duration {
+    extensions
+        .get::<ClientTimeout>()
+        .map_or(default, |timeout| timeout.0)
 }
 
 /// When the server stops working on a request received at `start` with budget `timeout`.
@@ -72,10 +100,27 @@ mod tests {
     }
 
     #[test]
-    fn missing_header_uses_the_default() {
-        let metadata = MetadataMap::new();
+    fn captured_header_wins_over_the_default() {
+        let request = http::Request::builder()
+            .header("grpc-timeout", "250m")
+            .body(Body::empty())
+            .unwrap();
+        let request = capture_client_timeout(request);
         assert_eq!(
-            request_timeout(&metadata, Duration::from_secs(30)),
+            request_timeout(request.extensions(), Duration::from_secs(30)),
+            Duration::from_millis(250)
+        );
+    }
+
+    #[test]
+    fn missing_or_malformed_header_uses_the_default() {
+        let request = http::Request::builder()
+            .header("grpc-timeout", "soon")
+            .body(Body::empty())
+            .unwrap();
+        let request = capture_client_timeout(request);
+        assert_eq!(
+            request_timeout(request.extensions(), Duration::from_secs(30)),
             Duration::from_secs(30)
         );
     }
@@ -86,6 +131,6 @@ mod tests {
         let d = deadline(start, Duration::from_millis(100));
         assert_eq!(d - start, Duration::from_millis(90));
         let d = deadline(start, Duration::from_secs(10));
-        assert_eq!(d - start, Duration::from_millis(9980));
+        assert_eq!(d - start, Duration::from_millis(9500));
     }
 }

@@ -55,21 +55,22 @@ impl PlannerService {
     async fn run<T, F>(
         &self,
         rpc: &'static str,
-        metadata: &tonic::metadata::MetadataMap,
+        extensions: &tonic::Extensions,
         work: F,
     ) -> Result<T, ServiceError>
     where
         T: Send + 'static,
         F: FnOnce(&Cancel) -> Result<T, ServiceError> + Send + 'static,
     {
-        let start = Instant::now();
+        // The clock starts when the request's headers arrived, before the message was decoded.
+        let start = deadline::arrival(extensions).unwrap_or_else(Instant::now);
         let Ok(permit) = self.permits.clone().try_acquire_owned() else {
             metrics::record_load_shed(rpc);
             return Err(ServiceError::Overloaded {
                 limit: self.max_concurrent,
             });
         };
-        let timeout = deadline::request_timeout(metadata, self.default_timeout);
+        let timeout = deadline::request_timeout(extensions, self.default_timeout);
         let deadline = deadline::deadline(start, timeout);
         let flag = Arc::new(AtomicBool::new(false));
         // Raised when this future is dropped (client gone) or returns (deadline): the blocking
@@ -179,7 +180,7 @@ impl pb::planner_service_server::PlannerService for PlannerService {
     ) -> Result<Response<pb::PredictConnectivityResponse>, Status> {
         const RPC: &str = "PredictConnectivity";
         let start = Instant::now();
-        let (metadata, _, message) = request.into_parts();
+        let (_, extensions, message) = request.into_parts();
         let span = tracing::info_span!(
             "grpc_request",
             rpc = RPC,
@@ -189,7 +190,7 @@ impl pb::planner_service_server::PlannerService for PlannerService {
         );
         let limits = self.limits;
         let result = self
-            .run(RPC, &metadata, move |cancel| {
+            .run(RPC, &extensions, move |cancel| {
                 let input = convert::predict_input(&message, &limits)?;
                 let predictions = predict_links(&input.queries, input.method, cancel)
                     .map_err(|i| errors::from_interrupted(i, 0, 0))?;
@@ -207,7 +208,7 @@ impl pb::planner_service_server::PlannerService for PlannerService {
     ) -> Result<Response<pb::PlanFollowersResponse>, Status> {
         const RPC: &str = "PlanFollowers";
         let start = Instant::now();
-        let (metadata, _, message) = request.into_parts();
+        let (_, extensions, message) = request.into_parts();
         let span = tracing::info_span!(
             "grpc_request",
             rpc = RPC,
@@ -218,7 +219,7 @@ impl pb::planner_service_server::PlannerService for PlannerService {
         );
         let limits = self.limits;
         let result = self
-            .run(RPC, &metadata, move |cancel| {
+            .run(RPC, &extensions, move |cancel| {
                 let input = convert::plan_input(&message, &limits)?;
                 let plan = planner::plan(&input.problem, &input.options, cancel)
                     .map_err(|e| errors::from_plan_error(e, 0, 0))?;

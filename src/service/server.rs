@@ -19,6 +19,7 @@ use tonic_health::server::HealthReporter;
 use crate::proto::clamp_v1::planner_service_server::{PlannerServiceServer, SERVICE_NAME};
 
 use super::config::ServeConfig;
+use super::deadline;
 use super::message_limit::MessageLimitLayer;
 use super::metrics;
 use super::planner_service::PlannerService;
@@ -137,7 +138,12 @@ where
         builder = builder.tls_config(tls)?;
     }
     let router = builder
-        .layer(MessageLimitLayer::new(max_message_bytes))
+        .layer(
+            tower::ServiceBuilder::new()
+                .layer(MessageLimitLayer::new(max_message_bytes))
+                .map_request(deadline::capture_client_timeout)
+                .into_inner(),
+        )
         .add_service(health_service)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)

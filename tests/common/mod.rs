@@ -1,0 +1,201 @@
+//! Test helpers: the real server on 127.0.0.1:0 (real HTTP/2, no mocks) and the paper's team.
+#![allow(dead_code)]
+
+use std::net::SocketAddr;
+use std::time::Duration;
+
+use clamp_planner::proto::clamp_v1 as pb;
+use clamp_planner::service::{self, RunningServer, ServeConfig};
+use pb::planner_service_client::PlannerServiceClient;
+use tokio::sync::oneshot;
+use tonic::transport::Channel;
+use tonic_health::pb::health_client::HealthClient;
+
+pub struct TestServer {
+    pub addr: SocketAddr,
+    pub client: PlannerServiceClient<Channel>,
+    shutdown: Option<oneshot::Sender<()>>,
+    running: Option<RunningServer>,
+}
+
+impl TestServer {
+    /// Starts a server with the defaults.
+    pub async fn start() -> Self {
+        Self::start_with(ServeConfig::default()).await
+    }
+
+    /// Starts a server with `config` (its `listen` is ignored: the port is ephemeral).
+    pub async fn start_with(config: ServeConfig) -> Self {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let (tx, rx) = oneshot::channel::<()>();
+        let running = service::start(config, listener, async {
+            let _ = rx.await;
+        })
+        .await
+        .expect("server starts");
+        let addr = running.local_addr;
+        let client = PlannerServiceClient::connect(format!("http://{addr}"))
+            .await
+            .expect("client connects");
+        Self {
+            addr,
+            client,
+            shutdown: Some(tx),
+            running: Some(running),
+        }
+    }
+
+    /// A new connection (its own HTTP/2 channel).
+    pub async fn channel(&self) -> Channel {
+        Channel::from_shared(format!("http://{}", self.addr))
+            .unwrap()
+            .connect()
+            .await
+            .expect("connects")
+    }
+
+    pub async fn health(&self) -> HealthClient<Channel> {
+        HealthClient::new(self.channel().await)
+    }
+
+    /// Begins the drain.
+    pub fn begin_shutdown(&mut self) {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+    }
+
+    /// Begins the drain and waits for the server to stop.
+    pub async fn stop(mut self) {
+        self.begin_shutdown();
+        let running = self.running.take().unwrap();
+        tokio::time::timeout(Duration::from_secs(20), running.wait())
+            .await
+            .expect("server stops within 20 s")
+            .expect("server stops cleanly");
+    }
+
+    pub fn take_running(&mut self) -> RunningServer {
+        self.running.take().unwrap()
+    }
+}
+
+pub fn vec2(x: f64, y: f64) -> Option<pb::Vec2> {
+    Some(pb::Vec2 { x, y })
+}
+
+pub fn cov2(xx: f64, xy: f64, yy: f64) -> Option<pb::Cov2> {
+    Some(pb::Cov2 { xx, xy, yy })
+}
+
+/// Table I: anchor A = (0, 0), robots r1 = (0, 3), r2 = (3, 5), r3 = (4, 2); ρ = 5 m.
+pub const ANCHOR: (f64, f64) = (0.0, 0.0);
+pub const ROBOTS: [(f64, f64); 3] = [(0.0, 3.0), (3.0, 5.0), (4.0, 2.0)];
+pub const RANGE: f64 = 5.0;
+/// Motion noise R_i = diag(0.04, 0.04) (Section V.A).
+pub const MOTION_NOISE: f64 = 0.04;
+/// Position variance of every robot before the move (a choice of these tests).
+pub const POSITION_VARIANCE: f64 = 0.1;
+
+/// A robot's node: its mean, covariance, a control of at most 1 m and the motion noise.
+pub fn robot_node(i: usize, control: (f64, f64)) -> pb::NodeState {
+    pb::NodeState {
+        mean: vec2(ROBOTS[i].0, ROBOTS[i].1),
+        covariance: cov2(POSITION_VARIANCE, 0.0, POSITION_VARIANCE),
+        control: vec2(control.0, control.1),
+        motion_noise: cov2(MOTION_NOISE, 0.0, MOTION_NOISE),
+    }
+}
+
+pub fn anchor_node() -> pb::NodeState {
+    pb::NodeState {
+        mean: vec2(ANCHOR.0, ANCHOR.1),
+        covariance: None,
+        control: None,
+        motion_noise: None,
+    }
+}
+
+/// The six links of Table I, in its order, after each robot moves by `controls[i]`.
+pub fn paper_links(controls: [(f64, f64); 3]) -> Vec<pb::LinkQuery> {
+    let link = |a: pb::NodeState, b: pb::NodeState| pb::LinkQuery {
+        a: Some(a),
+        b: Some(b),
+        range: RANGE,
+        cross_covariance: None,
+    };
+    vec![
+        link(anchor_node(), robot_node(0, controls[0])),
+        link(anchor_node(), robot_node(1, controls[1])),
+        link(anchor_node(), robot_node(2, controls[2])),
+        link(robot_node(0, controls[0]), robot_node(1, controls[1])),
+        link(robot_node(0, controls[0]), robot_node(2, controls[2])),
+        link(robot_node(1, controls[1]), robot_node(2, controls[2])),
+    ]
+}
+
+pub const PAPER_CONTROLS: [(f64, f64); 3] = [(0.6, 0.8), (0.0, -1.0), (-0.5, 0.5)];
+
+pub fn predict_request(
+    links: Vec<pb::LinkQuery>,
+    method: pb::PredictionMethod,
+) -> pb::PredictConnectivityRequest {
+    pb::PredictConnectivityRequest {
+        links,
+        method: method as i32,
+        series_degree: 0,
+        monte_carlo_samples: 0,
+        seed: 7,
+    }
+}
+
+/// The paper's team for PlanFollowers: r1 leads (moving towards the far corner), r2 and r3
+/// follow; anchor A; independent robots with variance POSITION_VARIANCE.
+pub fn paper_plan_request() -> pb::PlanFollowersRequest {
+    let robot = |i: usize, id: &str, role: pb::Role, control: Option<pb::Vec2>| pb::Robot {
+        id: id.to_owned(),
+        role: role as i32,
+        mean: vec2(ROBOTS[i].0, ROBOTS[i].1),
+        motion_noise: cov2(MOTION_NOISE, 0.0, MOTION_NOISE),
+        control,
+    };
+    let n = 3;
+    let mut covariance = vec![0.0; 4 * n * n];
+    for k in 0..2 * n {
+        covariance[k * 2 * n + k] = POSITION_VARIANCE;
+    }
+    pb::PlanFollowersRequest {
+        robots: vec![
+            robot(0, "r1", pb::Role::Leader, vec2(0.6, 0.8)),
+            robot(1, "r2", pb::Role::Follower, None),
+            robot(2, "r3", pb::Role::Follower, None),
+        ],
+        anchors: vec![pb::Anchor {
+            id: "A".to_owned(),
+            position: vec2(ANCHOR.0, ANCHOR.1),
+        }],
+        covariance,
+        range: RANGE,
+        ..Default::default()
+    }
+}
+
+/// A Monte Carlo PredictConnectivity request of `links` links with `samples` samples each
+/// (a million samples take seconds in a debug build, milliseconds in release).
+pub fn monte_carlo_request(links: usize, samples: u32) -> pb::PredictConnectivityRequest {
+    let mut request = predict_request(
+        paper_links(PAPER_CONTROLS)
+            .into_iter()
+            .cycle()
+            .take(links)
+            .collect(),
+        pb::PredictionMethod::MonteCarlo,
+    );
+    request.monte_carlo_samples = samples;
+    request
+}
+
+/// Work for minutes even in release: 1000 links × 10⁶ samples.
+pub fn heavy_request() -> pb::PredictConnectivityRequest {
+    monte_carlo_request(1000, 1_000_000)
+}

@@ -1,0 +1,338 @@
+//! Operations: health, reflection, deadlines, load shedding, graceful shutdown, metrics.
+
+mod common;
+
+use std::time::Duration;
+
+use clamp_planner::proto::clamp_v1 as pb;
+use clamp_planner::service::ServeConfig;
+use common::*;
+use tonic::{Code, Request};
+use tonic_health::pb::HealthCheckRequest;
+use tonic_health::pb::health_check_response::ServingStatus;
+
+async fn health_status(server: &TestServer, service: &str) -> ServingStatus {
+    let response = server
+        .health()
+        .await
+        .check(HealthCheckRequest {
+            service: service.to_owned(),
+        })
+        .await
+        .expect("health answers");
+    ServingStatus::try_from(response.into_inner().status).unwrap()
+}
+
+// Server and client on a multi-threaded runtime, as in production: on a current-thread
+// runtime the deadline answer was seen to arrive after the client had given up.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_is_serving_for_the_server_and_the_planner_service() {
+    let server = TestServer::start().await;
+    assert_eq!(health_status(&server, "").await, ServingStatus::Serving);
+    assert_eq!(
+        health_status(&server, "clamp.v1.PlannerService").await,
+        ServingStatus::Serving
+    );
+    let unknown = server
+        .health()
+        .await
+        .check(HealthCheckRequest {
+            service: "no.such.Service".into(),
+        })
+        .await
+        .unwrap_err();
+    assert_eq!(unknown.code(), Code::NotFound);
+    server.stop().await;
+}
+
+// Server and client on a multi-threaded runtime, as in production: on a current-thread
+// runtime the deadline answer was seen to arrive after the client had given up.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn reflection_v1_and_v1alpha_list_the_planner_service() {
+    let server = TestServer::start().await;
+    {
+        use tonic_reflection::pb::v1::ServerReflectionRequest;
+        use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+        use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+        use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+        let mut client = ServerReflectionClient::new(server.channel().await);
+        let request = ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::ListServices(String::new())),
+        };
+        let mut stream = client
+            .server_reflection_info(tokio_stream::iter([request]))
+            .await
+            .unwrap()
+            .into_inner();
+        let response = stream.message().await.unwrap().unwrap();
+        let Some(MessageResponse::ListServicesResponse(list)) = response.message_response else {
+            panic!("unexpected reflection answer {response:?}");
+        };
+        let names: Vec<_> = list.service.into_iter().map(|s| s.name).collect();
+        assert!(
+            names.contains(&"clamp.v1.PlannerService".to_owned()),
+            "{names:?}"
+        );
+        assert!(
+            names.contains(&"grpc.health.v1.Health".to_owned()),
+            "{names:?}"
+        );
+    }
+    {
+        use tonic_reflection::pb::v1alpha::ServerReflectionRequest;
+        use tonic_reflection::pb::v1alpha::server_reflection_client::ServerReflectionClient;
+        use tonic_reflection::pb::v1alpha::server_reflection_request::MessageRequest;
+        use tonic_reflection::pb::v1alpha::server_reflection_response::MessageResponse;
+        let mut client = ServerReflectionClient::new(server.channel().await);
+        let request = ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::ListServices(String::new())),
+        };
+        let mut stream = client
+            .server_reflection_info(tokio_stream::iter([request]))
+            .await
+            .unwrap()
+            .into_inner();
+        let response = stream.message().await.unwrap().unwrap();
+        let Some(MessageResponse::ListServicesResponse(list)) = response.message_response else {
+            panic!("unexpected reflection answer {response:?}");
+        };
+        assert!(
+            list.service
+                .iter()
+                .any(|s| s.name == "clamp.v1.PlannerService")
+        );
+    }
+    server.stop().await;
+}
+
+/// Sends small requests until one is shed: proof that the heavy one holds the only permit.
+async fn wait_until_shedding(server: &TestServer) -> tonic::Status {
+    let mut client = server.client.clone();
+    for _ in 0..500 {
+        let small = predict_request(
+            paper_links(PAPER_CONTROLS),
+            pb::PredictionMethod::MeanDistance,
+        );
+        match client.predict_connectivity(small).await {
+            Err(status) if status.code() == Code::ResourceExhausted => return status,
+            _ => tokio::time::sleep(Duration::from_millis(10)).await,
+        }
+    }
+    panic!("the server never shed load");
+}
+
+fn single_permit() -> ServeConfig {
+    ServeConfig {
+        max_concurrent_requests: 1,
+        ..ServeConfig::default()
+    }
+}
+
+// Server and client on a multi-threaded runtime, as in production: on a current-thread
+// runtime the deadline answer was seen to arrive after the client had given up.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn client_deadline_gives_deadline_exceeded_and_stops_the_work() {
+    let server = TestServer::start_with(single_permit()).await;
+    let mut client = server.client.clone();
+    // Minutes of work, far beyond the 3 s deadline (the server answers 300 ms early).
+    let mut request = Request::new(heavy_request());
+    request.set_timeout(Duration::from_secs(3));
+    let status = client.predict_connectivity(request).await.unwrap_err();
+    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+    assert!(
+        status.message().contains("deadline exceeded"),
+        "{}",
+        status.message()
+    );
+
+    // The computation really stopped: the single permit comes back (it is held until the
+    // blocking work returns), so a small request soon succeeds instead of being shed.
+    let mut recovered = false;
+    for _ in 0..500 {
+        let small = predict_request(
+            paper_links(PAPER_CONTROLS),
+            pb::PredictionMethod::MeanDistance,
+        );
+        match client.predict_connectivity(small).await {
+            Ok(_) => {
+                recovered = true;
+                break;
+            }
+            Err(status) => {
+                assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        }
+    }
+    assert!(recovered, "the abandoned computation kept its permit");
+    server.stop().await;
+}
+
+// Server and client on a multi-threaded runtime, as in production: on a current-thread
+// runtime the deadline answer was seen to arrive after the client had given up.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn default_timeout_applies_when_the_client_sends_no_deadline() {
+    let server = TestServer::start_with(ServeConfig {
+        default_timeout: Duration::from_millis(200),
+        ..ServeConfig::default()
+    })
+    .await;
+    let mut client = server.client.clone();
+    let status = client
+        .predict_connectivity(heavy_request())
+        .await
+        .unwrap_err();
+    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+    server.stop().await;
+}
+
+// Server and client on a multi-threaded runtime, as in production: on a current-thread
+// runtime the deadline answer was seen to arrive after the client had given up.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn overload_is_shed_with_resource_exhausted_while_health_answers() {
+    let server = TestServer::start_with(single_permit()).await;
+    let mut heavy_client = server.client.clone();
+    let mut heavy = Request::new(heavy_request());
+    heavy.set_timeout(Duration::from_secs(30));
+    let heavy = tokio::spawn(async move { heavy_client.predict_connectivity(heavy).await });
+    // Let it be admitted before the probes start (a probe in flight could make it be shed).
+    tokio::time::sleep(Duration::from_millis(300)).await;
+
+    let shed = wait_until_shedding(&server).await;
+    assert!(
+        shed.message().contains("max_concurrent_requests = 1"),
+        "{}",
+        shed.message()
+    );
+    // Health is not behind the limit and its handler does not wait on the busy pool.
+    assert_eq!(health_status(&server, "").await, ServingStatus::Serving);
+    assert_eq!(
+        health_status(&server, "clamp.v1.PlannerService").await,
+        ServingStatus::Serving
+    );
+    heavy.abort();
+    server.stop().await;
+}
+
+// Server and client on a multi-threaded runtime, as in production: on a current-thread
+// runtime the deadline answer was seen to arrive after the client had given up.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_drains_in_flight_requests_and_refuses_new_connections() {
+    let mut server = TestServer::start_with(single_permit()).await;
+    // A request that takes a while but finishes: 6 Monte Carlo links of 10⁵ samples (about
+    // 2 s in a debug build; the drain grace is the default 10 s).
+    let mut client = server.client.clone();
+    let request = monte_carlo_request(6, 100_000);
+    let expected_links = request.links.len();
+    let in_flight = tokio::spawn(async move { client.predict_connectivity(request).await });
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    wait_until_shedding(&server).await; // it is being computed now
+
+    let mut health = server.health().await; // an existing connection
+    server.begin_shutdown();
+    let running = server.take_running();
+
+    // New connections are refused once the listener is closed.
+    let mut refused = false;
+    for _ in 0..200 {
+        if tokio::net::TcpStream::connect(server.addr).await.is_err() {
+            refused = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert!(
+        refused,
+        "the listener still accepts connections while draining"
+    );
+    // Health on an existing connection says NOT_SERVING (or the connection is already told
+    // to go away) - it never says SERVING while draining.
+    if let Ok(response) = health
+        .check(HealthCheckRequest {
+            service: String::new(),
+        })
+        .await
+    {
+        assert_eq!(
+            response.into_inner().status,
+            ServingStatus::NotServing as i32
+        );
+    }
+
+    let response = in_flight
+        .await
+        .unwrap()
+        .expect("the in-flight request completes");
+    assert_eq!(response.into_inner().links.len(), expected_links);
+    tokio::time::timeout(Duration::from_secs(20), running.wait())
+        .await
+        .expect("server stops after draining")
+        .expect("clean stop");
+}
+
+// Server and client on a multi-threaded runtime, as in production: on a current-thread
+// runtime the deadline answer was seen to arrive after the client had given up.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let metrics_addr: std::net::SocketAddr = ([127, 0, 0, 1], port).into();
+    let server = TestServer::start_with(ServeConfig {
+        metrics_addr: Some(metrics_addr),
+        ..ServeConfig::default()
+    })
+    .await;
+    let mut client = server.client.clone();
+    client
+        .predict_connectivity(predict_request(
+            paper_links(PAPER_CONTROLS),
+            pb::PredictionMethod::MeanDistance,
+        ))
+        .await
+        .unwrap();
+    let bad = client
+        .predict_connectivity(predict_request(
+            vec![pb::LinkQuery::default()],
+            pb::PredictionMethod::MeanDistance,
+        ))
+        .await
+        .unwrap_err();
+    assert_eq!(bad.code(), Code::InvalidArgument);
+
+    let mut body = String::new();
+    for _ in 0..100 {
+        if let Ok(mut stream) = tokio::net::TcpStream::connect(metrics_addr).await {
+            stream
+                .write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")
+                .await
+                .unwrap();
+            stream.read_to_string(&mut body).await.unwrap();
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert!(body.starts_with("HTTP/1.1 200"), "{body}");
+    assert!(
+        body.contains(r#"clamp_requests_total{rpc="PredictConnectivity",code="Ok"} 1"#),
+        "{body}"
+    );
+    assert!(
+        body.contains(
+            r#"clamp_requests_total{rpc="PredictConnectivity",code="InvalidArgument"} 1"#
+        ),
+        "{body}"
+    );
+    assert!(body.contains("clamp_links_predicted_total 6"), "{body}");
+    assert!(
+        body.contains("clamp_request_duration_seconds_bucket"),
+        "{body}"
+    );
+    assert!(body.contains("clamp_requests_in_flight"), "{body}");
+    server.stop().await;
+}
