@@ -1,4 +1,7 @@
 //! Operations: health, reflection, deadlines, load shedding, graceful shutdown, metrics.
+//!
+//! Server and client run on a multi-threaded runtime, as in production: on a current-thread
+//! runtime the deadline answer was seen to arrive after the client had already given up.
 
 mod common;
 
@@ -23,8 +26,6 @@ async fn health_status(server: &TestServer, service: &str) -> ServingStatus {
     ServingStatus::try_from(response.into_inner().status).unwrap()
 }
 
-// Server and client on a multi-threaded runtime, as in production: on a current-thread
-// runtime the deadline answer was seen to arrive after the client had given up.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_is_serving_for_the_server_and_the_planner_service() {
     let server = TestServer::start().await;
@@ -45,8 +46,6 @@ async fn health_is_serving_for_the_server_and_the_planner_service() {
     server.stop().await;
 }
 
-// Server and client on a multi-threaded runtime, as in production: on a current-thread
-// runtime the deadline answer was seen to arrive after the client had given up.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn reflection_v1_and_v1alpha_list_the_planner_service() {
     let server = TestServer::start().await;
@@ -130,8 +129,6 @@ fn single_permit() -> ServeConfig {
     }
 }
 
-// Server and client on a multi-threaded runtime, as in production: on a current-thread
-// runtime the deadline answer was seen to arrive after the client had given up.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn client_deadline_gives_deadline_exceeded_and_stops_the_work() {
     let server = TestServer::start_with(single_permit()).await;
@@ -170,8 +167,6 @@ async fn client_deadline_gives_deadline_exceeded_and_stops_the_work() {
     server.stop().await;
 }
 
-// Server and client on a multi-threaded runtime, as in production: on a current-thread
-// runtime the deadline answer was seen to arrive after the client had given up.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn default_timeout_applies_when_the_client_sends_no_deadline() {
     let server = TestServer::start_with(ServeConfig {
@@ -188,8 +183,6 @@ async fn default_timeout_applies_when_the_client_sends_no_deadline() {
     server.stop().await;
 }
 
-// Server and client on a multi-threaded runtime, as in production: on a current-thread
-// runtime the deadline answer was seen to arrive after the client had given up.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn overload_is_shed_with_resource_exhausted_while_health_answers() {
     let server = TestServer::start_with(single_permit()).await;
@@ -216,8 +209,6 @@ async fn overload_is_shed_with_resource_exhausted_while_health_answers() {
     server.stop().await;
 }
 
-// Server and client on a multi-threaded runtime, as in production: on a current-thread
-// runtime the deadline answer was seen to arrive after the client had given up.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_drains_in_flight_requests_and_refuses_new_connections() {
     let mut server = TestServer::start_with(single_permit()).await;
@@ -272,8 +263,6 @@ async fn shutdown_drains_in_flight_requests_and_refuses_new_connections() {
         .expect("clean stop");
 }
 
-// Server and client on a multi-threaded runtime, as in production: on a current-thread
-// runtime the deadline answer was seen to arrive after the client had given up.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
