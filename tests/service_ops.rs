@@ -133,7 +133,7 @@ fn single_permit() -> ServeConfig {
 async fn client_deadline_gives_deadline_exceeded_and_stops_the_work() {
     let server = TestServer::start_with(single_permit()).await;
     let mut client = server.client.clone();
-    // Minutes of work, far beyond the 3 s deadline (the server answers 300 ms early).
+    // Minutes of work, far beyond the 3 s deadline (the server answers 100 ms early).
     let mut request = Request::new(heavy_request());
     request.set_timeout(Duration::from_secs(3));
     let status = client.predict_connectivity(request).await.unwrap_err();

@@ -8,9 +8,10 @@ use tonic::codegen::http;
 
 /// Answer this much before the client's deadline so that our `DEADLINE_EXCEEDED` wins the
 /// race against the transports' own timers (tonic's server and client timers both fire at
-/// the deadline itself and answer `CANCELLED`): a tenth of the timeout, at most 20 ms.
+/// the deadline itself and answer `CANCELLED`), leaving time to encode and send the status:
+/// a tenth of the timeout, at most 100 ms.
 pub fn safety_margin(timeout: Duration) -> Duration {
-    (timeout / 10).min(Duration::from_millis(20))
+    (timeout / 10).min(Duration::from_millis(100))
 }
 
 /// Parses a `grpc-timeout` value: at most 8 digits and a unit `H M S m u n`.
@@ -131,6 +132,6 @@ mod tests {
         let d = deadline(start, Duration::from_millis(100));
         assert_eq!(d - start, Duration::from_millis(90));
         let d = deadline(start, Duration::from_secs(10));
-        assert_eq!(d - start, Duration::from_millis(9500));
+        assert_eq!(d - start, Duration::from_millis(9900));
     }
 }

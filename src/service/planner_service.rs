@@ -231,3 +231,37 @@ impl pb::planner_service_server::PlannerService for PlannerService {
         finish(RPC, &span, start, result)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_panic_in_the_computation_is_internal_and_frees_the_permit() {
+        let service = PlannerService::new(&ServeConfig {
+            max_concurrent_requests: 1,
+            ..ServeConfig::default()
+        });
+        let extensions = tonic::Extensions::default();
+        let result: Result<(), _> = service.run("Test", &extensions, |_| panic!("boom")).await;
+        let status = Status::from(result.unwrap_err());
+        assert_eq!(status.code(), tonic::Code::Internal);
+        assert!(status.message().contains("boom"), "{}", status.message());
+        // The single permit came back: the next request is computed, not shed.
+        let ok = service.run("Test", &extensions, |_| Ok(42)).await;
+        assert_eq!(ok, Ok(42));
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn no_permit_means_resource_exhausted_at_once() {
+        let service = PlannerService::new(&ServeConfig {
+            max_concurrent_requests: 1,
+            ..ServeConfig::default()
+        });
+        let _held = service.permits.clone().try_acquire_owned().unwrap();
+        let result: Result<(), _> = service
+            .run("Test", &tonic::Extensions::default(), |_| Ok(()))
+            .await;
+        assert_eq!(result, Err(ServiceError::Overloaded { limit: 1 }));
+    }
+}
