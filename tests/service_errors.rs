@@ -56,7 +56,8 @@ fn mean_distance(links: Vec<pb::LinkQuery>) -> pb::PredictConnectivityRequest {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn predict_connectivity_rejects_malformed_links() {
     let server = TestServer::start().await;
-    let cases: Vec<(Box<dyn Fn(&mut Vec<pb::LinkQuery>)>, Vec<&str>)> = vec![
+    type Mutation = Box<dyn Fn(&mut Vec<pb::LinkQuery>)>;
+    let cases: Vec<(Mutation, Vec<&str>)> = vec![
         (
             Box::new(|l| l[3].a.as_mut().unwrap().covariance = cov2(0.2, 0.0, -0.1)),
             vec!["links[3].a.covariance: not positive semi-definite (eigenvalues 0.2, -0.1)"],
