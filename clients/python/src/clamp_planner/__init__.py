@@ -1,0 +1,33 @@
+"""Python client for the clamp-planner gRPC service.
+
+`PlannerClient` wraps both RPCs (`predict_connectivity`, `plan_followers`) with numpy in and
+out; `clamp_planner.ekf`, `clamp_planner.world` and `clamp_planner.loop` are an independent
+numpy implementation of the paper's CLAMP-LF simulation (Section V.B) that calls the service
+each step; `python -m clamp_planner.demo` runs it.
+"""
+
+from clamp_planner.client import SERVICE_NAME, PlannerClient
+from clamp_planner.errors import PlannerError
+from clamp_planner.options import Method, Model, Policy, Regulation, Role, TieBreak
+from clamp_planner.results import Connectivity, FollowerCommand, Plan, PlanDiagnostics, PlannedLink
+from clamp_planner.team import Anchor, Robot, Team
+
+__all__ = [
+    "SERVICE_NAME",
+    "Anchor",
+    "Connectivity",
+    "FollowerCommand",
+    "Method",
+    "Model",
+    "Plan",
+    "PlanDiagnostics",
+    "PlannedLink",
+    "PlannerClient",
+    "PlannerError",
+    "Policy",
+    "Regulation",
+    "Robot",
+    "Role",
+    "Team",
+    "TieBreak",
+]

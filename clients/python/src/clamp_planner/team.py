@@ -1,0 +1,67 @@
+"""What `PlannerClient.plan_followers` plans for: a team's belief and the planner's options."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from clamp_planner.options import Method, Model, Policy, Role, TieBreak
+
+
+@dataclass(frozen=True)
+class Robot:
+    """A robot: its position mean (m), motion noise Q (m^2) and, for a leader, its own move (m)."""
+
+    id: str
+    role: Role | str
+    mean: ArrayLike
+    motion_noise: ArrayLike = ((0.04, 0.0), (0.0, 0.04))
+    control: ArrayLike = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Anchor:
+    """A node with known position (m)."""
+
+    id: str
+    position: ArrayLike
+
+
+@dataclass(frozen=True)
+class Team:
+    """A team's joint belief and the planning request's options.
+
+    `covariance` is the joint covariance of the robot positions, (2n, 2n) in `robots` order
+    (x0, y0, x1, y1, ...). Its size is checked by the server, not here, so that a mismatch
+    comes back as the server's INVALID_ARGUMENT. Fields left at None / 0 take the server's
+    documented defaults (see `proto/clamp/v1/planner.proto`).
+    """
+
+    robots: Sequence[Robot]
+    covariance: ArrayLike
+    range: float
+    anchors: Sequence[Anchor] = ()
+    model: Model | str = Model.RELATIVE_POSITION
+    # 2x2 noise of eq. (22); None means the server's 0.01 I.
+    relative_position_noise: ArrayLike | None = None
+    # Variance of eq. (23)'s scalar noise; None means the server's 0.01.
+    range_noise_variance: float | None = None
+    # Candidate displacements per follower; None means N, S, E, W, Stay with 1 m steps.
+    follower_actions: Sequence[ArrayLike] | None = None
+    method: Method | str = Method.EXACT
+    policy: Policy | str = Policy.EXPECTED_COST
+    series_degree: int = 0
+    monte_carlo_samples: int = 0
+    seed: int = 0
+    epsilon: float | None = None
+    delta: float | None = None
+    state_budget: int = 0
+    action_budget: int = 0
+    assume_independent: bool = False
+    tie_break: TieBreak | str = TieBreak.FIRST
+
+    def covariance_matrix(self) -> np.ndarray:
+        return np.asarray(self.covariance, dtype=float)
