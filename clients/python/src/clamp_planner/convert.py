@@ -80,7 +80,8 @@ def connectivity_request(
         "mean_a": _per_link(mean_a, _ZERO2, None, "mean_a"),
         "mean_b": _per_link(mean_b, _ZERO2, None, "mean_b"),
     }
-    count = max(len(per_link["mean_a"]), len(per_link["mean_b"]))
+    ranges = np.asarray(range, dtype=float).reshape(-1)
+    count = max(len(per_link["mean_a"]), len(per_link["mean_b"]), len(ranges))
     for name, value, default in (
         ("mean_a", mean_a, _ZERO2),
         ("mean_b", mean_b, _ZERO2),
@@ -92,7 +93,6 @@ def connectivity_request(
         ("motion_noise_b", motion_noise_b, _ZERO22),
     ):
         per_link[name] = _per_link(value, default, count, name)
-    ranges = np.asarray(range, dtype=float).reshape(-1)
     if ranges.shape[0] not in (1, count):
         raise ValueError(f"range has {ranges.shape[0]} entries for {count} links")
     cross = None if cross_covariance is None else _per_link(cross_covariance, _ZERO22, count, "cross_covariance")
