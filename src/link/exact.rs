@@ -1,9 +1,380 @@
 //! Exact P(‖X‖ ≤ ρ) for X ~ N₂(μ, Σ), Σ positive semi-definite.
+//!
+//! In the eigenbasis of Σ the coordinates are independent: y₁ ~ N(m₁, λ₁) (the smaller
+//! variance) and y₂ ~ N(m₂, λ₂). Then
+//!
+//!   P = ∫ φ₁(y₁) · P(|y₂| ≤ h(y₁)) dy₁,   h = √(ρ² − y₁²),
+//!
+//! and the inner probability is a difference of normal CDFs evaluated with `erfc`. The outer
+//! integral runs over the *smaller*-variance coordinate, restricted to m₁ ± 9σ₁: the density
+//! is then fully resolved by the window however near-singular Σ is, and the inner factor
+//! varies on the scale σ₂ ≥ σ₁. Rank 1 and rank 0 have closed forms. See
+//! `docs/exact-method.md` for the choice of method and the error analysis.
 
 use super::RelativeGaussian;
 
-/// P(‖Δ‖ ≤ ρ) to ≤ 1e-10 absolute error.
+/// Outer window half-width in σ₁: the mass outside is 2·Q(9) ≈ 2.3e-19.
+const WINDOW_SIGMAS: f64 = 9.0;
+/// Absolute error budget of the adaptive quadrature (sum of |K15 − G7| estimates).
+const QUADRATURE_TOLERANCE: f64 = 1e-13;
+/// Interval capacity of the adaptive quadrature (fixed-size, so no allocation).
+const MAX_INTERVALS: usize = 192;
+const FRAC_1_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
+
+/// P(‖Δ‖ ≤ ρ) to ≤ 1e-10 absolute error (validated on `../shared/cases/link_cases.json`).
+///
+/// Non-finite input gives NaN (a caller bug made visible; `predict_relative` maps it to 0).
+/// ρ < 0 gives 0. Eigenvalues below zero (rounding in a PSD input) count as zero.
 pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
-    let _ = (relative, range);
-    todo!("exact method: link-prediction issue")
+    let mean = relative.mean;
+    let cov = relative.covariance;
+    if !range.is_finite() || mean.iter().chain(cov.iter()).any(|v| !v.is_finite()) {
+        return f64::NAN;
+    }
+    if range < 0.0 {
+        return 0.0;
+    }
+    let eig = Eigen2::new(cov[(0, 0)], 0.5 * (cov[(0, 1)] + cov[(1, 0)]), cov[(1, 1)]);
+    // Coordinates of the mean along the minor (1) and major (2) axes.
+    let m1 = -eig.sin * mean.x + eig.cos * mean.y;
+    let m2 = eig.cos * mean.x + eig.sin * mean.y;
+    if eig.major <= 0.0 {
+        // Rank 0: Δ is the point μ.
+        return if mean.x.hypot(mean.y) <= range { 1.0 } else { 0.0 };
+    }
+    let s2 = eig.major.sqrt();
+    if eig.minor <= 0.0 {
+        // Rank 1: y₁ = m₁ surely, so the probability is that of y₂ on the chord.
+        return chord_probability(m1, m2, s2, range);
+    }
+    let s1 = eig.minor.sqrt();
+    let problem = Outer {
+        m1,
+        inv_two_var1: 0.5 / eig.minor,
+        density_scale: FRAC_1_SQRT_2PI / s1,
+        m2,
+        s2,
+        range,
+    };
+    let lo = (m1 - WINDOW_SIGMAS * s1).max(-range);
+    let hi = (m1 + WINDOW_SIGMAS * s1).min(range);
+    if lo >= hi {
+        // The disk lies beyond 9σ₁ of the mean along the minor axis: P < Q(9) ≈ 1.1e-19.
+        return 0.0;
+    }
+    let resolution = 8.0 * f64::EPSILON * m1.abs().max(range);
+    if hi - lo <= resolution {
+        // The window is below f64 resolution: y₁ is a point mass as far as f64 can tell.
+        return chord_probability(m1.clamp(-range, range), m2, s2, range);
+    }
+    problem.integrate(lo, hi).clamp(0.0, 1.0)
+}
+
+/// P(|y₂| ≤ √(ρ² − y₁²)) for y₂ ~ N(m₂, s₂²): the rank-1 closed form.
+fn chord_probability(y1: f64, m2: f64, s2: f64, range: f64) -> f64 {
+    let y1 = y1.abs();
+    if y1 > range {
+        return 0.0;
+    }
+    let half_chord = ((range - y1) * (range + y1)).sqrt();
+    interval_probability(half_chord, m2, s2)
+}
+
+/// P(−h ≤ Y ≤ h) for Y ~ N(m, s²), s ≥ 0, without cancellation: the difference is always
+/// taken between two upper tails (or 1 minus two tails), each from `erfc`.
+fn interval_probability(h: f64, m: f64, s: f64) -> f64 {
+    if s == 0.0 {
+        return if m.abs() <= h { 1.0 } else { 0.0 };
+    }
+    let a = (-h - m) / s;
+    let b = (h - m) / s;
+    if a >= 0.0 {
+        upper_tail(a) - upper_tail(b)
+    } else if b <= 0.0 {
+        upper_tail(-b) - upper_tail(-a)
+    } else {
+        1.0 - upper_tail(-a) - upper_tail(b)
+    }
+}
+
+/// Q(t) = P(Z > t) = erfc(t/√2)/2 (libm's erfc: relative error of a few ulp for all t).
+fn upper_tail(t: f64) -> f64 {
+    0.5 * libm::erfc(t * std::f64::consts::FRAC_1_SQRT_2)
+}
+
+/// Eigen-decomposition of [[a, b], [b, c]] that keeps the small eigenvalue to full relative
+/// accuracy: λ_max from the trace (no cancellation for PSD input), λ_min = det/λ_max with the
+/// determinant from Kahan's fused difference of products (a backward-stable solver would
+/// only give λ_min to ε·λ_max absolute, i.e. 1e-4 relative at condition number 1e12).
+struct Eigen2 {
+    minor: f64,
+    major: f64,
+    /// (cos, sin) of the major axis; the minor axis is (−sin, cos).
+    cos: f64,
+    sin: f64,
+}
+
+impl Eigen2 {
+    fn new(a: f64, b: f64, c: f64) -> Self {
+        let half_trace = 0.5 * (a + c);
+        let radius = (0.5 * (a - c)).hypot(b);
+        let major = (half_trace + radius).max(0.0);
+        let det = difference_of_products(a, c, b, b);
+        let minor = if major > 0.0 {
+            (det / major).clamp(0.0, major)
+        } else {
+            0.0
+        };
+        let angle = 0.5 * (2.0 * b).atan2(a - c);
+        Self {
+            minor,
+            major,
+            cos: angle.cos(),
+            sin: angle.sin(),
+        }
+    }
+}
+
+/// a·b − c·d to within ~1.5 ulp of the result (Kahan's algorithm with FMA).
+fn difference_of_products(a: f64, b: f64, c: f64, d: f64) -> f64 {
+    let cd = c * d;
+    let cd_error = (-c).mul_add(d, cd);
+    a.mul_add(b, -cd) + cd_error
+}
+
+/// The outer integral's data: y₁ ~ N(m₁, λ₁), inner y₂ ~ N(m₂, s₂²), range ρ.
+struct Outer {
+    m1: f64,
+    inv_two_var1: f64,
+    density_scale: f64,
+    m2: f64,
+    s2: f64,
+    range: f64,
+}
+
+/// How a piece of the outer interval is parametrised. Near y₁ = ±ρ, h = √(ρ² − y₁²) has a
+/// square-root endpoint singularity; y₁ = ±(ρ − u²) makes the integrand smooth in u.
+#[derive(Clone, Copy)]
+enum Map {
+    Direct,
+    /// y₁ = ρ − u².
+    NearRight,
+    /// y₁ = −ρ + u².
+    NearLeft,
+}
+
+#[derive(Clone, Copy)]
+struct Piece {
+    a: f64,
+    b: f64,
+    map: Map,
+    value: f64,
+    error: f64,
+}
+
+impl Outer {
+    /// Integrand in y₁ with the inner half-chord h already known.
+    fn integrand(&self, y1: f64, half_chord: f64) -> f64 {
+        let d = y1 - self.m1;
+        let density = self.density_scale * (-d * d * self.inv_two_var1).exp();
+        if density == 0.0 {
+            return 0.0;
+        }
+        density * interval_probability(half_chord, self.m2, self.s2)
+    }
+
+    /// Integrand in the piece's own variable t (y₁ for Direct, u for the endpoint maps).
+    fn mapped(&self, map: Map, t: f64) -> f64 {
+        let rho = self.range;
+        match map {
+            Map::Direct => {
+                let h = ((rho - t) * (rho + t)).max(0.0).sqrt();
+                self.integrand(t, h)
+            }
+            Map::NearRight | Map::NearLeft => {
+                let u2 = t * t;
+                let y1 = if matches!(map, Map::NearRight) {
+                    rho - u2
+                } else {
+                    u2 - rho
+                };
+                let h = t * (2.0 * rho - u2).max(0.0).sqrt();
+                2.0 * t * self.integrand(y1, h)
+            }
+        }
+    }
+
+    fn piece(&self, a: f64, b: f64, map: Map) -> Piece {
+        let (value, error) = gauss_kronrod_15(|t| self.mapped(map, t), a, b);
+        Piece {
+            a,
+            b,
+            map,
+            value,
+            error,
+        }
+    }
+
+    /// The piece [c, d] of y₁ in its best parametrisation: an endpoint map when the piece lies
+    /// on one side of 0 and is closer to ±ρ than it is wide.
+    fn initial_piece(&self, c: f64, d: f64) -> Piece {
+        let rho = self.range;
+        if c >= 0.0 && rho - d < d - c {
+            // u runs from √(ρ − d) to √(ρ − c); orientation is preserved up to sign, so
+            // integrate in increasing u (dy₁ = −2u du flips the limits back).
+            self.piece((rho - d).max(0.0).sqrt(), (rho - c).max(0.0).sqrt(), Map::NearRight)
+        } else if d <= 0.0 && c + rho < d - c {
+            self.piece((c + rho).max(0.0).sqrt(), (d + rho).max(0.0).sqrt(), Map::NearLeft)
+        } else {
+            self.piece(c, d, Map::Direct)
+        }
+    }
+
+    /// ∫_lo^hi of the integrand: split at the density peak m₁, at 0 (sides of the endpoint
+    /// maps) and at the kinks ±√(ρ² − m₂²) where the inner probability switches on, then
+    /// global adaptive G7K15 bisection of the worst piece until the summed error estimate
+    /// is within the budget. Everything lives in fixed-size arrays.
+    fn integrate(&self, lo: f64, hi: f64) -> f64 {
+        let mut cuts = [0.0_f64; 6];
+        let mut n_cuts = 0;
+        let kink = if self.m2.abs() < self.range {
+            ((self.range - self.m2.abs()) * (self.range + self.m2.abs())).sqrt()
+        } else {
+            f64::NAN
+        };
+        for cut in [self.m1, 0.0, kink, -kink] {
+            if cut > lo && cut < hi {
+                cuts[n_cuts] = cut;
+                n_cuts += 1;
+            }
+        }
+        let cuts = &mut cuts[..n_cuts];
+        cuts.sort_unstable_by(f64::total_cmp);
+
+        let mut pieces = [Piece {
+            a: 0.0,
+            b: 0.0,
+            map: Map::Direct,
+            value: 0.0,
+            error: 0.0,
+        }; MAX_INTERVALS];
+        let mut count = 0;
+        let mut start = lo;
+        for &end in cuts.iter().chain(std::iter::once(&hi)) {
+            if end > start {
+                pieces[count] = self.initial_piece(start, end);
+                count += 1;
+            }
+            start = end;
+        }
+        loop {
+            let (mut worst, mut total_error) = (0, 0.0);
+            for (i, p) in pieces[..count].iter().enumerate() {
+                total_error += p.error;
+                if p.error > pieces[worst].error {
+                    worst = i;
+                }
+            }
+            if total_error <= QUADRATURE_TOLERANCE || count + 1 > MAX_INTERVALS {
+                break;
+            }
+            let p = pieces[worst];
+            let mid = 0.5 * (p.a + p.b);
+            if mid <= p.a || mid >= p.b {
+                // Cannot split further in f64; accept this piece's estimate.
+                pieces[worst].error = 0.0;
+                continue;
+            }
+            pieces[worst] = self.piece(p.a, mid, p.map);
+            pieces[count] = self.piece(mid, p.b, p.map);
+            count += 1;
+        }
+        pieces[..count].iter().map(|p| p.value).sum()
+    }
+}
+
+/// Gauss–Kronrod 15-point nodes (positive half) and weights, with the embedded 7-point Gauss
+/// weights (QUADPACK qk15).
+const XGK: [f64; 8] = [
+    0.991_455_371_120_812_6,
+    0.949_107_912_342_758_5,
+    0.864_864_423_359_769_1,
+    0.741_531_185_599_394_4,
+    0.586_087_235_467_691_1,
+    0.405_845_151_377_397_2,
+    0.207_784_955_007_898_5,
+    0.0,
+];
+const WGK: [f64; 8] = [
+    0.022_935_322_010_529_22,
+    0.063_092_092_629_978_55,
+    0.104_790_010_322_250_2,
+    0.140_653_259_715_525_9,
+    0.169_004_726_639_267_9,
+    0.190_350_578_064_785_4,
+    0.204_432_940_075_298_9,
+    0.209_482_141_084_727_8,
+];
+/// Gauss weights of the nodes XGK[1], XGK[3], XGK[5], XGK[7].
+const WG: [f64; 4] = [
+    0.129_484_966_168_869_7,
+    0.279_705_391_489_276_7,
+    0.381_830_050_505_118_9,
+    0.417_959_183_673_469_4,
+];
+
+/// (Kronrod estimate, |Kronrod − Gauss|) of ∫_a^b f.
+fn gauss_kronrod_15(f: impl Fn(f64) -> f64, a: f64, b: f64) -> (f64, f64) {
+    let centre = 0.5 * (a + b);
+    let half = 0.5 * (b - a);
+    let fc = f(centre);
+    let mut kronrod = WGK[7] * fc;
+    let mut gauss = WG[3] * fc;
+    for j in 0..7 {
+        let dx = half * XGK[j];
+        let sum = f(centre - dx) + f(centre + dx);
+        kronrod += WGK[j] * sum;
+        if j % 2 == 1 {
+            gauss += WG[j / 2] * sum;
+        }
+    }
+    (kronrod * half, ((kronrod - gauss) * half).abs())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kronrod_rule_integrates_degree_22_polynomials_exactly() {
+        for degree in 0..=22 {
+            let (value, _) = gauss_kronrod_15(|x| x.powi(degree), 0.0, 1.0);
+            let expected = 1.0 / f64::from(degree + 1);
+            assert!((value - expected).abs() < 1e-15, "degree {degree}: {value}");
+        }
+    }
+
+    #[test]
+    fn gauss_rule_integrates_degree_13_polynomials_exactly() {
+        for degree in 0..=13 {
+            let (kronrod, error) = gauss_kronrod_15(|x| x.powi(degree), -1.0, 1.0);
+            assert!(error < 1e-15, "degree {degree}: {kronrod} ± {error}");
+        }
+    }
+
+    #[test]
+    fn eigen_keeps_relative_accuracy_of_tiny_eigenvalue() {
+        // Rotation by 30° of diag(1e-12, 1): entries carry the tiny eigenvalue only in the
+        // determinant, which the fused difference of products keeps.
+        let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+        let (l1, l2) = (1e-12, 1.0);
+        let a = l1 * s * s + l2 * c * c;
+        let b = (l2 - l1) * s * c;
+        let d = l1 * c * c + l2 * s * s;
+        let eig = Eigen2::new(a, b, d);
+        // The stored entries are rounded, so compare with the determinant of the stored
+        // matrix in exact arithmetic: a·d − b² to within the entries' rounding (ε·1 each).
+        assert!((eig.major - 1.0).abs() < 1e-15);
+        assert!((eig.minor - 1e-12).abs() < 1e-15, "{}", eig.minor);
+    }
 }
