@@ -60,7 +60,11 @@ fn exact_matches_every_reference_case_to_1e_10() {
         // keeps digits that the f64 p_exact rounds away.
         let p_ref: f64 = case.p_exact_str.parse().expect("p_exact_str is a number");
         let q_ref: f64 = case.q_exact_str.parse().expect("q_exact_str is a number");
-        assert!((p_ref - case.p_exact).abs() <= 1e-15, "case {} strings", case.id);
+        assert!(
+            (p_ref - case.p_exact).abs() <= 1e-15,
+            "case {} strings",
+            case.id
+        );
         let error = if p_ref > 0.5 {
             ((1.0 - p) - q_ref).abs()
         } else {

@@ -12,6 +12,7 @@
 //! `docs/exact-method.md` for the choice of method and the error analysis.
 
 use super::RelativeGaussian;
+use super::eigen2::Eigen2;
 
 /// Outer window half-width in σ₁: the mass outside is 2·Q(9) ≈ 2.3e-19.
 const WINDOW_SIGMAS: f64 = 9.0;
@@ -34,13 +35,16 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
     if range < 0.0 {
         return 0.0;
     }
-    let eig = Eigen2::new(cov[(0, 0)], 0.5 * (cov[(0, 1)] + cov[(1, 0)]), cov[(1, 1)]);
+    let eig = Eigen2::of(&cov);
     // Coordinates of the mean along the minor (1) and major (2) axes.
-    let m1 = -eig.sin * mean.x + eig.cos * mean.y;
-    let m2 = eig.cos * mean.x + eig.sin * mean.y;
+    let (m1, m2) = eig.coordinates(&mean);
     if eig.major <= 0.0 {
         // Rank 0: Δ is the point μ.
-        return if mean.x.hypot(mean.y) <= range { 1.0 } else { 0.0 };
+        return if mean.x.hypot(mean.y) <= range {
+            1.0
+        } else {
+            0.0
+        };
     }
     let s2 = eig.major.sqrt();
     if eig.minor <= 0.0 {
@@ -100,46 +104,6 @@ fn interval_probability(h: f64, m: f64, s: f64) -> f64 {
 /// Q(t) = P(Z > t) = erfc(t/√2)/2 (libm's erfc: relative error of a few ulp for all t).
 fn upper_tail(t: f64) -> f64 {
     0.5 * libm::erfc(t * std::f64::consts::FRAC_1_SQRT_2)
-}
-
-/// Eigen-decomposition of [[a, b], [b, c]] that keeps the small eigenvalue to full relative
-/// accuracy: λ_max from the trace (no cancellation for PSD input), λ_min = det/λ_max with the
-/// determinant from Kahan's fused difference of products (a backward-stable solver would
-/// only give λ_min to ε·λ_max absolute, i.e. 1e-4 relative at condition number 1e12).
-struct Eigen2 {
-    minor: f64,
-    major: f64,
-    /// (cos, sin) of the major axis; the minor axis is (−sin, cos).
-    cos: f64,
-    sin: f64,
-}
-
-impl Eigen2 {
-    fn new(a: f64, b: f64, c: f64) -> Self {
-        let half_trace = 0.5 * (a + c);
-        let radius = (0.5 * (a - c)).hypot(b);
-        let major = (half_trace + radius).max(0.0);
-        let det = difference_of_products(a, c, b, b);
-        let minor = if major > 0.0 {
-            (det / major).clamp(0.0, major)
-        } else {
-            0.0
-        };
-        let angle = 0.5 * (2.0 * b).atan2(a - c);
-        Self {
-            minor,
-            major,
-            cos: angle.cos(),
-            sin: angle.sin(),
-        }
-    }
-}
-
-/// a·b − c·d to within ~1.5 ulp of the result (Kahan's algorithm with FMA).
-fn difference_of_products(a: f64, b: f64, c: f64, d: f64) -> f64 {
-    let cd = c * d;
-    let cd_error = (-c).mul_add(d, cd);
-    a.mul_add(b, -cd) + cd_error
 }
 
 /// The outer integral's data: y₁ ~ N(m₁, λ₁), inner y₂ ~ N(m₂, s₂²), range ρ.
@@ -222,9 +186,17 @@ impl Outer {
         if c >= 0.0 && rho - d < d - c {
             // u runs from √(ρ − d) to √(ρ − c); orientation is preserved up to sign, so
             // integrate in increasing u (dy₁ = −2u du flips the limits back).
-            self.piece((rho - d).max(0.0).sqrt(), (rho - c).max(0.0).sqrt(), Map::NearRight)
+            self.piece(
+                (rho - d).max(0.0).sqrt(),
+                (rho - c).max(0.0).sqrt(),
+                Map::NearRight,
+            )
         } else if d <= 0.0 && c + rho < d - c {
-            self.piece((c + rho).max(0.0).sqrt(), (d + rho).max(0.0).sqrt(), Map::NearLeft)
+            self.piece(
+                (c + rho).max(0.0).sqrt(),
+                (d + rho).max(0.0).sqrt(),
+                Map::NearLeft,
+            )
         } else {
             self.piece(c, d, Map::Direct)
         }
@@ -360,21 +332,5 @@ mod tests {
             let (kronrod, error) = gauss_kronrod_15(|x| x.powi(degree), -1.0, 1.0);
             assert!(error < 1e-15, "degree {degree}: {kronrod} ± {error}");
         }
-    }
-
-    #[test]
-    fn eigen_keeps_relative_accuracy_of_tiny_eigenvalue() {
-        // Rotation by 30° of diag(1e-12, 1): entries carry the tiny eigenvalue only in the
-        // determinant, which the fused difference of products keeps.
-        let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
-        let (l1, l2) = (1e-12, 1.0);
-        let a = l1 * s * s + l2 * c * c;
-        let b = (l2 - l1) * s * c;
-        let d = l1 * c * c + l2 * s * s;
-        let eig = Eigen2::new(a, b, d);
-        // The stored entries are rounded, so compare with the determinant of the stored
-        // matrix in exact arithmetic: a·d − b² to within the entries' rounding (ε·1 each).
-        assert!((eig.major - 1.0).abs() < 1e-15);
-        assert!((eig.minor - 1e-12).abs() < 1e-15, "{}", eig.minor);
     }
 }

@@ -6,6 +6,7 @@
 //!
 //! Every method returns a probability in [0, 1] and never panics on finite, validated input.
 
+mod eigen2;
 mod exact;
 mod monte_carlo;
 mod paper;
@@ -15,8 +16,8 @@ use nalgebra::{Matrix2, SymmetricEigen, Vector2};
 
 pub use exact::exact_probability;
 pub use monte_carlo::monte_carlo_probability;
-pub use paper::{PaperOutcome, paper_probability};
-pub use series::{SeriesValue, series_probability};
+pub use paper::{PaperOutcome, THREE_DELTA_RADIUS, paper_probability, three_delta_band_of};
+pub use series::{MAX_SERIES_DEGREE, SeriesValue, series_probability};
 
 /// Default series degree for [`Method::Paper`] and [`Method::Series`] (paper Section V.B).
 pub const DEFAULT_SERIES_DEGREE: u32 = 150;
@@ -105,7 +106,8 @@ pub enum Method {
     Exact,
     /// The paper's Algorithm 1 as published (see `docs/algorithm1.md`).
     Paper { degree: u32 },
-    /// The raw truncated Provost–Mathai sum, eq. (10), clamped to [0, 1].
+    /// The raw truncated Provost–Mathai sum, eq. (10), clamped to [0, 1]; degree at most
+    /// [`MAX_SERIES_DEGREE`] (larger is clamped). Singular Σ gives raw NaN, probability 0.
     Series { degree: u32 },
     /// Seeded Monte Carlo over the Δ distribution (the paper's ground truth).
     MonteCarlo { samples: u32, seed: u64 },
@@ -130,6 +132,9 @@ pub enum Regulation {
     ThreeDeltaHigh,
     /// Negative series value with ρ past the mean distance: 1 (line 29).
     Saltation,
+    /// Σ singular inside the 3δ band, where eq. (7) and ACE (co = 1/λ_min) are undefined:
+    /// the degenerate Gaussian's exact closed form was returned (`docs/algorithm1.md`, D5).
+    SingularCovariance,
 }
 
 /// One link's prediction.
