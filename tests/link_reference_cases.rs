@@ -73,7 +73,7 @@ fn exact_matches_every_reference_case_to_1e_10() {
         if error > worst.0 {
             worst = (error, case.id);
         }
-        if !(error <= 1e-10) {
+        if error.is_nan() || error > 1e-10 {
             failures.push(format!(
                 "case {} ({}): p = {p:e}, reference {p_ref:e}, error {error:e}",
                 case.id, case.category

@@ -100,9 +100,10 @@ impl RelativeGaussian {
 }
 
 /// How to compute P(connected).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Method {
     /// P(‖Δ‖ ≤ ρ) to ≤ 1e-10 absolute error (see `docs/exact-method.md`).
+    #[default]
     Exact,
     /// The paper's Algorithm 1 as published (see `docs/algorithm1.md`).
     Paper { degree: u32 },
@@ -113,12 +114,6 @@ pub enum Method {
     MonteCarlo { samples: u32, seed: u64 },
     /// 1 if ‖μ_a⁺ − μ_b⁺‖ ≤ ρ else 0: the A-optimality baseline's view of a link.
     MeanDistance,
-}
-
-impl Default for Method {
-    fn default() -> Self {
-        Self::Exact
-    }
 }
 
 /// Which regulation of Algorithm 1 decided a [`Method::Paper`] value.

@@ -38,7 +38,7 @@ pub fn paper_probability(relative: &RelativeGaussian, range: f64, degree: u32) -
     // Decision 5: singular Σ inside the band: co = 1/λ_min = ∞ and b = PᵀΣ^{−½}μ are
     // undefined, so the published algorithm has no value; we return the degenerate
     // Gaussian's exact (closed-form) probability and say so.
-    if !(eig.minor > 0.0) {
+    if eig.minor.is_nan() || eig.minor <= 0.0 {
         return regulated(
             exact_probability(relative, range),
             Regulation::SingularCovariance,

@@ -42,7 +42,11 @@ impl SeriesValue {
 /// Eq. (10) summed to `degree` (at most [`MAX_SERIES_DEGREE`]) at y = ρ².
 pub fn series_probability(relative: &RelativeGaussian, range: f64, degree: u32) -> SeriesValue {
     let eig = Eigen2::of(&relative.covariance);
-    if !(eig.minor > 0.0) || !range.is_finite() || !relative.mean.iter().all(|v| v.is_finite()) {
+    if eig.minor.is_nan()
+        || eig.minor <= 0.0
+        || !range.is_finite()
+        || !relative.mean.iter().all(|v| v.is_finite())
+    {
         return SeriesValue {
             raw: f64::NAN,
             ln_abs: f64::NAN,
@@ -56,7 +60,7 @@ pub fn series_probability(relative: &RelativeGaussian, range: f64, degree: u32) 
 
 /// Eq. (10) for eigenvalues `lambda` (λ[0] = λ_min > 0), non-centrality `b`, at `y`.
 pub(super) fn truncated_sum(lambda: [f64; 2], b: [f64; 2], y: f64, degree: u32) -> SeriesValue {
-    if !(y > 0.0) {
+    if y.is_nan() || y <= 0.0 {
         // Every term carries y^{1+k}: the sum at y = 0 is exactly 0 (and F is a CDF of Y ≥ 0).
         return SeriesValue {
             raw: 0.0,
