@@ -77,6 +77,10 @@ class _RegulationEnumTypeWrapper(_enum_type_wrapper._EnumTypeWrapper[_Regulation
     """The range lies beyond the 3-delta area: probability 1 (Algorithm 1, line 11)."""
     REGULATION_SALTATION: _Regulation.ValueType  # 4
     """A negative series value past the mean distance was set to 1 (Algorithm 1, line 29)."""
+    REGULATION_SINGULAR_COVARIANCE: _Regulation.ValueType  # 5
+    """Singular covariance inside the 3-delta band, where eq. (7) is undefined: the exact
+    closed form was returned (docs/algorithm1.md, D5).
+    """
 
 class Regulation(_Regulation, metaclass=_RegulationEnumTypeWrapper):
     """Which regulation of Algorithm 1 decided a PAPER prediction."""
@@ -91,6 +95,10 @@ REGULATION_THREE_DELTA_HIGH: Regulation.ValueType  # 3
 """The range lies beyond the 3-delta area: probability 1 (Algorithm 1, line 11)."""
 REGULATION_SALTATION: Regulation.ValueType  # 4
 """A negative series value past the mean distance was set to 1 (Algorithm 1, line 29)."""
+REGULATION_SINGULAR_COVARIANCE: Regulation.ValueType  # 5
+"""Singular covariance inside the 3-delta band, where eq. (7) is undefined: the exact
+closed form was returned (docs/algorithm1.md, D5).
+"""
 Global___Regulation: _TypeAlias = Regulation  # noqa: Y015
 
 class _Role:
