@@ -95,7 +95,6 @@ async fn table_one_mean_distances_are_reported() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "needs the link branch: Method::Exact/Paper/Series are todo!() on this branch"]
 async fn exact_paper_and_series_predictions_equal_the_domain() {
     for (method, expected) in [
         (pb::PredictionMethod::Unspecified, Method::Exact),

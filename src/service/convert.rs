@@ -246,6 +246,7 @@ fn regulation(regulation: Option<link::Regulation>) -> pb::Regulation {
         Some(link::Regulation::ThreeDeltaLow) => pb::Regulation::ThreeDeltaLow,
         Some(link::Regulation::ThreeDeltaHigh) => pb::Regulation::ThreeDeltaHigh,
         Some(link::Regulation::Saltation) => pb::Regulation::Saltation,
+        Some(link::Regulation::SingularCovariance) => pb::Regulation::SingularCovariance,
     }
 }
 
