@@ -16,6 +16,7 @@ pub mod cancel;
 pub mod cli;
 pub mod ekf;
 pub mod link;
+pub mod load;
 pub mod measurement;
 pub mod planner;
 pub mod proto;

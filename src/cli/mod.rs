@@ -2,6 +2,8 @@
 
 use clap::{Parser, Subcommand};
 
+pub mod load;
+
 /// clamp-planner: connectivity prediction and CLAMP-LF follower planning over gRPC.
 #[derive(Debug, Parser)]
 #[command(name = "clamp-planner", version, about)]
@@ -14,6 +16,8 @@ pub struct Cli {
 pub enum Command {
     /// Placeholder until the service lands.
     Version,
+    /// Load-tests a running server (ghz-style summary).
+    Load(load::LoadArgs),
 }
 
 /// Runs the parsed command line.
@@ -23,5 +27,6 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
             println!("clamp-planner {}", env!("CARGO_PKG_VERSION"));
             Ok(())
         }
+        Command::Load(args) => load::run(args),
     }
 }

@@ -1,0 +1,167 @@
+//! `clamp-planner load`: drives a running server and prints a ghz-style summary.
+
+use std::time::Duration;
+
+use clap::{Args, ValueEnum};
+
+use crate::load::{Bound, LoadConfig, Rpc, Team, Workload};
+use crate::proto::clamp_v1::PredictionMethod;
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum RpcArg {
+    PredictConnectivity,
+    PlanFollowers,
+    Health,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum MethodArg {
+    Exact,
+    Paper,
+    Series,
+    MonteCarlo,
+    MeanDistance,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum FormatArg {
+    Text,
+    Json,
+}
+
+/// Load-tests a running server: closed loop at a fixed concurrency, bounded in time or count.
+#[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("bound").required(true).args(["duration", "requests"])))]
+pub struct LoadArgs {
+    /// Server address, `http://HOST:PORT` (a bare `HOST:PORT` means http).
+    #[arg(long)]
+    pub target: String,
+    /// The RPC to drive; `health` is the empty-RPC baseline.
+    #[arg(long, value_enum)]
+    pub rpc: RpcArg,
+    /// Concurrent workers, each waiting for its answer before sending again.
+    #[arg(long, default_value_t = 1)]
+    pub concurrency: usize,
+    /// HTTP/2 connections the workers share round-robin.
+    #[arg(long, default_value_t = 1)]
+    pub connections: usize,
+    /// Run for this long (`500ms`, `10s`, `2m`).
+    #[arg(long, value_parser = parse_duration)]
+    pub duration: Option<Duration>,
+    /// Stop after this many calls.
+    #[arg(long)]
+    pub requests: Option<u64>,
+    /// Links per PredictConnectivity request.
+    #[arg(long, default_value_t = 1000)]
+    pub links: usize,
+    /// Prediction method of PredictConnectivity requests.
+    #[arg(long, value_enum, default_value_t = MethodArg::Exact)]
+    pub method: MethodArg,
+    /// PlanFollowers team: `paper` (Table I) or a robot count for a generated team.
+    #[arg(long, default_value = "paper")]
+    pub team: Team,
+    /// Pace starts at this many requests/s over all workers (open loop).
+    #[arg(long)]
+    pub rate: Option<f64>,
+    /// Per-call deadline.
+    #[arg(long, value_parser = parse_duration, default_value = "20s")]
+    pub timeout: Duration,
+    /// Seed of the generated requests.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value_t = FormatArg::Text)]
+    pub format: FormatArg,
+}
+
+impl LoadArgs {
+    /// The library configuration these arguments describe.
+    pub fn config(&self) -> LoadConfig {
+        let rpc = match self.rpc {
+            RpcArg::PredictConnectivity => Rpc::PredictConnectivity,
+            RpcArg::PlanFollowers => Rpc::PlanFollowers,
+            RpcArg::Health => Rpc::Health,
+        };
+        let method = match self.method {
+            MethodArg::Exact => PredictionMethod::Exact,
+            MethodArg::Paper => PredictionMethod::Paper,
+            MethodArg::Series => PredictionMethod::Series,
+            MethodArg::MonteCarlo => PredictionMethod::MonteCarlo,
+            MethodArg::MeanDistance => PredictionMethod::MeanDistance,
+        };
+        let target = if self.target.contains("://") {
+            self.target.clone()
+        } else {
+            format!("http://{}", self.target)
+        };
+        let bound = match (self.requests, self.duration) {
+            (Some(n), _) => Bound::Requests(n),
+            (None, Some(d)) => Bound::Duration(d),
+            // clap's required `bound` group rules this out; a zero count is rejected later.
+            (None, None) => Bound::Requests(0),
+        };
+        LoadConfig {
+            target,
+            workload: Workload::build(rpc, self.links, method, self.team, self.seed),
+            concurrency: self.concurrency,
+            connections: self.connections,
+            bound,
+            rate: self.rate,
+            timeout: self.timeout,
+        }
+    }
+}
+
+/// Runs the load on a fresh multi-threaded runtime and prints the summary.
+pub fn run(args: LoadArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let config = args.config();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()?;
+    let summary = runtime.block_on(crate::load::run(config))?;
+    match args.format {
+        FormatArg::Text => print!("{}", summary.to_text()),
+        FormatArg::Json => println!("{}", summary.to_json()),
+    }
+    Ok(())
+}
+
+/// Parses `250ms`, `10s`, `1.5s`, `2m` (a bare number means seconds).
+pub fn parse_duration(s: &str) -> Result<Duration, String> {
+    let s = s.trim();
+    let split = s
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(s.len());
+    let (number, unit) = s.split_at(split);
+    let value: f64 = number
+        .parse()
+        .map_err(|_| format!("`{s}` is not a duration like 500ms, 10s or 2m"))?;
+    let seconds = match unit {
+        "ms" => value / 1e3,
+        "" | "s" => value,
+        "m" => value * 60.0,
+        "h" => value * 3600.0,
+        _ => {
+            return Err(format!(
+                "unknown duration unit `{unit}` (use ms, s, m or h)"
+            ));
+        }
+    };
+    Duration::try_from_secs_f64(seconds).map_err(|e| format!("`{s}`: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn durations_parse_with_units() {
+        assert_eq!(parse_duration("500ms"), Ok(Duration::from_millis(500)));
+        assert_eq!(parse_duration("10s"), Ok(Duration::from_secs(10)));
+        assert_eq!(parse_duration("1.5s"), Ok(Duration::from_millis(1500)));
+        assert_eq!(parse_duration("2m"), Ok(Duration::from_secs(120)));
+        assert_eq!(parse_duration("3"), Ok(Duration::from_secs(3)));
+        assert!(parse_duration("ten").is_err());
+        assert!(parse_duration("5 parsecs").is_err());
+        assert!(parse_duration("").is_err());
+    }
+}
