@@ -1,0 +1,334 @@
+//! The load generator against real tonic servers on 127.0.0.1:0, and its summary on
+//! synthetic recordings.
+
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use clamp_planner::load::{
+    Bound, LoadConfig, Recording, Rpc, RunInfo, Summary, Team, Workload, run,
+};
+use clamp_planner::proto::clamp_v1::planner_service_server::{
+    PlannerService, PlannerServiceServer,
+};
+use clamp_planner::proto::clamp_v1::{
+    LinkPrediction, PlanFollowersRequest, PlanFollowersResponse, PredictConnectivityRequest,
+    PredictConnectivityResponse, PredictionMethod,
+};
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::{Request, Response, Status};
+
+/// A stand-in planner that answers one prediction per link and sheds every fourth call, so
+/// that the generator's counting of statuses and items can be checked exactly.
+#[derive(Default)]
+struct SheddingPlanner {
+    calls: AtomicU64,
+}
+
+#[tonic::async_trait]
+impl PlannerService for SheddingPlanner {
+    async fn predict_connectivity(
+        &self,
+        request: Request<PredictConnectivityRequest>,
+    ) -> Result<Response<PredictConnectivityResponse>, Status> {
+        if self.calls.fetch_add(1, Ordering::Relaxed) % 4 == 3 {
+            return Err(Status::resource_exhausted("overloaded"));
+        }
+        let links = request
+            .into_inner()
+            .links
+            .iter()
+            .map(|_| LinkPrediction {
+                probability: 0.5,
+                ..Default::default()
+            })
+            .collect();
+        Ok(Response::new(PredictConnectivityResponse { links }))
+    }
+
+    async fn plan_followers(
+        &self,
+        request: Request<PlanFollowersRequest>,
+    ) -> Result<Response<PlanFollowersResponse>, Status> {
+        // Only the paper's team is expected: 3 robots, a 6 x 6 covariance.
+        let request = request.into_inner();
+        if request.robots.len() != 3 || request.covariance.len() != 36 {
+            return Err(Status::invalid_argument("not the paper's team"));
+        }
+        Ok(Response::new(PlanFollowersResponse::default()))
+    }
+}
+
+/// Serves the health service (whole server SERVING) and `planner` on 127.0.0.1:0.
+async fn spawn_server(planner: SheddingPlanner) -> String {
+    let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let address = listener.local_addr().unwrap();
+    let (reporter, health) = tonic_health::server::health_reporter();
+    reporter
+        .set_service_status("", tonic_health::ServingStatus::Serving)
+        .await;
+    tokio::spawn(
+        tonic::transport::Server::builder()
+            .add_service(health)
+            .add_service(PlannerServiceServer::new(planner))
+            .serve_with_incoming(TcpListenerStream::new(listener)),
+    );
+    format!("http://{address}")
+}
+
+fn config(target: String, workload: Workload, concurrency: usize, bound: Bound) -> LoadConfig {
+    LoadConfig {
+        target,
+        workload,
+        concurrency,
+        connections: 2,
+        bound,
+        rate: None,
+        timeout: Duration::from_secs(10),
+    }
+}
+
+fn workload(rpc: Rpc, links: usize) -> Workload {
+    Workload::build(rpc, links, PredictionMethod::Exact, Team::Paper, 3)
+}
+
+#[tokio::test]
+async fn request_bound_sends_exactly_that_many_calls() {
+    let target = spawn_server(SheddingPlanner::default()).await;
+    let summary = run(config(
+        target,
+        workload(Rpc::Health, 0),
+        8,
+        Bound::Requests(100),
+    ))
+    .await
+    .unwrap();
+    assert_eq!(summary.count, 100);
+    assert_eq!(summary.status_codes.get("OK"), Some(&100));
+    assert!(summary.errors.is_empty());
+    assert!(summary.fastest_ms <= summary.latency_ms.p50);
+    assert!(summary.latency_ms.p50 <= summary.latency_ms.p99_9);
+    assert!(summary.latency_ms.p99_9 <= summary.slowest_ms * 1.001);
+    assert_eq!(summary.histogram.iter().map(|b| b.count).sum::<u64>(), 100);
+}
+
+#[tokio::test]
+async fn statuses_and_links_are_counted_per_call() {
+    let target = spawn_server(SheddingPlanner::default()).await;
+    let summary = run(config(
+        target,
+        workload(Rpc::PredictConnectivity, 50),
+        4,
+        Bound::Requests(40),
+    ))
+    .await
+    .unwrap();
+    assert_eq!(summary.count, 40);
+    assert_eq!(summary.status_codes.get("OK"), Some(&30));
+    assert_eq!(summary.status_codes.get("RESOURCE_EXHAUSTED"), Some(&10));
+    assert_eq!(
+        summary.errors.get("RESOURCE_EXHAUSTED: overloaded"),
+        Some(&10)
+    );
+    let items = summary.items.as_ref().unwrap();
+    assert_eq!((items.item.as_str(), items.per_request), ("links", 50));
+    // Links/s counts only the 30 successful calls.
+    let expected = 30.0 * 50.0 / (summary.total_ms / 1e3);
+    assert!((items.per_second - expected).abs() <= 1e-9 * expected);
+}
+
+#[tokio::test]
+async fn plan_followers_sends_the_paper_team() {
+    let target = spawn_server(SheddingPlanner::default()).await;
+    let summary = run(config(
+        target,
+        workload(Rpc::PlanFollowers, 0),
+        2,
+        Bound::Requests(10),
+    ))
+    .await
+    .unwrap();
+    assert_eq!(
+        summary.status_codes.get("OK"),
+        Some(&10),
+        "{:?}",
+        summary.errors
+    );
+}
+
+#[tokio::test]
+async fn duration_bound_stops_the_run() {
+    let target = spawn_server(SheddingPlanner::default()).await;
+    let summary = run(config(
+        target,
+        workload(Rpc::Health, 0),
+        4,
+        Bound::Duration(Duration::from_millis(300)),
+    ))
+    .await
+    .unwrap();
+    assert!(summary.count > 0);
+    assert!(summary.total_ms >= 300.0);
+}
+
+#[tokio::test]
+async fn rate_limit_caps_the_number_of_calls() {
+    let target = spawn_server(SheddingPlanner::default()).await;
+    let mut paced = config(
+        target,
+        workload(Rpc::Health, 0),
+        4,
+        Bound::Duration(Duration::from_millis(400)),
+    );
+    paced.rate = Some(50.0);
+    let summary = run(paced).await.unwrap();
+    // Call i may start at i / 50 s, and none starts at or after 400 ms: at most 20 calls.
+    assert!(summary.count <= 20, "{} calls", summary.count);
+    assert!(summary.count >= 1);
+}
+
+#[tokio::test]
+async fn unreachable_target_is_an_error() {
+    // Bind then drop a listener to get a port nobody listens on.
+    let port = TcpListener::bind("127.0.0.1:0")
+        .await
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let result = run(config(
+        format!("http://127.0.0.1:{port}"),
+        workload(Rpc::Health, 0),
+        1,
+        Bound::Requests(1),
+    ))
+    .await;
+    assert!(result.is_err());
+}
+
+#[tokio::test]
+async fn zero_concurrency_is_rejected() {
+    let result = run(config(
+        "http://127.0.0.1:9".to_owned(),
+        workload(Rpc::Health, 0),
+        0,
+        Bound::Requests(1),
+    ))
+    .await;
+    assert!(result.is_err());
+}
+
+fn synthetic_summary() -> Summary {
+    // 1000 calls of 1 µs, 2 µs, …, 1000 µs over 2 s.
+    let mut recording = Recording::new();
+    for micros in 1..=1000u64 {
+        recording.latencies.record(micros * 1000).unwrap();
+    }
+    recording.status_codes.insert("OK".to_owned(), 990);
+    recording.status_codes.insert("UNAVAILABLE".to_owned(), 10);
+    recording
+        .errors
+        .insert("UNAVAILABLE: draining".to_owned(), 10);
+    recording.elapsed = Duration::from_secs(2);
+    let run = RunInfo {
+        rpc: "predict-connectivity".to_owned(),
+        target: "http://127.0.0.1:50051".to_owned(),
+        concurrency: 4,
+        connections: 1,
+        rate: None,
+        items: Some(("links".to_owned(), 1000)),
+    };
+    Summary::new(run, &recording)
+}
+
+#[test]
+fn summary_of_uniform_latencies_has_uniform_percentiles() {
+    let s = synthetic_summary();
+    assert_eq!(s.count, 1000);
+    assert_eq!(s.requests_per_second, 500.0);
+    // HDR at 3 significant digits: every value within 0.1 %.
+    let close = |got: f64, want: f64| (got - want).abs() <= 1e-3 * want;
+    assert!(close(s.fastest_ms, 0.001), "{}", s.fastest_ms);
+    assert!(close(s.slowest_ms, 1.0), "{}", s.slowest_ms);
+    assert!(close(s.average_ms, 0.5005), "{}", s.average_ms);
+    assert!(close(s.latency_ms.p50, 0.5), "{}", s.latency_ms.p50);
+    assert!(close(s.latency_ms.p90, 0.9), "{}", s.latency_ms.p90);
+    assert!(close(s.latency_ms.p95, 0.95), "{}", s.latency_ms.p95);
+    assert!(close(s.latency_ms.p99, 0.99), "{}", s.latency_ms.p99);
+    assert!(close(s.latency_ms.p99_9, 0.999), "{}", s.latency_ms.p99_9);
+    // 990 OK calls of 1000 links over 2 s.
+    assert_eq!(s.items.as_ref().unwrap().per_second, 495_000.0);
+}
+
+#[test]
+fn histogram_buckets_split_the_range_evenly() {
+    let s = synthetic_summary();
+    assert_eq!(s.histogram.len(), 10);
+    assert_eq!(s.histogram.iter().map(|b| b.count).sum::<u64>(), 1000);
+    for (i, bucket) in s.histogram.iter().enumerate() {
+        // Marks step by (1 ms - 1 µs) / 10 and each holds about a tenth of the calls.
+        let mark = 0.001 + 0.0999 * (i + 1) as f64;
+        assert!(
+            (bucket.mark_ms - mark).abs() < 2e-3,
+            "{i}: {}",
+            bucket.mark_ms
+        );
+        assert!((95..=105).contains(&bucket.count), "{i}: {}", bucket.count);
+        assert!((bucket.frequency - bucket.count as f64 / 1000.0).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn text_summary_reads_like_ghz() {
+    let text = synthetic_summary().to_text();
+    for line in [
+        "Summary:",
+        "  Count:\t1000",
+        "  Total:\t2000.00 ms",
+        "  Requests/sec:\t500.00",
+        "  Links/sec:\t495000",
+        "Response time histogram:",
+        "Latency distribution:",
+        "  99.9 % in ",
+        "Status code distribution:",
+        "  [OK]\t990 responses",
+        "  [UNAVAILABLE]\t10 responses",
+        "Error distribution:",
+        "  [10]\tUNAVAILABLE: draining",
+    ] {
+        assert!(text.contains(line), "missing {line:?} in\n{text}");
+    }
+    // The fullest bucket has the full-width bar.
+    assert!(text.contains(&"∎".repeat(40)));
+}
+
+#[test]
+fn json_summary_has_every_figure() {
+    let json: serde_json::Value = serde_json::from_str(&synthetic_summary().to_json()).unwrap();
+    assert_eq!(json["rpc"], "predict-connectivity");
+    assert_eq!(json["count"], 1000);
+    assert_eq!(json["requests_per_second"], 500.0);
+    assert_eq!(json["status_codes"]["OK"], 990);
+    assert_eq!(json["histogram"].as_array().unwrap().len(), 10);
+    assert_eq!(json["items"]["per_second"], 495_000.0);
+    for p in ["p50", "p90", "p95", "p99", "p99_9"] {
+        assert!(json["latency_ms"][p].as_f64().unwrap() > 0.0, "{p}");
+    }
+}
+
+#[test]
+fn empty_recording_summarizes_to_zeros() {
+    let run = RunInfo {
+        rpc: "health".to_owned(),
+        target: "http://127.0.0.1:1".to_owned(),
+        concurrency: 1,
+        connections: 1,
+        rate: None,
+        items: None,
+    };
+    let s = Summary::new(run, &Recording::new());
+    assert_eq!(s.count, 0);
+    assert_eq!(s.requests_per_second, 0.0);
+    assert!(s.histogram.is_empty());
+    assert!(s.to_text().contains("Count:\t0"));
+}
