@@ -1,0 +1,96 @@
+# clamp-planner: stateless, so any number of identical replicas behind client-side balancing.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: clamp-planner
+  labels:
+    app.kubernetes.io/name: clamp-planner
+    app.kubernetes.io/component: planner
+spec:
+  replicas: 2
+  revisionHistoryLimit: 3
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: clamp-planner
+  strategy:
+    type: RollingUpdate
+    rollingUpdate:
+      maxUnavailable: 0
+      maxSurge: 1
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: clamp-planner
+        app.kubernetes.io/component: planner
+    spec:
+      # Longer than preStop (5 s) + the server's drain grace (CLAMP_DRAIN_GRACE, 10 s), so the
+      # kubelet never SIGKILLs a draining server.
+      terminationGracePeriodSeconds: 30
+      automountServiceAccountToken: false
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 65532
+        runAsGroup: 65532
+        seccompProfile:
+          type: RuntimeDefault
+      containers:
+        - name: clamp-planner
+          image: localhost/clamp-planner:0.1.0
+          imagePullPolicy: IfNotPresent
+          args: ["serve"]
+          env:
+            - name: CLAMP_LISTEN
+              value: "0.0.0.0:50051"
+            - name: CLAMP_METRICS_ADDR
+              value: "0.0.0.0:9090"
+            - name: CLAMP_DRAIN_GRACE
+              value: "10s"
+            - name: CLAMP_LOG_FORMAT
+              value: json
+          ports:
+            - name: grpc
+              containerPort: 50051
+              protocol: TCP
+            - name: metrics
+              containerPort: 9090
+              protocol: TCP
+          # Native gRPC probes (grpc.health.v1.Health/Check, whole server): no probe binary
+          # in the image. The server reports NOT_SERVING as soon as it starts draining, so
+          # readiness drops before the listener closes.
+          startupProbe:
+            grpc:
+              port: 50051
+            periodSeconds: 1
+            failureThreshold: 30
+          readinessProbe:
+            grpc:
+              port: 50051
+            periodSeconds: 5
+            timeoutSeconds: 2
+            failureThreshold: 2
+          livenessProbe:
+            grpc:
+              port: 50051
+            periodSeconds: 10
+            timeoutSeconds: 3
+            failureThreshold: 3
+          lifecycle:
+            # Give endpoints/DNS time to drop this pod before SIGTERM starts the drain
+            # (the image has no shell, so the kubelet's own sleep action).
+            preStop:
+              sleep:
+                seconds: 5
+          resources:
+            # Planning is CPU-bound and the heap is small: requests sized for the
+            # benchmarks' throughput per core (docs/benchmarks.md), limits for bursts.
+            requests:
+              cpu: 500m
+              memory: 64Mi
+            limits:
+              cpu: "2"
+              memory: 256Mi
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: ["ALL"]
