@@ -1,0 +1,55 @@
+# The Deployment of docker/k8s/deployment.yaml, adapted for `podman kube play` on one host
+# (docker/smoke-test.sh fills in __IMAGE__ and __PORT__):
+# - hostNetwork on 127.0.0.1 only (no bridge network, no private address ranges);
+# - one replica (podman runs one pod per Deployment);
+# - an exec probe running the image's own `clamp-planner health`, since podman turns probes
+#   into container health checks and does not implement `grpc:` probes.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: clamp-planner
+  labels:
+    app.kubernetes.io/name: clamp-planner
+spec:
+  replicas: 1
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: clamp-planner
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: clamp-planner
+    spec:
+      hostNetwork: true
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 65532
+        runAsGroup: 65532
+      containers:
+        - name: planner
+          image: __IMAGE__
+          imagePullPolicy: Never
+          args: ["serve"]
+          env:
+            - name: CLAMP_LISTEN
+              value: "127.0.0.1:__PORT__"
+            - name: CLAMP_HEALTH_ADDR
+              value: "127.0.0.1:__PORT__"
+          livenessProbe:
+            exec:
+              command: ["/clamp-planner", "health"]
+            periodSeconds: 10
+            timeoutSeconds: 3
+          resources:
+            requests:
+              cpu: 500m
+              memory: 64Mi
+            limits:
+              cpu: "2"
+              memory: 256Mi
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: ["ALL"]

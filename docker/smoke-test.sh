@@ -1,0 +1,115 @@
+#!/usr/bin/env bash
+# Container smoke test: builds the image from the host-built static binary, runs it with host
+# networking on 127.0.0.1 (never a bridge network), waits for health SERVING, drives it with
+# the Python client's demo loop and the load generator, sends SIGTERM and checks a clean exit;
+# then does the same through `podman kube play`. Idempotent; run from any directory.
+#   docker/smoke-test.sh
+# Needs root (or podman/buildah/runc already installed) on Debian 12.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root="$PWD"
+
+say() { printf '  [smoke] %s\n' "$*"; }
+fail() { printf '  [smoke] FAILED: %s\n' "$*" >&2; exit 1; }
+
+# --- tools --------------------------------------------------------------------------------
+missing=()
+for tool in podman buildah runc; do command -v "$tool" >/dev/null || missing+=("$tool"); done
+if [ ${#missing[@]} -gt 0 ]; then
+  [ "$(id -u)" = 0 ] || fail "need ${missing[*]} (apt-get install -y podman buildah runc, as root)"
+  say "installing ${missing[*]} from Debian"
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq podman buildah runc >/dev/null
+fi
+
+# This machine: cgroup v1 without systemd, and crun fails under its limits; runc with explicit
+# ulimits works (see docs/deployment.md).
+work="$root/target/smoke"
+mkdir -p "$work" "$root/target/image"
+cat >"$work/containers.conf" <<'CONF'
+[containers]
+default_ulimits = ["nofile=20000:20000", "nproc=4096:4096"]
+
+[engine]
+runtime = "runc"
+cgroup_manager = "cgroupfs"
+events_logger = "file"
+CONF
+export CONTAINERS_CONF="$work/containers.conf"
+
+# --- image --------------------------------------------------------------------------------
+say "building the static binary (release, crt-static)"
+RUSTFLAGS='-C target-feature=+crt-static' \
+  cargo build --quiet --release --locked --target x86_64-unknown-linux-gnu --bin clamp-planner
+binary="$root/target/x86_64-unknown-linux-gnu/release/clamp-planner"
+if ldd "$binary" >/dev/null 2>&1; then fail "$binary is dynamically linked"; fi
+# Only the binary goes into the build context; debug info stays on the host.
+strip -o "$root/target/image/clamp-planner" "$binary"
+
+image=localhost/clamp-planner:0.1.0
+say "building $image"
+podman build --quiet --format docker -f docker/Dockerfile -t "$image" "$root/target/image" >/dev/null
+say "image size: $(podman image inspect --format '{{.Size}}' "$image") bytes"
+[ "$(podman image inspect --format '{{.Config.User}}' "$image")" = "65532:65532" ] || fail "image runs as root"
+
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+
+wait_serving() { # PORT
+  for _ in $(seq 1 60); do
+    if "$binary" health --addr "127.0.0.1:$1" --timeout 1s >/dev/null 2>&1; then return 0; fi
+    sleep 0.5
+  done
+  return 1
+}
+
+exercise() { # PORT: the Python demo loop and a short load run against the container
+  if ! "$root/.venv/bin/python" -c 'import clamp_planner' 2>/dev/null; then
+    [ -x "$root/.venv/bin/python" ] || python3 -m venv "$root/.venv"
+    "$root/.venv/bin/python" -m pip install --quiet -e "$root/clients/python"
+  fi
+  say "python demo loop, 3 steps"
+  "$root/.venv/bin/python" -m clamp_planner.demo --target "127.0.0.1:$1" --steps 3 | sed 's/^/    /'
+  say "load generator, 50 PlanFollowers calls on the paper team"
+  "$binary" load --target "http://127.0.0.1:$1" --rpc plan-followers --concurrency 4 \
+    --requests 50 --format json >"$work/load.json"
+  grep -q '"OK": 50' "$work/load.json" || { cat "$work/load.json"; fail "load run had failures"; }
+}
+
+# --- podman run ---------------------------------------------------------------------------
+name=clamp-planner-smoke
+cleanup() {
+  podman rm -f -t 0 "$name" >/dev/null 2>&1 || true
+  [ -f "$work/kube.yaml" ] && podman kube down "$work/kube.yaml" >/dev/null 2>&1 || true
+}
+trap cleanup EXIT
+cleanup
+
+port="$(free_port)"
+say "podman run --network host on 127.0.0.1:$port"
+podman run -d --name "$name" --network host --read-only --cap-drop ALL \
+  -e "CLAMP_LISTEN=127.0.0.1:$port" -e "CLAMP_HEALTH_ADDR=127.0.0.1:$port" "$image" >/dev/null
+wait_serving "$port" || { podman logs "$name" | tail -20; fail "no SERVING on 127.0.0.1:$port"; }
+say "health SERVING; the image's own HEALTHCHECK: $(podman healthcheck run "$name" && echo healthy)"
+exercise "$port"
+
+say "SIGTERM (podman stop)"
+podman stop -t 20 "$name" >/dev/null
+code="$(podman inspect --format '{{.State.ExitCode}}' "$name")"
+[ "$code" = 0 ] || { podman logs "$name" | tail -20; fail "exit code $code after SIGTERM"; }
+say "clean exit (0) after SIGTERM"
+podman rm "$name" >/dev/null
+
+# --- podman kube play ---------------------------------------------------------------------
+port="$(free_port)"
+sed -e "s|__IMAGE__|$image|" -e "s|__PORT__|$port|" docker/k8s/podman/deployment.yaml >"$work/kube.yaml"
+say "podman kube play (hostNetwork) on 127.0.0.1:$port"
+podman kube play --replace "$work/kube.yaml" >/dev/null
+wait_serving "$port" || { podman pod logs clamp-planner-pod 2>&1 | tail -20; fail "kube play: no SERVING"; }
+exercise "$port"
+container="$(podman ps --filter pod=clamp-planner-pod --filter name=planner --format '{{.Names}}' | head -1)"
+podman stop -t 20 "$container" >/dev/null
+code="$(podman inspect --format '{{.State.ExitCode}}' "$container")"
+[ "$code" = 0 ] || fail "kube play: exit code $code after SIGTERM"
+say "kube play: clean exit (0) after SIGTERM"
+podman kube down "$work/kube.yaml" >/dev/null
+
+say "passed"
