@@ -21,8 +21,8 @@ if [ ${#missing[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq podman buildah runc >/dev/null
 fi
 
-# This machine: cgroup v1 without systemd, and crun fails under its limits; runc with explicit
-# ulimits works (see docs/deployment.md).
+# This machine (docs/deployment.md): runc, not crun; explicit ulimits, or runc fails setting
+# rlimits; cgroup v1 without systemd.
 work="$root/target/smoke"
 mkdir -p "$work" "$root/target/image"
 cat >"$work/containers.conf" <<'CONF'
