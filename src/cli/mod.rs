@@ -5,6 +5,8 @@ mod serve;
 
 use clap::{Parser, Subcommand};
 
+pub mod load;
+
 /// clamp-planner: connectivity prediction and CLAMP-LF follower planning over gRPC.
 #[derive(Debug, Parser)]
 #[command(name = "clamp-planner", version, about)]
@@ -19,6 +21,8 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Check a server's health (grpc.health.v1.Health/Check); exit code 0 iff SERVING.
     Health(health::HealthArgs),
+    /// Load-tests a running server (ghz-style summary).
+    Load(load::LoadArgs),
 }
 
 /// Runs the parsed command line.
@@ -26,5 +30,6 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
         Command::Serve(args) => serve::run(args),
         Command::Health(args) => health::run(args),
+        Command::Load(args) => load::run(args),
     }
 }
