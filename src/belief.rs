@@ -54,7 +54,9 @@ impl TeamBelief {
 
     /// Covariance block of robots `i` and `j` (Cov(p_i, p_j); the marginal when i = j).
     pub fn block(&self, i: usize, j: usize) -> Matrix2<f64> {
-        self.covariance.fixed_view::<2, 2>(2 * i, 2 * j).into_owned()
+        self.covariance
+            .fixed_view::<2, 2>(2 * i, 2 * j)
+            .into_owned()
     }
 
     /// Indices of the leaders, in robot order.

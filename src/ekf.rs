@@ -1,1 +1,208 @@
 //! EKF predict and update for the team belief, and the planner's virtual update.
+//!
+//! - [`predict`]: motion model eq. (21), P⁺ = P + blockdiag(Qᵢ).
+//! - [`update`]: a simulator's real update with measured values, in Joseph form with the
+//!   innovation covariance factored by Cholesky; results are symmetrised.
+//! - [`virtual_update`] / [`posterior_from_information`]: covariance only, for planning
+//!   (eq. 19): information form Y = P⁻¹ + Σ Hᵀ R⁻¹ H, inverted through Cholesky.
+
+use nalgebra::{DMatrix, DVector, Vector2};
+
+use crate::belief::TeamBelief;
+use crate::measurement::{LinkJacobian, MeasurementModel};
+
+/// Why an EKF step could not be taken.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EkfError {
+    #[error("expected {expected} controls, got {got}")]
+    ControlCount { expected: usize, got: usize },
+    #[error("measurement of link {a}–{b}: node index out of range")]
+    BadNode { a: usize, b: usize },
+    #[error("measurement of link {a}–{b}: a must be a robot and a ≠ b")]
+    BadLink { a: usize, b: usize },
+    #[error("covariance not positive definite")]
+    NotPositiveDefinite,
+    #[error("non-finite value")]
+    NotFinite,
+}
+
+/// One actual measurement of the link a–b: robots `0..n`, anchors `n..n+o`; `a` is a robot.
+/// `value` holds eq. (22)'s 2-vector, or eq. (23)'s range in `value.x`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    pub a: usize,
+    pub b: usize,
+    pub value: Vector2<f64>,
+}
+
+/// Motion update (eq. 21): p⁺ = p + u, P⁺ = P + blockdiag(Qᵢ). `controls[i]` for robot `i`.
+pub fn predict(belief: &mut TeamBelief, controls: &[Vector2<f64>]) -> Result<(), EkfError> {
+    let n = belief.robot_count();
+    if controls.len() != n {
+        return Err(EkfError::ControlCount {
+            expected: n,
+            got: controls.len(),
+        });
+    }
+    for (i, u) in controls.iter().enumerate() {
+        belief.mean[2 * i] += u.x;
+        belief.mean[2 * i + 1] += u.y;
+    }
+    belief.covariance = predicted_covariance(belief);
+    Ok(())
+}
+
+/// P + blockdiag(Qᵢ): motion noise is independent across robots, so cross-covariances stay.
+pub fn predicted_covariance(belief: &TeamBelief) -> DMatrix<f64> {
+    let mut p = belief.covariance.clone();
+    for (i, robot) in belief.robots.iter().enumerate() {
+        let mut view = p.fixed_view_mut::<2, 2>(2 * i, 2 * i);
+        view += robot.motion_noise;
+    }
+    symmetrize(&mut p);
+    p
+}
+
+/// The Jacobian of link a–b linearised at the belief's means (`b ≥ n` is an anchor).
+pub fn link_jacobian(
+    belief: &TeamBelief,
+    model: &MeasurementModel,
+    a: usize,
+    b: usize,
+) -> Result<LinkJacobian, EkfError> {
+    let n = belief.robot_count();
+    let nodes = n + belief.anchors.len();
+    if a >= nodes || b >= nodes {
+        return Err(EkfError::BadNode { a, b });
+    }
+    if a >= n || a == b {
+        return Err(EkfError::BadLink { a, b });
+    }
+    let (b_robot, mean_b) = node(belief, b);
+    Ok(model.jacobian(a, b_robot, belief.position(a), mean_b))
+}
+
+fn node(belief: &TeamBelief, b: usize) -> (Option<usize>, Vector2<f64>) {
+    let n = belief.robot_count();
+    if b < n {
+        (Some(b), belief.position(b))
+    } else {
+        (None, belief.anchors[b - n].position)
+    }
+}
+
+/// Measurement update with actual values for the present links, in one batch: H and h(x)
+/// linearised at the prior mean, K = P Hᵀ S⁻¹ with S = H P Hᵀ + R by Cholesky, Joseph form
+/// P' = (I − KH) P (I − KH)ᵀ + K R Kᵀ, symmetrised. Degenerate range links (coinciding
+/// means) carry no information and are skipped.
+pub fn update(
+    belief: &mut TeamBelief,
+    model: &MeasurementModel,
+    measurements: &[Measurement],
+) -> Result<(), EkfError> {
+    let dim = belief.mean.len();
+    let mut jacobians = Vec::with_capacity(measurements.len());
+    let mut innovations = Vec::new();
+    for m in measurements {
+        if !(m.value.x.is_finite() && m.value.y.is_finite()) {
+            return Err(EkfError::NotFinite);
+        }
+        let jac = link_jacobian(belief, model, m.a, m.b)?;
+        if jac.rows == 0 {
+            continue;
+        }
+        let (_, mean_b) = node(belief, m.b);
+        let predicted = model.predict(belief.position(m.a), mean_b);
+        for r in 0..jac.rows {
+            innovations.push(m.value[r] - predicted[r]);
+        }
+        jacobians.push(jac);
+    }
+    if jacobians.is_empty() {
+        return Ok(());
+    }
+    let rows: usize = jacobians.iter().map(|j| j.rows).sum();
+    let mut h = DMatrix::zeros(rows, dim);
+    let mut r = DMatrix::zeros(rows, rows);
+    let mut at = 0;
+    for jac in &jacobians {
+        h.rows_mut(at, jac.rows).copy_from(&jac.dense(dim));
+        r.view_mut((at, at), (jac.rows, jac.rows))
+            .copy_from(&jac.noise_block());
+        at += jac.rows;
+    }
+    let p = &belief.covariance;
+    let pht = p * h.transpose();
+    let mut s = &h * &pht + &r;
+    symmetrize(&mut s);
+    let chol = s.cholesky().ok_or(EkfError::NotPositiveDefinite)?;
+    // K = P Hᵀ S⁻¹  ⇔  S Kᵀ = H P.
+    let k = chol.solve(&pht.transpose()).transpose();
+    let innovation = DVector::from_vec(innovations);
+    let mean = &belief.mean + &k * innovation;
+    let i_kh = DMatrix::identity(dim, dim) - &k * &h;
+    let mut cov = &i_kh * p * i_kh.transpose() + &k * r * k.transpose();
+    symmetrize(&mut cov);
+    if mean.iter().chain(cov.iter()).any(|v| !v.is_finite()) {
+        return Err(EkfError::NotFinite);
+    }
+    belief.mean = mean;
+    belief.covariance = cov;
+    Ok(())
+}
+
+/// Virtual update for planning: the posterior covariance given that `links` are present
+/// (no measured values needed). Information form when the prior is positive definite,
+/// otherwise sequential covariance-form updates (which tolerate a singular prior).
+pub fn virtual_update(
+    prior: &DMatrix<f64>,
+    links: &[LinkJacobian],
+) -> Result<DMatrix<f64>, EkfError> {
+    if let Some(chol) = prior.clone().cholesky() {
+        let mut info = chol.inverse();
+        symmetrize(&mut info);
+        return posterior_from_information(info, links);
+    }
+    let mut p = prior.clone();
+    for jac in links.iter().filter(|j| j.rows > 0) {
+        let hp = jac.times(&p);
+        let mut s = jac.times(&hp.transpose()) + jac.noise_block();
+        symmetrize(&mut s);
+        let chol = s.cholesky().ok_or(EkfError::NotPositiveDefinite)?;
+        let x = chol.solve(&hp);
+        p -= hp.transpose() * x;
+        symmetrize(&mut p);
+    }
+    Ok(p)
+}
+
+/// (Y + Σ Hᵀ R⁻¹ H)⁻¹ by Cholesky, for a prior information matrix `info`.
+pub fn posterior_from_information(
+    mut info: DMatrix<f64>,
+    links: &[LinkJacobian],
+) -> Result<DMatrix<f64>, EkfError> {
+    for jac in links {
+        if !jac.add_information(&mut info, 1.0) {
+            return Err(EkfError::NotPositiveDefinite);
+        }
+    }
+    let chol = info.cholesky().ok_or(EkfError::NotPositiveDefinite)?;
+    let mut p = chol.inverse();
+    symmetrize(&mut p);
+    if p.iter().any(|v| !v.is_finite()) {
+        return Err(EkfError::NotFinite);
+    }
+    Ok(p)
+}
+
+/// (M + Mᵀ)/2 in place.
+pub fn symmetrize(m: &mut DMatrix<f64>) {
+    let n = m.nrows();
+    for i in 0..n {
+        for j in (i + 1)..n {
+            let v = 0.5 * (m[(i, j)] + m[(j, i)]);
+            m[(i, j)] = v;
+            m[(j, i)] = v;
+        }
+    }
+}

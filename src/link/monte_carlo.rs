@@ -25,7 +25,10 @@ pub fn monte_carlo_probability(
     let range_sq = range * range;
     let mut inside = 0u32;
     for _ in 0..samples {
-        let z = Vector2::new(StandardNormal.sample(&mut rng), StandardNormal.sample(&mut rng));
+        let z = Vector2::new(
+            StandardNormal.sample(&mut rng),
+            StandardNormal.sample(&mut rng),
+        );
         let delta = relative.mean + transform * z;
         if delta.norm_squared() <= range_sq {
             inside += 1;
