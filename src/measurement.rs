@@ -59,7 +59,7 @@ impl MeasurementModel {
             Self::Range { noise_variance } => {
                 let delta = mean_a - mean_b;
                 let distance = delta.norm();
-                if !(distance > DEGENERATE_RANGE_DISTANCE) {
+                if distance.is_nan() || distance <= DEGENERATE_RANGE_DISTANCE {
                     return LinkJacobian {
                         a,
                         b,
@@ -134,7 +134,7 @@ impl LinkJacobian {
             0 => Some(Matrix2::zeros()),
             1 => {
                 let s = self.noise[(0, 0)];
-                if !(s > 0.0) {
+                if s.is_nan() || s <= 0.0 {
                     return None;
                 }
                 let c = Vector2::new(self.coeff[(0, 0)], self.coeff[(0, 1)]);

@@ -1,11 +1,28 @@
 //! CLAMP-LF planning: the one-step MDP (OS-MDP, eqs. 18–20) and the A-optimality baseline.
+//!
+//! - [`links`]: the possible links and their prediction under a joint action;
+//! - [`cost`]: one link state's cost (eq. 19);
+//! - [`states`]: the expectation over link states (eq. 20) with fixing, ordered
+//!   enumeration and rigorous bounds;
+//! - [`search`]: the argmin over joint actions, exhaustive or by coordinate descent.
+//!
+//! Decisions are written down in `docs/planner.md`.
+
+pub mod cost;
+pub mod links;
+pub mod search;
+pub mod states;
 
 use nalgebra::Vector2;
 
-use crate::belief::TeamBelief;
+use crate::belief::{Role, TeamBelief};
 use crate::cancel::{Cancel, Interrupted};
 use crate::link::Method;
 use crate::measurement::MeasurementModel;
+
+pub use cost::PredictedPrior;
+pub use links::{LinkOutcome, LinkPredictor, LinkSpec, possible_links};
+pub use states::{CostEstimate, StateOptions, expected_cost};
 
 /// What to plan for: the team's belief before the move and the world's parameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -117,6 +134,11 @@ pub struct Plan {
     pub links: Vec<PlannedLink>,
     /// Joint actions whose cost tied with the chosen one (including it).
     pub tied_actions: u32,
+    /// Probability mass of the chosen action's link states not evaluated (ε-fixed link
+    /// deviations plus any δ/budget cut); the interval accounts for it.
+    pub unexplored_mass: f64,
+    /// Links of the chosen action whose state was enumerated (not ε-fixed).
+    pub uncertain_links: u32,
 }
 
 /// Why planning failed.
@@ -128,16 +150,221 @@ pub enum PlanError {
     NoFollower,
     #[error("no follower actions")]
     NoActions,
+    #[error("invalid problem: {0}")]
+    InvalidProblem(String),
     #[error(transparent)]
     Interrupted(#[from] Interrupted),
 }
 
 /// Chooses the followers' joint action (eq. 20 or the baseline), checking `cancel` as it goes.
+///
+/// Exhaustive over all |A|^M joint actions when that is ≤ `action_budget`; otherwise
+/// coordinate descent from "all stay" and from the A-optimality baseline's own descent
+/// (`actions_exhaustive = false`). Deterministic for given inputs.
 pub fn plan(
     problem: &PlanningProblem,
     options: &PlanOptions,
     cancel: &Cancel,
 ) -> Result<Plan, PlanError> {
-    let _ = (problem, options, cancel);
-    todo!("planner issue")
+    validate(problem)?;
+    cancel.check()?;
+    let team = &problem.team;
+    let followers: Vec<usize> = team.followers().collect();
+    let action_count = problem.follower_actions.len();
+    let prior = PredictedPrior::new(crate::ekf::predicted_covariance(team), team.leaders());
+    let state_options = StateOptions {
+        epsilon: options.epsilon,
+        delta: options.delta,
+        state_budget: options.state_budget,
+    };
+    let method = match options.policy {
+        Policy::ExpectedCost => options.method,
+        Policy::MeanDistance => Method::MeanDistance,
+    };
+    let mut predictor = LinkPredictor::new(
+        team,
+        problem.model,
+        problem.range,
+        method,
+        options.assume_independent,
+        &problem.follower_actions,
+    );
+    let stay = problem
+        .follower_actions
+        .iter()
+        .position(|a| *a == Vector2::zeros())
+        .unwrap_or(0);
+    let all_stay = vec![stay; followers.len()];
+    let exhaustive = (action_count as u128)
+        .checked_pow(followers.len() as u32)
+        .is_some_and(|total| total <= options.action_budget as u128);
+
+    let mut states_evaluated = 0u64;
+    let mut baseline_actions = 0u64;
+    let seen = {
+        let mut memo = search::Memo::new(|joint: &[usize]| {
+            cancel.check()?;
+            let estimate = evaluate_joint(&mut predictor, &prior, joint, &state_options, cancel)?;
+            states_evaluated += estimate.states_evaluated;
+            Ok(estimate)
+        });
+        if exhaustive {
+            memo.exhaustive(followers.len(), action_count)?;
+        } else {
+            let mut seeds = vec![all_stay.clone()];
+            if options.policy == Policy::ExpectedCost {
+                let (seed, evaluated) = baseline_descent(problem, &prior, &all_stay, cancel)?;
+                baseline_actions = evaluated;
+                seeds.push(seed);
+            }
+            for seed in seeds {
+                memo.descend(&seed, action_count)?;
+            }
+        }
+        memo.seen
+    };
+    let (chosen, tied_actions) = search::choose(&seen, options.tie_break);
+    let estimate = seen[&chosen];
+    let links = (0..predictor.links().len())
+        .map(|l| {
+            let spec = predictor.links()[l];
+            let outcome = predictor.outcome(l, &chosen);
+            PlannedLink {
+                a: spec.a,
+                b: spec.b,
+                probability: outcome.probability,
+                mean_distance: outcome.mean_distance,
+            }
+        })
+        .collect();
+    let plan = Plan {
+        follower_controls: followers
+            .iter()
+            .zip(&chosen)
+            .map(|(&i, &a)| (i, problem.follower_actions[a]))
+            .collect(),
+        expected_cost: estimate.expected,
+        cost_lower: estimate.lower,
+        cost_upper: estimate.upper,
+        cost_exact: estimate.exact,
+        actions_exhaustive: exhaustive,
+        states_evaluated,
+        actions_evaluated: seen.len() as u64 + baseline_actions,
+        links,
+        tied_actions,
+        unexplored_mass: estimate.unexplored_mass,
+        uncertain_links: estimate.uncertain_links as u32,
+    };
+    tracing::debug!(
+        actions = plan.actions_evaluated,
+        states = plan.states_evaluated,
+        exhaustive,
+        exact = plan.cost_exact,
+        "planned"
+    );
+    Ok(plan)
+}
+
+/// The expected cost of one joint action: predict every link, then take the expectation.
+pub fn evaluate_joint(
+    predictor: &mut LinkPredictor<'_>,
+    prior: &PredictedPrior,
+    joint: &[usize],
+    options: &StateOptions,
+    cancel: &Cancel,
+) -> Result<CostEstimate, PlanError> {
+    let count = predictor.links().len();
+    let mut jacobians = Vec::with_capacity(count);
+    let mut probabilities = Vec::with_capacity(count);
+    for l in 0..count {
+        let outcome = predictor.outcome(l, joint);
+        jacobians.push(outcome.jacobian);
+        probabilities.push(outcome.probability);
+    }
+    expected_cost(prior, &jacobians, &probabilities, options, cancel)
+}
+
+/// The A-optimality baseline's coordinate descent from `start`: the OS-MDP search's seed.
+fn baseline_descent(
+    problem: &PlanningProblem,
+    prior: &PredictedPrior,
+    start: &[usize],
+    cancel: &Cancel,
+) -> Result<(Vec<usize>, u64), PlanError> {
+    let mut predictor = LinkPredictor::new(
+        &problem.team,
+        problem.model,
+        problem.range,
+        Method::MeanDistance,
+        true,
+        &problem.follower_actions,
+    );
+    let options = StateOptions {
+        epsilon: 0.0,
+        delta: 0.0,
+        state_budget: 1,
+    };
+    let mut memo = search::Memo::new(|joint: &[usize]| {
+        cancel.check()?;
+        evaluate_joint(&mut predictor, prior, joint, &options, cancel)
+    });
+    let end = memo.descend(start, problem.follower_actions.len())?;
+    Ok((end, memo.seen.len() as u64))
+}
+
+/// Shape and value checks the planner relies on (the service validates earlier too).
+fn validate(problem: &PlanningProblem) -> Result<(), PlanError> {
+    let team = &problem.team;
+    let invalid = |m: &str| Err(PlanError::InvalidProblem(m.to_string()));
+    if !team.robots.iter().any(|r| r.role == Role::Leader) {
+        return Err(PlanError::NoLeader);
+    }
+    if !team.robots.iter().any(|r| r.role == Role::Follower) {
+        return Err(PlanError::NoFollower);
+    }
+    if problem.follower_actions.is_empty() {
+        return Err(PlanError::NoActions);
+    }
+    let dim = 2 * team.robot_count();
+    if team.mean.len() != dim || team.covariance.shape() != (dim, dim) {
+        return invalid("mean/covariance size does not match the robots");
+    }
+    if !(problem.range.is_finite() && problem.range > 0.0) {
+        return invalid("range must be finite and > 0");
+    }
+    let finite = team
+        .mean
+        .iter()
+        .chain(team.covariance.iter())
+        .all(|v| v.is_finite())
+        && team.robots.iter().all(|r| {
+            r.motion_noise
+                .iter()
+                .chain(r.control.iter())
+                .all(|v| v.is_finite())
+        })
+        && team
+            .anchors
+            .iter()
+            .all(|a| a.position.iter().all(|v| v.is_finite()))
+        && problem
+            .follower_actions
+            .iter()
+            .all(|a| a.iter().all(|v| v.is_finite()));
+    if !finite {
+        return invalid("non-finite value");
+    }
+    let noise_ok = match problem.model {
+        MeasurementModel::RelativePosition { noise } => {
+            (noise - noise.transpose()).abs().max() <= 1e-12 * noise.abs().max().max(1.0)
+                && noise.cholesky().is_some()
+        }
+        MeasurementModel::Range { noise_variance } => {
+            noise_variance.is_finite() && noise_variance > 0.0
+        }
+    };
+    if !noise_ok {
+        return invalid("measurement noise must be symmetric positive definite");
+    }
+    Ok(())
 }

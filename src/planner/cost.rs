@@ -1,0 +1,60 @@
+//! The cost of one link state (eq. 19): trace of the leaders' posterior covariance block.
+
+use nalgebra::DMatrix;
+
+use crate::ekf;
+use crate::measurement::LinkJacobian;
+
+/// The predicted (pre-measurement) belief P⁺ = P + blockdiag(Qᵢ), with its information
+/// matrix when P⁺ is positive definite, and the leaders' coordinates.
+#[derive(Debug, Clone)]
+pub struct PredictedPrior {
+    pub covariance: DMatrix<f64>,
+    pub information: Option<DMatrix<f64>>,
+    /// Rows/columns 2i, 2i+1 of every leader i.
+    pub leader_coords: Vec<usize>,
+}
+
+impl PredictedPrior {
+    pub fn new(covariance: DMatrix<f64>, leaders: impl IntoIterator<Item = usize>) -> Self {
+        let information = covariance.clone().cholesky().map(|c| {
+            let mut y = c.inverse();
+            ekf::symmetrize(&mut y);
+            y
+        });
+        let leader_coords = leaders
+            .into_iter()
+            .flat_map(|i| [2 * i, 2 * i + 1])
+            .collect();
+        Self {
+            covariance,
+            information,
+            leader_coords,
+        }
+    }
+
+    /// Trace of the leaders' block of `p`.
+    pub fn leader_trace(&self, p: &DMatrix<f64>) -> f64 {
+        self.leader_coords.iter().map(|&c| p[(c, c)]).sum()
+    }
+
+    /// The posterior covariance with exactly `present` links measured.
+    pub fn posterior<'l>(
+        &self,
+        present: impl IntoIterator<Item = &'l LinkJacobian>,
+    ) -> Result<DMatrix<f64>, ekf::EkfError> {
+        let links: Vec<LinkJacobian> = present.into_iter().copied().collect();
+        match &self.information {
+            Some(info) => ekf::posterior_from_information(info.clone(), &links),
+            None => ekf::virtual_update(&self.covariance, &links),
+        }
+    }
+
+    /// Cost (eq. 19) of the state in which exactly `present` links are measured.
+    pub fn cost<'l>(
+        &self,
+        present: impl IntoIterator<Item = &'l LinkJacobian>,
+    ) -> Result<f64, ekf::EkfError> {
+        Ok(self.leader_trace(&self.posterior(present)?))
+    }
+}

@@ -1,0 +1,172 @@
+//! The possible links of the team and their prediction under a joint action.
+//!
+//! Nodes are robots `0..n` in request order, then anchors `n..n+o`. The possible links are
+//! every robot–robot pair and every robot–anchor pair, ordered lexicographically by (a, b)
+//! with a < b. Anchor–anchor pairs are left out: both ends are known exactly, so H has no
+//! non-zero column and the link carries no information about any robot.
+
+use nalgebra::Vector2;
+
+use crate::belief::{Role, TeamBelief};
+use crate::link::{self, LinkQuery, Method, NodeBelief};
+use crate::measurement::{LinkJacobian, MeasurementModel};
+
+/// A possible link: `a` is a robot, `b > a` a robot or an anchor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LinkSpec {
+    pub a: usize,
+    pub b: usize,
+}
+
+/// All possible links of a team of `robots` robots and `anchors` anchors, in order.
+pub fn possible_links(robots: usize, anchors: usize) -> Vec<LinkSpec> {
+    let mut out = Vec::with_capacity(robots * (robots - robots.min(1)) / 2 + robots * anchors);
+    for a in 0..robots {
+        for b in (a + 1)..(robots + anchors) {
+            out.push(LinkSpec { a, b });
+        }
+    }
+    out
+}
+
+/// One link under one joint action: P(connected), predicted mean distance, and the
+/// measurement Jacobian linearised at the predicted means (eqs. 24–25).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkOutcome {
+    pub probability: f64,
+    pub mean_distance: f64,
+    pub jacobian: LinkJacobian,
+}
+
+/// Predicts links under joint actions, caching per (link, action of a, action of b): a
+/// link only depends on its two ends' moves, so a joint-action search re-predicts little.
+pub struct LinkPredictor<'a> {
+    team: &'a TeamBelief,
+    model: MeasurementModel,
+    range: f64,
+    method: Method,
+    independent: bool,
+    actions: &'a [Vector2<f64>],
+    /// Robot → index among the followers.
+    follower_slot: Vec<Option<usize>>,
+    links: Vec<LinkSpec>,
+    cache: Vec<Option<LinkOutcome>>,
+}
+
+impl<'a> LinkPredictor<'a> {
+    pub fn new(
+        team: &'a TeamBelief,
+        model: MeasurementModel,
+        range: f64,
+        method: Method,
+        independent: bool,
+        actions: &'a [Vector2<f64>],
+    ) -> Self {
+        let mut next = 0;
+        let follower_slot = team
+            .robots
+            .iter()
+            .map(|r| {
+                (r.role == Role::Follower).then(|| {
+                    next += 1;
+                    next - 1
+                })
+            })
+            .collect();
+        let links = possible_links(team.robot_count(), team.anchors.len());
+        let slots = links.len() * actions.len() * actions.len();
+        Self {
+            team,
+            model,
+            range,
+            method,
+            independent,
+            actions,
+            follower_slot,
+            links,
+            cache: vec![None; slots],
+        }
+    }
+
+    pub fn links(&self) -> &[LinkSpec] {
+        &self.links
+    }
+
+    /// Robot `i`'s move under `joint` (one action index per follower, in robot order).
+    pub fn control(&self, i: usize, joint: &[usize]) -> Vector2<f64> {
+        match self.follower_slot[i] {
+            Some(f) => self.actions[joint[f]],
+            None => self.team.robots[i].control,
+        }
+    }
+
+    fn action_index(&self, node: usize, joint: &[usize]) -> usize {
+        if node < self.team.robot_count() {
+            self.follower_slot[node].map_or(0, |f| joint[f])
+        } else {
+            0
+        }
+    }
+
+    /// Link `index` under `joint`.
+    pub fn outcome(&mut self, index: usize, joint: &[usize]) -> LinkOutcome {
+        let spec = self.links[index];
+        let k = self.actions.len();
+        let slot =
+            (index * k + self.action_index(spec.a, joint)) * k + self.action_index(spec.b, joint);
+        if let Some(hit) = self.cache[slot] {
+            return hit;
+        }
+        let fresh = self.predict(index, spec, joint);
+        self.cache[slot] = Some(fresh);
+        fresh
+    }
+
+    fn node_belief(&self, node: usize, joint: &[usize]) -> NodeBelief {
+        let n = self.team.robot_count();
+        if node >= n {
+            return NodeBelief::fixed(self.team.anchors[node - n].position);
+        }
+        NodeBelief {
+            mean: self.team.position(node),
+            covariance: self.team.block(node, node),
+            control: self.control(node, joint),
+            motion_noise: self.team.robots[node].motion_noise,
+        }
+    }
+
+    fn predict(&self, index: usize, spec: LinkSpec, joint: &[usize]) -> LinkOutcome {
+        let n = self.team.robot_count();
+        let a = self.node_belief(spec.a, joint);
+        let b = self.node_belief(spec.b, joint);
+        // Cross-covariance Cov(p_a, p_b) from the joint belief (default); anchors have none.
+        let cross = (spec.b < n && !self.independent).then(|| self.team.block(spec.a, spec.b));
+        let query = LinkQuery {
+            a,
+            b,
+            cross_covariance: cross,
+            range: self.range,
+        };
+        // Monte Carlo: one stream per link index, the same under every joint action
+        // (common random numbers across the candidates being compared).
+        let method = match self.method {
+            Method::MonteCarlo { samples, seed } => Method::MonteCarlo {
+                samples,
+                seed: link::link_seed(seed, index as u64),
+            },
+            other => other,
+        };
+        let prediction = link::predict(&query, method);
+        let jacobian = self.model.jacobian(
+            spec.a,
+            (spec.b < n).then_some(spec.b),
+            a.predicted_mean(),
+            b.predicted_mean(),
+        );
+        LinkOutcome {
+            probability: prediction.probability,
+            mean_distance: prediction.mean_distance,
+            jacobian,
+        }
+    }
+}

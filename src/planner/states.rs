@@ -1,0 +1,372 @@
+//! Expected cost over link states (eq. 20) with fixing, ordered enumeration and bounds.
+//!
+//! The state distribution is the product of the per-link marginals (eq. 18). Links with
+//! min(p, 1 − p) < ε are fixed at their likelier value; the remaining k uncertain links are
+//! enumerated as "flips" away from the most likely state (the mode), in non-increasing
+//! order of probability. A state's cost comes from the mode's posterior by a Woodbury
+//! correction of size Σ rows over the flipped links: adding an absent link adds HᵀR⁻¹H,
+//! removing a present one subtracts it, so P_F = P − P Hᵀ (D + H P Hᵀ)⁻¹ H P with
+//! D = diag(+R added, −R removed), and only the leaders' trace is needed.
+//!
+//! Bounds: the cost is monotone (a link only adds information), so every state's cost lies
+//! in [C_all, C_none] (all possible links present / none). The mass left unexplored —
+//! the ε-fixed links' deviations plus the unenumerated uncertain states — is bounded by
+//! those two costs, which makes [lower, upper] rigorous (up to rounding).
+
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+use nalgebra::DMatrix;
+
+use super::PlanError;
+use super::cost::PredictedPrior;
+use crate::cancel::Cancel;
+use crate::measurement::LinkJacobian;
+
+/// How far to enumerate link states (see [`super::PlanOptions`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateOptions {
+    pub epsilon: f64,
+    pub delta: f64,
+    pub state_budget: usize,
+}
+
+/// The expected cost of one joint action and what it took.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CostEstimate {
+    /// Σ p·cost over the explored states, renormalised by their mass (inside the interval).
+    pub expected: f64,
+    pub lower: f64,
+    pub upper: f64,
+    /// All 2^k states of the uncertain links were evaluated (no δ/budget cut).
+    pub exact: bool,
+    pub states_evaluated: u64,
+    /// Probability mass not evaluated (ε-fixed deviations plus cut states).
+    pub unexplored_mass: f64,
+    pub uncertain_links: usize,
+}
+
+struct Uncertain {
+    link: usize,
+    mode_present: bool,
+    /// p_flip / p_mode ∈ (0, 1].
+    ratio: f64,
+    /// −ln(ratio) ≥ 0: the enumeration order key.
+    weight: f64,
+    rows: usize,
+    /// Offset of this link's rows in the stacked H of the uncertain links.
+    offset: usize,
+}
+
+/// A subset of flips (indices into the uncertain links sorted by weight), min-heap entry.
+struct Entry {
+    weight: f64,
+    flips: Vec<u32>,
+}
+
+impl PartialEq for Entry {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other) == Ordering::Equal
+    }
+}
+impl Eq for Entry {}
+impl PartialOrd for Entry {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Entry {
+    // Reversed: BinaryHeap is a max-heap, we pop the lightest (most probable) first;
+    // equal weights are broken by the flip list, so the order is deterministic.
+    fn cmp(&self, other: &Self) -> Ordering {
+        other
+            .weight
+            .total_cmp(&self.weight)
+            .then_with(|| other.flips.cmp(&self.flips))
+    }
+}
+
+/// Expected cost (eq. 20) of one joint action given each link's Jacobian and probability.
+/// This is the part of the planner that does not care how probabilities were obtained.
+pub fn expected_cost(
+    prior: &PredictedPrior,
+    links: &[LinkJacobian],
+    probabilities: &[f64],
+    options: &StateOptions,
+    cancel: &Cancel,
+) -> Result<CostEstimate, PlanError> {
+    assert_eq!(links.len(), probabilities.len(), "one probability per link");
+    let numerical = |e: crate::ekf::EkfError| PlanError::InvalidProblem(e.to_string());
+    let epsilon = options.epsilon.max(0.0);
+
+    let mut fixed_log_mode = 0.0; // Σ ln(1 − q) over fixed links
+    let mut mode_present: Vec<bool> = vec![false; links.len()];
+    let mut uncertain: Vec<Uncertain> = Vec::new();
+    for (l, (jac, &p)) in links.iter().zip(probabilities).enumerate() {
+        let p = crate::link::clamp_probability(p);
+        mode_present[l] = p >= 0.5;
+        if jac.rows == 0 {
+            continue; // no information: every state costs the same with or without it
+        }
+        let q = p.min(1.0 - p);
+        if q < epsilon || q == 0.0 {
+            fixed_log_mode += (-q).ln_1p();
+        } else {
+            let ratio = q / (1.0 - q);
+            uncertain.push(Uncertain {
+                link: l,
+                mode_present: mode_present[l],
+                ratio,
+                weight: -ratio.ln(),
+                rows: jac.rows,
+                offset: 0,
+            });
+        }
+    }
+    // Most uncertain first; ties by link order.
+    uncertain.sort_by(|x, y| x.weight.total_cmp(&y.weight).then(x.link.cmp(&y.link)));
+    let mut rows_total = 0;
+    for u in &mut uncertain {
+        u.offset = rows_total;
+        rows_total += u.rows;
+    }
+    let fixed_mode_mass = fixed_log_mode.exp();
+    let fixed_neglected = -fixed_log_mode.exp_m1();
+
+    let cost_none = prior.leader_trace(&prior.covariance);
+    let cost_all = prior
+        .cost(links.iter().filter(|j| j.rows > 0))
+        .map_err(numerical)?;
+    let p_mode = prior
+        .posterior(
+            links
+                .iter()
+                .zip(&mode_present)
+                .filter(|(_, m)| **m)
+                .map(|(j, _)| j),
+        )
+        .map_err(numerical)?;
+    let cost_mode = prior.leader_trace(&p_mode).clamp(cost_all, cost_none);
+
+    // Stacked H_U P_mode (rows_total × dim), W = H_U P H_Uᵀ, V = H_U P Lᵀ.
+    let dim = prior.covariance.nrows();
+    let mut hp = DMatrix::zeros(rows_total, dim);
+    for u in &uncertain {
+        hp.rows_mut(u.offset, u.rows)
+            .copy_from(&links[u.link].times(&p_mode));
+    }
+    let mut w = DMatrix::zeros(rows_total, rows_total);
+    let hp_t = hp.transpose();
+    for u in &uncertain {
+        let block = links[u.link].times(&hp_t);
+        w.rows_mut(u.offset, u.rows).copy_from(&block);
+    }
+    let lc = &prior.leader_coords;
+    let v = DMatrix::from_fn(rows_total, lc.len(), |r, c| hp[(r, lc[c])]);
+
+    let uncertain_mode_mass: f64 = uncertain.iter().map(|u| 1.0 / (1.0 + u.ratio)).product();
+    let mut solver = SmallSolver::default();
+    let mut state_cost = |flips: &[u32]| -> Result<f64, PlanError> {
+        let cost = solver.woodbury_cost(cost_mode, &uncertain, links, flips, &w, &v);
+        let cost = match cost {
+            Some(c) if c.is_finite() => c,
+            // Ill-conditioned correction: recompute this state from scratch.
+            _ => {
+                let mut present = mode_present.clone();
+                for &f in flips {
+                    let l = uncertain[f as usize].link;
+                    present[l] = !present[l];
+                }
+                prior
+                    .cost(
+                        links
+                            .iter()
+                            .zip(&present)
+                            .filter(|(_, m)| **m)
+                            .map(|(j, _)| j),
+                    )
+                    .map_err(numerical)?
+            }
+        };
+        Ok(cost.clamp(cost_all, cost_none))
+    };
+
+    let mut explored = 0.0; // uncertain-state mass explored
+    let mut weighted = 0.0; // Σ mass·cost over the explored uncertain states
+    let mut states: u64 = 1;
+    explored += uncertain_mode_mass;
+    weighted += uncertain_mode_mass * cost_mode;
+    let mut heap = BinaryHeap::new();
+    if !uncertain.is_empty() {
+        heap.push(Entry {
+            weight: uncertain[0].weight,
+            flips: vec![0],
+        });
+    }
+    let unexplored = |explored: f64| fixed_neglected + fixed_mode_mass * (1.0 - explored).max(0.0);
+    let budget = options.state_budget.max(1) as u64;
+    while unexplored(explored) > options.delta && states < budget {
+        let Some(entry) = heap.pop() else { break };
+        if states % 256 == 0 {
+            cancel.check()?;
+        }
+        let mass = uncertain_mode_mass
+            * entry
+                .flips
+                .iter()
+                .map(|&f| uncertain[f as usize].ratio)
+                .product::<f64>();
+        let cost = state_cost(&entry.flips)?;
+        explored += mass;
+        weighted += mass * cost;
+        states += 1;
+        // Successors (each subset generated once, never lighter than its parent):
+        // append the next index, or replace the last one by it.
+        let last = *entry.flips.last().expect("non-empty") as usize;
+        if last + 1 < uncertain.len() {
+            let next = uncertain[last + 1].weight;
+            let mut extended = entry.flips.clone();
+            extended.push((last + 1) as u32);
+            heap.push(Entry {
+                weight: entry.weight + next,
+                flips: extended,
+            });
+            let mut replaced = entry.flips;
+            *replaced.last_mut().expect("non-empty") = (last + 1) as u32;
+            heap.push(Entry {
+                weight: entry.weight - uncertain[last].weight + next,
+                flips: replaced,
+            });
+        }
+    }
+    let exact = heap.is_empty();
+    let explored_total = fixed_mode_mass * explored;
+    let weighted_total = fixed_mode_mass * weighted;
+    let missing = if exact {
+        fixed_neglected
+    } else {
+        unexplored(explored)
+    };
+    let lower = weighted_total + missing * cost_all;
+    let upper = weighted_total + missing * cost_none;
+    let expected = if explored_total > 0.0 {
+        (weighted_total / explored_total).clamp(lower, upper)
+    } else {
+        0.5 * (lower + upper)
+    };
+    Ok(CostEstimate {
+        expected,
+        lower,
+        upper,
+        exact,
+        states_evaluated: states,
+        unexplored_mass: missing,
+        uncertain_links: uncertain.len(),
+    })
+}
+
+/// Reused buffers for the per-state Woodbury solve (no allocation per state).
+#[derive(Default)]
+struct SmallSolver {
+    m: Vec<f64>,
+    x: Vec<f64>,
+    index: Vec<usize>,
+}
+
+impl SmallSolver {
+    /// C_mode − tr(V_Fᵀ (D_F + W_FF)⁻¹ V_F), or `None` if the system is (near) singular.
+    fn woodbury_cost(
+        &mut self,
+        cost_mode: f64,
+        uncertain: &[Uncertain],
+        links: &[LinkJacobian],
+        flips: &[u32],
+        w: &DMatrix<f64>,
+        v: &DMatrix<f64>,
+    ) -> Option<f64> {
+        self.index.clear();
+        let mut sign_rows: Vec<(usize, f64, usize, usize)> = Vec::with_capacity(flips.len());
+        for &f in flips {
+            let u = &uncertain[f as usize];
+            let sign = if u.mode_present { -1.0 } else { 1.0 };
+            sign_rows.push((self.index.len(), sign, u.rows, u.link));
+            self.index.extend(u.offset..u.offset + u.rows);
+        }
+        let r = self.index.len();
+        let c = v.ncols();
+        self.m.clear();
+        self.m.resize(r * r, 0.0);
+        self.x.clear();
+        self.x.resize(r * c, 0.0);
+        for (i, &gi) in self.index.iter().enumerate() {
+            for (j, &gj) in self.index.iter().enumerate() {
+                self.m[i * r + j] = w[(gi, gj)];
+            }
+            for k in 0..c {
+                self.x[i * c + k] = v[(gi, k)];
+            }
+        }
+        for &(at, sign, rows, link) in &sign_rows {
+            let noise = links[link].noise;
+            for i in 0..rows {
+                for j in 0..rows {
+                    self.m[(at + i) * r + at + j] += sign * noise[(i, j)];
+                }
+            }
+        }
+        let scale = self.m.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+        solve_in_place(&mut self.m, &mut self.x, r, c, scale)?;
+        let mut reduction = 0.0;
+        for (i, &gi) in self.index.iter().enumerate() {
+            for k in 0..c {
+                reduction += v[(gi, k)] * self.x[i * c + k];
+            }
+        }
+        Some(cost_mode - reduction)
+    }
+}
+
+/// Gaussian elimination with partial pivoting: M X = B (M r×r, B r×c, row-major), X in `b`.
+fn solve_in_place(m: &mut [f64], b: &mut [f64], r: usize, c: usize, scale: f64) -> Option<()> {
+    let tiny = 1e-14 * scale.max(f64::MIN_POSITIVE);
+    for col in 0..r {
+        let pivot =
+            (col..r).max_by(|&i, &j| m[i * r + col].abs().total_cmp(&m[j * r + col].abs()))?;
+        let p = m[pivot * r + col].abs();
+        if p.is_nan() || p <= tiny {
+            return None;
+        }
+        if pivot != col {
+            for k in 0..r {
+                m.swap(col * r + k, pivot * r + k);
+            }
+            for k in 0..c {
+                b.swap(col * c + k, pivot * c + k);
+            }
+        }
+        let d = m[col * r + col];
+        for row in (col + 1)..r {
+            let f = m[row * r + col] / d;
+            if f == 0.0 {
+                continue;
+            }
+            for k in col..r {
+                m[row * r + k] -= f * m[col * r + k];
+            }
+            for k in 0..c {
+                b[row * c + k] -= f * b[col * c + k];
+            }
+        }
+    }
+    for col in (0..r).rev() {
+        let d = m[col * r + col];
+        for k in 0..c {
+            let mut s = b[col * c + k];
+            for j in (col + 1)..r {
+                s -= m[col * r + j] * b[j * c + k];
+            }
+            b[col * c + k] = s / d;
+        }
+    }
+    Some(())
+}
