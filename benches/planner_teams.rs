@@ -1,0 +1,116 @@
+//! Deterministic teams for the planner benches and the scaling table.
+#![allow(dead_code)]
+
+use clamp_planner::belief::{Anchor, Robot, Role, TeamBelief};
+use clamp_planner::link::Method;
+use clamp_planner::measurement::MeasurementModel;
+use clamp_planner::planner::{PlanOptions, PlanningProblem, default_follower_actions};
+use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
+
+/// The paper's Table I layout: anchor (0,0), robots (0,3) leader, (3,5) and (4,2)
+/// followers; ρ = 5, P = 0.1 I per robot, Q = 0.04 I, relative-position noise 0.05 I.
+pub fn paper_team() -> PlanningProblem {
+    build(
+        &[(0.0, 3.0), (3.0, 5.0), (4.0, 2.0)],
+        &[Role::Leader, Role::Follower, Role::Follower],
+        &[(0.0, 0.0)],
+    )
+}
+
+/// (leaders, followers, anchors) per team size of the scaling table.
+pub const SIZES: [(usize, usize, usize); 5] =
+    [(1, 2, 1), (2, 3, 3), (2, 5, 5), (3, 6, 7), (4, 8, 8)];
+
+/// A team of the given composition on a jittered grid with 3.5 m spacing (so that many
+/// links are near ρ = 5), deterministic. Roles cycle anchor, leader, follower over the grid.
+pub fn scaled_team(leaders: usize, followers: usize, anchors: usize) -> PlanningProblem {
+    let total = leaders + followers + anchors;
+    let side = (total as f64).sqrt().ceil() as usize;
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut jitter = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state % 1000) as f64 / 1000.0 - 0.5
+    };
+    let mut robot_points = Vec::new();
+    let mut roles = Vec::new();
+    let mut anchor_points = Vec::new();
+    let (mut l, mut f, mut a) = (0, 0, 0);
+    for k in 0..total {
+        let (i, j) = (k % side, k / side);
+        let p = (3.5 * i as f64 + jitter(), 3.5 * j as f64 + jitter());
+        let want = [k % 3, (k + 1) % 3, (k + 2) % 3];
+        for kind in want {
+            match kind {
+                0 if a < anchors => {
+                    anchor_points.push(p);
+                    a += 1;
+                }
+                1 if l < leaders => {
+                    robot_points.push(p);
+                    roles.push(Role::Leader);
+                    l += 1;
+                }
+                2 if f < followers => {
+                    robot_points.push(p);
+                    roles.push(Role::Follower);
+                    f += 1;
+                }
+                _ => continue,
+            }
+            break;
+        }
+    }
+    build(&robot_points, &roles, &anchor_points)
+}
+
+fn build(robots: &[(f64, f64)], roles: &[Role], anchors: &[(f64, f64)]) -> PlanningProblem {
+    let n = robots.len();
+    let team = TeamBelief {
+        robots: roles
+            .iter()
+            .enumerate()
+            .map(|(i, &role)| Robot {
+                id: format!("r{i}"),
+                role,
+                motion_noise: Matrix2::identity() * 0.04,
+                control: if role == Role::Leader {
+                    Vector2::new(0.7, 0.7)
+                } else {
+                    Vector2::zeros()
+                },
+            })
+            .collect(),
+        anchors: anchors
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y))| Anchor {
+                id: format!("a{i}"),
+                position: Vector2::new(x, y),
+            })
+            .collect(),
+        mean: DVector::from_iterator(2 * n, robots.iter().flat_map(|&(x, y)| [x, y])),
+        covariance: DMatrix::identity(2 * n, 2 * n) * 0.1,
+    };
+    PlanningProblem {
+        team,
+        range: 5.0,
+        model: MeasurementModel::RelativePosition {
+            noise: Matrix2::identity() * 0.05,
+        },
+        follower_actions: default_follower_actions(),
+    }
+}
+
+/// Options of the benches: the default budgets; link probabilities by seeded Monte Carlo
+/// (200 samples) until the exact method lands on this branch.
+pub fn bench_options() -> PlanOptions {
+    PlanOptions {
+        method: Method::MonteCarlo {
+            samples: 200,
+            seed: 1,
+        },
+        ..PlanOptions::default()
+    }
+}
