@@ -11,11 +11,17 @@ use clamp_planner::planner::plan;
 use planner_teams::{SIZES, bench_options, paper_team, scaled_team};
 
 fn main() {
-    println!("| nodes | L/F/A | links | uncertain (chosen) | actions evaluated | exhaustive | states evaluated | exact | interval width (rel.) | ms/plan |");
+    println!(
+        "| nodes | L/F/A | links | uncertain (chosen) | actions evaluated | exhaustive | states evaluated | exact | interval width (rel.) | ms/plan |"
+    );
     println!("|---|---|---|---|---|---|---|---|---|---|");
     let options = bench_options();
     let mut rows = vec![("paper".to_string(), paper_team())];
-    rows.extend(SIZES.iter().map(|&(l, f, a)| (format!("{l}/{f}/{a}"), scaled_team(l, f, a))));
+    rows.extend(
+        SIZES
+            .iter()
+            .map(|&(l, f, a)| (format!("{l}/{f}/{a}"), scaled_team(l, f, a))),
+    );
     for (label, problem) in rows {
         let nodes = problem.team.robot_count() + problem.team.anchors.len();
         let runs = 5;
