@@ -54,10 +54,43 @@ fn figure_four_links() -> Vec<LinkQuery> {
     links
 }
 
+/// Links whose mean distance lies within ±1.5 σ of ρ, anisotropic and correlated: every
+/// method has to do its full work here (no 3δ or tail early exit).
+fn boundary_links() -> Vec<LinkQuery> {
+    (0..16)
+        .map(|i| {
+            let t = f64::from(i);
+            let angle = 0.4 * t;
+            let distance = 5.0 + 0.5 * (0.7 * t).sin();
+            let covariance = Matrix2::new(0.12 + 0.01 * t, 0.03, 0.03, 0.08);
+            LinkQuery {
+                a: NodeBelief {
+                    mean: Vector2::new(distance * angle.cos(), distance * angle.sin()),
+                    covariance,
+                    control: Vector2::new(0.3, -0.2),
+                    motion_noise: Matrix2::from_diagonal(&Vector2::new(0.04, 0.04)),
+                },
+                b: NodeBelief {
+                    mean: Vector2::zeros(),
+                    covariance: covariance * 0.5,
+                    control: Vector2::new(0.3, -0.2),
+                    motion_noise: Matrix2::from_diagonal(&Vector2::new(0.04, 0.04)),
+                },
+                cross_covariance: None,
+                range: 5.0,
+            }
+        })
+        .collect()
+}
+
 fn bench(c: &mut Criterion) {
-    let links = figure_four_links();
+    bench_set(c, "link_prediction", &figure_four_links());
+    bench_set(c, "link_prediction_boundary", &boundary_links());
+}
+
+fn bench_set(c: &mut Criterion, group_name: &str, links: &[LinkQuery]) {
     let mut out: Vec<LinkPrediction> = Vec::with_capacity(links.len());
-    let mut group = c.benchmark_group("link_prediction");
+    let mut group = c.benchmark_group(group_name);
     group.throughput(Throughput::Elements(links.len() as u64));
     for (name, method) in [
         ("exact", Method::Exact),
@@ -72,7 +105,7 @@ fn bench(c: &mut Criterion) {
         ),
     ] {
         group.bench_function(name, |b| {
-            b.iter(|| predict_batch(black_box(&links), method, &mut out))
+            b.iter(|| predict_batch(black_box(links), method, &mut out))
         });
     }
     group.finish();

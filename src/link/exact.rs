@@ -16,6 +16,8 @@ use super::eigen2::Eigen2;
 
 /// Outer window half-width in σ₁: the mass outside is 2·Q(9) ≈ 2.3e-19.
 const WINDOW_SIGMAS: f64 = 9.0;
+/// Early-exit radius in σ_max: exp(−7.5²/2) ≈ 6.6e-13 bounds the neglected probability.
+const TAIL_SIGMAS: f64 = 7.5;
 /// Absolute error budget of the adaptive quadrature (sum of |K15 − G7| estimates).
 const QUADRATURE_TOLERANCE: f64 = 1e-13;
 /// Interval capacity of the adaptive quadrature (fixed-size, so no allocation).
@@ -47,6 +49,17 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
         };
     }
     let s2 = eig.major.sqrt();
+    // Rigorous early exits: ‖Δ − μ‖² ≤ λ_max·χ²₂, so P(‖Δ − μ‖ ≥ t) ≤ exp(−t²/(2λ_max)).
+    // With t = TAIL_SIGMAS·σ_max that is ≤ 1e-12, far inside the 1e-10 budget; most links of
+    // a real team (mean distance several σ away from ρ) end here without any quadrature.
+    let distance = mean.x.hypot(mean.y);
+    let tail = TAIL_SIGMAS * s2;
+    if distance + tail <= range {
+        return 1.0;
+    }
+    if distance - tail >= range {
+        return 0.0;
+    }
     if eig.minor <= 0.0 {
         // Rank 1: y₁ = m₁ surely, so the probability is that of y₂ on the chord.
         return chord_probability(m1, m2, s2, range);
