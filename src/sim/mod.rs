@@ -1,1 +1,10 @@
-//! A simulated CLAMP-LF world and the loop that drives a planner (simulation issue).
+//! A simulated CLAMP-LF world and the loop that drives a planner (Section V.B).
+//!
+//! [`world`] is the truth (positions, motion eq. 21, links by true distance, readings by
+//! eqs. 22–23); [`scenario`] is the file format of a run.
+
+pub mod scenario;
+pub mod world;
+
+pub use scenario::{MeasurementSpec, MethodSpec, NodeRole, NodeSpec, Scenario, ScenarioError};
+pub use world::{Reading, World};
