@@ -3,8 +3,12 @@
 //! [`world`] is the truth (positions, motion eq. 21, links by true distance, readings by
 //! eqs. 22–23); [`scenario`] is the file format of a run.
 
+pub mod run;
 pub mod scenario;
 pub mod world;
 
+pub use run::{
+    BackendError, InProcess, PlannerBackend, RunRecord, SimError, Simulation, StepRecord, run,
+};
 pub use scenario::{MeasurementSpec, MethodSpec, NodeRole, NodeSpec, Scenario, ScenarioError};
-pub use world::{Reading, World};
+pub use world::World;

@@ -6,22 +6,12 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 
+use crate::ekf::Measurement;
 use crate::link::eigen_sorted;
 use crate::measurement::MeasurementModel;
 
 /// A node of the world: robots are `0..n`, anchors `n..n+o` (the planner's numbering).
 pub type NodeIndex = usize;
-
-/// One sensor reading of a link that truly exists.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Reading {
-    /// Always a robot.
-    pub a: NodeIndex,
-    /// A robot or an anchor; `a < b`.
-    pub b: NodeIndex,
-    /// p_a − p_b + v (eq. 22), or ‖p_a − p_b‖ + v in `value.x` with `value.y = 0` (eq. 23).
-    pub value: Vector2<f64>,
-}
 
 /// Independent random streams, so that changing how often one is drawn from (e.g. more
 /// links present) does not shift the others.
@@ -120,8 +110,8 @@ impl World {
             .collect()
     }
 
-    /// One reading per present link, by eq. (22) or (23).
-    pub fn measure(&mut self) -> Vec<Reading> {
+    /// One reading per present link, by eq. (22) or (23); a range sits in `value.x`.
+    pub fn measure(&mut self) -> Vec<Measurement> {
         let links = self.present_links();
         links
             .into_iter()
@@ -136,7 +126,7 @@ impl World {
                         Vector2::new(delta.norm() + noise_variance.sqrt() * v, 0.0)
                     }
                 };
-                Reading { a, b, value }
+                Measurement { a, b, value }
             })
             .collect()
     }
@@ -148,7 +138,11 @@ mod tests {
 
     fn world(seed: u64) -> World {
         World::new(
-            vec![Vector2::new(0.0, 3.0), Vector2::new(3.0, 5.0), Vector2::new(9.0, 9.0)],
+            vec![
+                Vector2::new(0.0, 3.0),
+                Vector2::new(3.0, 5.0),
+                Vector2::new(9.0, 9.0),
+            ],
             vec![Vector2::new(0.0, 0.0)],
             vec![Matrix2::identity() * 0.04; 3],
             5.0,
