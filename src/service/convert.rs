@@ -246,6 +246,9 @@ fn regulation(regulation: Option<link::Regulation>) -> pb::Regulation {
         Some(link::Regulation::ThreeDeltaLow) => pb::Regulation::ThreeDeltaLow,
         Some(link::Regulation::ThreeDeltaHigh) => pb::Regulation::ThreeDeltaHigh,
         Some(link::Regulation::Saltation) => pb::Regulation::Saltation,
+        // Merge fix on branch sim (link added the variant after service was written): the
+        // proto has no value for it yet; the exact value was used, unregulated.
+        Some(link::Regulation::SingularCovariance) => pb::Regulation::None,
     }
 }
 
