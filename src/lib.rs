@@ -6,7 +6,8 @@
 //! - [`belief`], [`measurement`], [`ekf`]: the team's joint Gaussian belief, the measurement
 //!   models (eqs. 22–25) and the EKF;
 //! - [`planner`]: the one-step MDP (eqs. 18–20) and the A-optimality baseline;
-//! - [`sim`]: a simulated CLAMP-LF world and the loop that drives a planner.
+//! - [`sim`]: a simulated CLAMP-LF world and the loop that drives a planner;
+//!   [`remote`] is its gRPC back end (a client of the service).
 //!
 //! [`service`] converts protobuf messages to and from the domain, validating on the way in,
 //! maps domain errors to gRPC statuses and wires the tonic server; [`cli`] is the command line.
@@ -19,5 +20,6 @@ pub mod link;
 pub mod measurement;
 pub mod planner;
 pub mod proto;
+pub mod remote;
 pub mod service;
 pub mod sim;
