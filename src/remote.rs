@@ -193,7 +193,9 @@ fn node_index(team: &TeamBelief, id: &str) -> Result<usize, String> {
         .ok_or_else(|| format!("response names unknown node {id:?}"))
 }
 
-/// The domain plan of a `PlanFollowers` response to a request about `team`.
+/// The domain plan of a `PlanFollowers` response to a request about `team`. The API does
+/// not carry `unexplored_mass` and `uncertain_links`: they come back as 0 (see
+/// [`wire_view`]).
 pub fn plan_from_response(
     team: &TeamBelief,
     response: &pb::PlanFollowersResponse,
@@ -228,7 +230,19 @@ pub fn plan_from_response(
             })
             .collect::<Result<_, String>>()?,
         tied_actions: response.tied_actions,
+        unexplored_mass: 0.0,
+        uncertain_links: 0,
     })
+}
+
+/// What of a plan crosses the wire: `plan` with the fields the API does not carry zeroed,
+/// for comparing an in-process plan with a remote one.
+pub fn wire_view(plan: &Plan) -> Plan {
+    Plan {
+        unexplored_mass: 0.0,
+        uncertain_links: 0,
+        ..plan.clone()
+    }
 }
 
 #[cfg(test)]
@@ -292,9 +306,14 @@ mod tests {
                 mean_distance: 4.0,
             }],
             tied_actions: 2,
+            unexplored_mass: 1e-6,
+            uncertain_links: 1,
         };
         let response = plan_response(&problem.team, &plan);
-        assert_eq!(plan_from_response(&problem.team, &response).unwrap(), plan);
+        assert_eq!(
+            plan_from_response(&problem.team, &response).unwrap(),
+            wire_view(&plan)
+        );
     }
 
     #[test]

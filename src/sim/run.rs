@@ -345,6 +345,8 @@ mod tests {
                 actions_evaluated: 1,
                 links: Vec::new(),
                 tied_actions: 1,
+                unexplored_mass: 0.0,
+                uncertain_links: 0,
             })
         }
     }
