@@ -2,6 +2,7 @@
 
 mod health;
 mod serve;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 
@@ -19,6 +20,8 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Check a server's health (grpc.health.v1.Health/Check); exit code 0 iff SERVING.
     Health(health::HealthArgs),
+    /// Run a simulated CLAMP-LF scenario, planning in process or through a server.
+    Simulate(simulate::SimulateArgs),
 }
 
 /// Runs the parsed command line.
@@ -26,5 +29,6 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
         Command::Serve(args) => serve::run(args),
         Command::Health(args) => health::run(args),
+        Command::Simulate(args) => simulate::run(args),
     }
 }

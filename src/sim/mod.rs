@@ -3,10 +3,12 @@
 //! [`world`] is the truth (positions, motion eq. 21, links by true distance, readings by
 //! eqs. 22–23); [`scenario`] is the file format of a run.
 
+pub mod output;
 pub mod run;
 pub mod scenario;
 pub mod world;
 
+pub use output::write_run_csv;
 pub use run::{
     BackendError, InProcess, PlannerBackend, RunRecord, SimError, Simulation, StepRecord, run,
 };

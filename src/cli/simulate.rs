@@ -1,0 +1,89 @@
+//! `clamp-planner simulate`: run one scenario, in process or against a running server.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::remote::RemotePlanner;
+use crate::sim::{self, InProcess, PlannerBackend, Scenario, StepRecord};
+
+#[derive(Debug, clap::Args)]
+pub struct SimulateArgs {
+    /// Scenario file (TOML, or JSON if it ends in .json); see `scenarios/`.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Plan through a running `clamp-planner serve` at this URL (e.g. http://127.0.0.1:50051)
+    /// instead of in process.
+    #[arg(long)]
+    pub server: Option<String>,
+    /// Per-request deadline when planning through a server.
+    #[arg(long, default_value = "30s", value_parser = crate::service::config::parse_duration)]
+    pub timeout: Duration,
+    /// Write the run as CSV here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one line per step instead of a progress bar.
+    #[arg(long)]
+    pub lines: bool,
+}
+
+fn describe(record: &StepRecord, ids: &[String]) -> String {
+    let links: Vec<_> = record
+        .links
+        .iter()
+        .map(|&(a, b)| format!("{}-{}", ids[a], ids[b]))
+        .collect();
+    format!(
+        "step {:>3}  leader trace(P) {:.5}  links [{}]",
+        record.step,
+        record.leader_trace,
+        links.join(" ")
+    )
+}
+
+pub fn run(args: SimulateArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let scenario = Scenario::from_path(&args.scenario)?;
+    let mut backend: Box<dyn PlannerBackend> = match &args.server {
+        Some(url) => Box::new(RemotePlanner::connect(url, args.timeout)?),
+        None => Box::new(InProcess),
+    };
+    let ids: Vec<String> = scenario
+        .robots()
+        .chain(scenario.anchors())
+        .map(|n| n.id.clone())
+        .collect();
+    let bar = if args.lines {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(scenario.steps as u64).with_style(
+            ProgressStyle::with_template("{bar:30} {pos}/{len} {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        )
+    };
+    let record = sim::run(&scenario, backend.as_mut(), |step| {
+        if args.lines {
+            println!("{}", describe(step, &ids));
+        } else {
+            bar.set_position(step.step as u64);
+            bar.set_message(format!("leader trace(P) {:.5}", step.leader_trace));
+        }
+    })?;
+    bar.finish_and_clear();
+    println!(
+        "{}: {} steps, final leader trace(P) {:.6}",
+        if scenario.name.is_empty() {
+            "run"
+        } else {
+            &scenario.name
+        },
+        scenario.steps,
+        record.final_leader_trace()
+    );
+    if let Some(path) = &args.out {
+        let file = std::fs::File::create(path)?;
+        sim::write_run_csv(&record, std::io::BufWriter::new(file))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
