@@ -1,6 +1,7 @@
 //! The `clamp-planner` command line: a thin dispatcher; each subcommand lives in its own file.
 
 mod health;
+mod reproduce;
 mod serve;
 mod simulate;
 
@@ -22,6 +23,8 @@ pub enum Command {
     Health(health::HealthArgs),
     /// Run a simulated CLAMP-LF scenario, planning in process or through a server.
     Simulate(simulate::SimulateArgs),
+    /// Regenerate the paper's Fig. 2, Fig. 4 and Table II (Figs. 5-6) into docs/results.
+    Reproduce(reproduce::ReproduceArgs),
 }
 
 /// Runs the parsed command line.
@@ -30,5 +33,6 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Serve(args) => serve::run(args),
         Command::Health(args) => health::run(args),
         Command::Simulate(args) => simulate::run(args),
+        Command::Reproduce(args) => reproduce::run(args),
     }
 }

@@ -14,3 +14,4 @@ pub use run::{
 };
 pub use scenario::{MeasurementSpec, MethodSpec, NodeRole, NodeSpec, Scenario, ScenarioError};
 pub use world::World;
+pub mod reproduce;

@@ -1,0 +1,30 @@
+//! `clamp-planner reproduce`: rerun the paper's Section V (see `docs/reproduction.md`).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use crate::sim::reproduce::{Target, reproduce};
+
+#[derive(Debug, clap::Args)]
+pub struct ReproduceArgs {
+    /// Which result to regenerate.
+    #[arg(value_enum, default_value = "all")]
+    pub target: Target,
+    /// Output directory (CSV, SVG, markdown).
+    #[arg(long, default_value = "docs/results")]
+    pub out: PathBuf,
+    /// Table II with 3 trials of 5 steps instead of 200 × 20 (a quick look, not the result).
+    #[arg(long)]
+    pub quick: bool,
+}
+
+pub fn run(args: ReproduceArgs) -> Result<(), Box<dyn std::error::Error>> {
+    let start = Instant::now();
+    let written = reproduce(args.target, &args.out, args.quick)?;
+    for path in &written {
+        println!("wrote {}", path.display());
+    }
+    // Timing goes to stderr only: outputs must not depend on it.
+    eprintln!("done in {:.1} s", start.elapsed().as_secs_f64());
+    Ok(())
+}
