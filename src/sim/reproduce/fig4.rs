@@ -136,16 +136,15 @@ pub fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
             ]
         }),
     )?];
-    let comparisons: [(&str, Box<dyn Fn(&Sample) -> f64>); 3] = [
-        (
-            "|paper − Monte Carlo|",
-            Box::new(|s| (s.paper - s.monte_carlo).abs()),
-        ),
-        (
-            "|exact − Monte Carlo|",
-            Box::new(|s| (s.exact - s.monte_carlo).abs()),
-        ),
-        ("|paper − exact|", Box::new(|s| (s.paper - s.exact).abs())),
+    type Error = fn(&Sample) -> f64;
+    let comparisons: [(&str, Error); 3] = [
+        ("|paper − Monte Carlo|", |s| {
+            (s.paper - s.monte_carlo).abs()
+        }),
+        ("|exact − Monte Carlo|", |s| {
+            (s.exact - s.monte_carlo).abs()
+        }),
+        ("|paper − exact|", |s| (s.paper - s.exact).abs()),
     ];
     let uncertain: Vec<&Sample> = samples
         .iter()
@@ -161,7 +160,7 @@ pub fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
     );
     let mut lines = Vec::new();
     for (k, (name, error)) in comparisons.iter().enumerate() {
-        let all: Vec<f64> = samples.iter().map(|s| error(s)).collect();
+        let all: Vec<f64> = samples.iter().map(error).collect();
         let some: Vec<f64> = uncertain.iter().map(|s| error(s)).collect();
         table.push_str(&format!(
             "| {name} | {:.4} | {:.4} | {:.4} | {:.4} | {:.4} |\n",
