@@ -390,6 +390,19 @@ mod tests {
     }
 
     #[test]
+    fn example_scenarios_parse() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+        let mut count = 0;
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            let scenario = Scenario::from_path(&path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+            assert_eq!(scenario.robots().count(), 3, "{path:?}");
+            count += 1;
+        }
+        assert!(count >= 3);
+    }
+
+    #[test]
     fn json_round_trip_keeps_the_scenario() {
         let s = Scenario::table_one(MeasurementSpec::RelativePosition {
             noise: [[0.01, 0.0], [0.0, 0.01]],

@@ -138,13 +138,13 @@ pub fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
     )?];
     type Error = fn(&Sample) -> f64;
     let comparisons: [(&str, Error); 3] = [
-        ("|paper − Monte Carlo|", |s| {
+        ("paper − Monte Carlo", |s| {
             (s.paper - s.monte_carlo).abs()
         }),
-        ("|exact − Monte Carlo|", |s| {
+        ("exact − Monte Carlo", |s| {
             (s.exact - s.monte_carlo).abs()
         }),
-        ("|paper − exact|", |s| (s.paper - s.exact).abs()),
+        ("paper − exact", |s| (s.paper - s.exact).abs()),
     ];
     let uncertain: Vec<&Sample> = samples
         .iter()
@@ -152,7 +152,7 @@ pub fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
         .collect();
     let mut table = format!(
         "{} link predictions ({} controls × {} links); {} of them uncertain (0.01 ≤ exact ≤ 0.99).\n\n\
-         | error | mean | median | 95th pct | max | max over uncertain links |\n| --- | --- | --- | --- | --- | --- |\n",
+         | abs error | mean | median | 95th pct | max | max over uncertain links |\n| --- | --- | --- | --- | --- | --- |\n",
         samples.len(),
         CONTROLS,
         LINKS.len(),
