@@ -138,12 +138,8 @@ pub fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
     )?];
     type Error = fn(&Sample) -> f64;
     let comparisons: [(&str, Error); 3] = [
-        ("paper − Monte Carlo", |s| {
-            (s.paper - s.monte_carlo).abs()
-        }),
-        ("exact − Monte Carlo", |s| {
-            (s.exact - s.monte_carlo).abs()
-        }),
+        ("paper − Monte Carlo", |s| (s.paper - s.monte_carlo).abs()),
+        ("exact − Monte Carlo", |s| (s.exact - s.monte_carlo).abs()),
         ("paper − exact", |s| (s.paper - s.exact).abs()),
     ];
     let uncertain: Vec<&Sample> = samples

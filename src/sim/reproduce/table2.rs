@@ -64,14 +64,22 @@ pub struct Variant {
     pub policy: Policy,
     pub method: MethodSpec,
     pub tie: TieRule,
+    /// Predict links with the joint belief's cross-covariances (false: the paper's
+    /// independence assumption).
+    pub correlated: bool,
 }
 
 impl Variant {
     pub fn label(&self) -> String {
         match self.policy {
             Policy::ExpectedCost => format!(
-                "OS-MDP ({}, ties {})",
+                "OS-MDP ({}{}, ties {})",
                 method_name(self.method),
+                if self.correlated {
+                    ""
+                } else {
+                    ", independent links"
+                },
                 self.tie.label()
             ),
             Policy::MeanDistance => format!("A-optimality (ties {})", self.tie.label()),
@@ -96,14 +104,23 @@ pub fn variants() -> Vec<Variant> {
                 policy: Policy::ExpectedCost,
                 method,
                 tie,
+                correlated: true,
             });
         }
         v.push(Variant {
             policy: Policy::MeanDistance,
             method: MethodSpec::MeanDistance,
             tie,
+            correlated: true,
         });
     }
+    // The paper's own assumption: robots' positions predicted as independent.
+    v.push(Variant {
+        policy: Policy::ExpectedCost,
+        method: MethodSpec::Paper { degree: 150 },
+        tie: TieRule::First,
+        correlated: false,
+    });
     v
 }
 
@@ -138,6 +155,7 @@ pub fn trial_scenario(
         seed: TRIAL_SEED + trial as u64,
         policy: variant.policy,
         method: variant.method,
+        correlated_links: variant.correlated,
         tie_break: match variant.tie {
             TieRule::First => TieBreak::First,
             TieRule::Random => TieBreak::Random {
@@ -306,7 +324,9 @@ pub fn run(out: &Path, config: &Config) -> Result<Vec<PathBuf>, ReproduceError> 
             let index = |policy, method| {
                 variants
                     .iter()
-                    .position(|v| v.policy == policy && v.method == method && v.tie == tie)
+                    .position(|v| {
+                        v.policy == policy && v.method == method && v.tie == tie && v.correlated
+                    })
                     .expect("variant exists")
             };
             let base = &finals[index(Policy::MeanDistance, MethodSpec::MeanDistance)];
@@ -321,13 +341,27 @@ pub fn run(out: &Path, config: &Config) -> Result<Vec<PathBuf>, ReproduceError> 
                 ));
             }
         }
+        if let Some(i) = variants.iter().position(|v| !v.correlated) {
+            let base = &finals[variants
+                .iter()
+                .position(|v| v.policy == Policy::MeanDistance && v.tie == TieRule::First)
+                .expect("baseline exists")];
+            let ours = &finals[i];
+            md.push_str(&format!(
+                "| paper probabilities, independent links, ties first | {:.1} % | {:.1} % |\n",
+                improvement(mean(base), mean(ours)),
+                improvement(variance(base), variance(ours)),
+            ));
+        }
         md.push('\n');
         // Figs. 5–6: OS-MDP (paper probabilities) and A-optimality, both tie rules.
         let shown: Vec<usize> = variants
             .iter()
             .enumerate()
             .filter(|(_, v)| {
-                v.policy == Policy::MeanDistance || matches!(v.method, MethodSpec::Paper { .. })
+                v.correlated
+                    && (v.policy == Policy::MeanDistance
+                        || matches!(v.method, MethodSpec::Paper { .. }))
             })
             .map(|(i, _)| i)
             .collect();
