@@ -7,6 +7,8 @@ mod simulate;
 
 use clap::{Parser, Subcommand};
 
+pub mod load;
+
 /// clamp-planner: connectivity prediction and CLAMP-LF follower planning over gRPC.
 #[derive(Debug, Parser)]
 #[command(name = "clamp-planner", version, about)]
@@ -25,6 +27,8 @@ pub enum Command {
     Simulate(simulate::SimulateArgs),
     /// Regenerate the paper's Fig. 2, Fig. 4 and Table II (Figs. 5-6) into docs/results.
     Reproduce(reproduce::ReproduceArgs),
+    /// Load-tests a running server (ghz-style summary).
+    Load(load::LoadArgs),
 }
 
 /// Runs the parsed command line.
@@ -34,5 +38,6 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Health(args) => health::run(args),
         Command::Simulate(args) => simulate::run(args),
         Command::Reproduce(args) => reproduce::run(args),
+        Command::Load(args) => load::run(args),
     }
 }
