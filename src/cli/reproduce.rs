@@ -5,11 +5,31 @@ use std::time::Instant;
 
 use crate::sim::reproduce::{Target, reproduce};
 
+/// Which result to regenerate (the command-line mirror of [`Target`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TargetArg {
+    Fig2,
+    Fig4,
+    Table2,
+    All,
+}
+
+impl From<TargetArg> for Target {
+    fn from(t: TargetArg) -> Self {
+        match t {
+            TargetArg::Fig2 => Target::Fig2,
+            TargetArg::Fig4 => Target::Fig4,
+            TargetArg::Table2 => Target::Table2,
+            TargetArg::All => Target::All,
+        }
+    }
+}
+
 #[derive(Debug, clap::Args)]
 pub struct ReproduceArgs {
     /// Which result to regenerate.
     #[arg(value_enum, default_value = "all")]
-    pub target: Target,
+    pub target: TargetArg,
     /// Output directory (CSV, SVG, markdown).
     #[arg(long, default_value = "docs/results")]
     pub out: PathBuf,
@@ -20,7 +40,7 @@ pub struct ReproduceArgs {
 
 pub fn run(args: ReproduceArgs) -> Result<(), Box<dyn std::error::Error>> {
     let start = Instant::now();
-    let written = reproduce(args.target, &args.out, args.quick)?;
+    let written = reproduce(args.target.into(), &args.out, args.quick)?;
     for path in &written {
         println!("wrote {}", path.display());
     }

@@ -12,7 +12,7 @@ pub mod table2;
 use std::path::{Path, PathBuf};
 
 /// What to reproduce.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Target {
     Fig2,
     Fig4,
