@@ -414,4 +414,25 @@ mod tests {
         // At step 0 the leader sees the anchor and r2 and r3: measured links shrink P.
         assert!(record.steps[1].leader_trace < 0.02 + 0.08);
     }
+
+    #[test]
+    fn in_process_runs_repeat_and_followers_do_what_was_planned() {
+        for range_model in [false, true] {
+            let s = Scenario {
+                steps: 5,
+                ..scenario(8, range_model)
+            };
+            let a = run(&s, &mut InProcess, |_| {}).unwrap();
+            let b = run(&s, &mut InProcess, |_| {}).unwrap();
+            assert_eq!(a, b);
+            for step in &a.steps[1..] {
+                let plan = step.plan.as_ref().unwrap();
+                assert_eq!(plan.follower_controls.len(), 2);
+                for &(f, u) in &plan.follower_controls {
+                    assert_eq!(step.controls[f], u);
+                }
+                assert!(step.covariance_positive_definite);
+            }
+        }
+    }
 }
