@@ -111,7 +111,6 @@ async fn exact_paper_and_series_predictions_equal_the_domain() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "needs the planner branch: planner::plan is todo!() on this branch"]
 async fn plan_followers_equals_the_domain_on_the_paper_team() {
     use clamp_planner::cancel::Cancel;
     use clamp_planner::planner;

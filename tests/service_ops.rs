@@ -146,24 +146,80 @@ async fn client_deadline_gives_deadline_exceeded_and_stops_the_work() {
 
     // The computation really stopped: the single permit comes back (it is held until the
     // blocking work returns), so a small request soon succeeds instead of being shed.
-    let mut recovered = false;
+    assert_permit_returns(&server).await;
+    server.stop().await;
+}
+
+/// Small requests until one is admitted; panics if the single permit stays taken for ~5 s.
+async fn assert_permit_returns(server: &TestServer) {
+    let mut client = server.client.clone();
     for _ in 0..500 {
         let small = predict_request(
             paper_links(PAPER_CONTROLS),
             pb::PredictionMethod::MeanDistance,
         );
         match client.predict_connectivity(small).await {
-            Ok(_) => {
-                recovered = true;
-                break;
-            }
+            Ok(_) => return,
             Err(status) => {
                 assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
                 tokio::time::sleep(Duration::from_millis(10)).await;
             }
         }
     }
-    assert!(recovered, "the abandoned computation kept its permit");
+    panic!("the abandoned computation kept its permit");
+}
+
+/// A leader, seven followers and an anchor (36 possible links), planned with Monte Carlo
+/// links of 2·10⁵ samples: the first joint action alone predicts all 36 links (tens of
+/// seconds in a debug build), the whole search 5⁷ joint actions.
+fn heavy_plan_request() -> pb::PlanFollowersRequest {
+    let robots: Vec<pb::Robot> = (0..8)
+        .map(|i| pb::Robot {
+            id: format!("r{i}"),
+            role: if i == 0 {
+                pb::Role::Leader
+            } else {
+                pb::Role::Follower
+            } as i32,
+            mean: vec2(f64::from(i % 4) * 2.0, f64::from(i / 4) * 2.0),
+            motion_noise: cov2(MOTION_NOISE, 0.0, MOTION_NOISE),
+            control: vec2(0.6, 0.8),
+        })
+        .collect();
+    let n = robots.len();
+    let mut covariance = vec![0.0; 4 * n * n];
+    for k in 0..2 * n {
+        covariance[k * 2 * n + k] = POSITION_VARIANCE;
+    }
+    pb::PlanFollowersRequest {
+        robots,
+        anchors: vec![pb::Anchor {
+            id: "A".to_owned(),
+            position: vec2(ANCHOR.0, ANCHOR.1),
+        }],
+        covariance,
+        range: RANGE,
+        prediction_method: pb::PredictionMethod::MonteCarlo as i32,
+        monte_carlo_samples: 200_000,
+        ..Default::default()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plan_followers_deadline_gives_deadline_exceeded_and_stops_the_work() {
+    let server = TestServer::start_with(single_permit()).await;
+    let mut client = server.client.clone();
+    let mut request = Request::new(heavy_plan_request());
+    request.set_timeout(Duration::from_secs(1));
+    let status = client.plan_followers(request).await.unwrap_err();
+    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+    assert!(
+        status.message().contains("deadline exceeded"),
+        "{}",
+        status.message()
+    );
+    // Stopped within one link prediction, not after the joint action's 36 links.
+    assert_permit_returns(&server).await;
     server.stop().await;
 }
 
