@@ -3,7 +3,7 @@
 The binary is `$CLAMP_PLANNER_BIN`, else `<repo>/target/debug/clamp-planner` (built with
 `cargo build` if missing). If that binary has no `serve` subcommand (the service not merged
 yet) the server tests are skipped with that reason, unless `CLAMP_PLANNER_REQUIRE_SERVER=1`
-(as `scripts/test` sets once the service is on main), which turns that into a failure.
+(as `scripts/test` sets), which turns that into a failure.
 """
 
 from __future__ import annotations

@@ -240,7 +240,7 @@ def test_duplicate_ids_are_invalid_argument(client):
     assert "r2" in caught.value.details
 
 
-def test_tiny_deadline_on_a_heavy_request_is_deadline_exceeded(client):
+def test_deadline_on_a_heavy_plan_is_the_servers_deadline_exceeded(client):
     followers = [Robot(f"f{i}", "follower", (float(i), 1.0), motion_noise=Q) for i in range(5)]
     team = _table_one_team(
         robots=[Robot("r1", "leader", (0.0, 3.0), motion_noise=Q)] + followers,
@@ -248,9 +248,12 @@ def test_tiny_deadline_on_a_heavy_request_is_deadline_exceeded(client):
         method="monte-carlo",
         monte_carlo_samples=200_000,
     )
+    # 1 s: the server answers 100 ms before the client's own timer would (docs/service.md),
+    # so the status and message are the server's, not grpc's local "Deadline Exceeded".
     with pytest.raises(PlannerError) as caught:
-        client.plan_followers(team, timeout=0.05)
+        client.plan_followers(team, timeout=1.0)
     assert caught.value.code is grpc.StatusCode.DEADLINE_EXCEEDED
+    assert caught.value.details.startswith("deadline exceeded after"), caught.value.details
     # The server is still responsive afterwards (the abandoned work does not block it).
     assert client.health(timeout=5.0) == "SERVING"
 
