@@ -10,6 +10,7 @@ pub struct ServeArgs {
 
 pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error>> {
     let config = args.config;
+    let grace = config.drain_grace;
     telemetry::init(config.log_format, &config.log_level)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -19,7 +20,10 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error>> {
         server.wait().await?;
         Ok::<_, Box<dyn std::error::Error>>(())
     })?;
-    // Dropping the runtime here ends connections still open after the grace period.
+    // Ends connections still open after the drain, and bounds the wait for blocking work that
+    // is still running (computations stop at their next cancellation check, normally at once):
+    // dropping the runtime instead would wait for it without limit.
+    runtime.shutdown_timeout(grace);
     Ok(())
 }
 

@@ -74,8 +74,9 @@ pub fn from_plan_error(error: PlanError, elapsed_ms: u128, deadline_ms: u128) ->
             "no follower (at least one robot needs ROLE_FOLLOWER)",
         ),
         PlanError::NoActions => ServiceError::invalid("follower_actions", "no follower actions"),
-        // Merge fix on branch sim (the planner added the variant after service was written).
-        PlanError::InvalidProblem(reason) => ServiceError::invalid("", reason),
+        // Conversion validates every field first, so what reaches here is the planner's own
+        // numerical refusal (e.g. a singular predicted covariance): about the request as a whole.
+        PlanError::InvalidProblem(reason) => ServiceError::invalid("request", reason),
         PlanError::Interrupted(interrupted) => {
             from_interrupted(interrupted, elapsed_ms, deadline_ms)
         }
