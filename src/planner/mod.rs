@@ -8,6 +8,7 @@
 //!
 //! Decisions are written down in `docs/planner.md`.
 
+mod bound_tree;
 pub mod cost;
 pub mod links;
 pub mod search;
@@ -22,7 +23,7 @@ use crate::measurement::MeasurementModel;
 
 pub use cost::PredictedPrior;
 pub use links::{LinkOutcome, LinkPredictor, LinkSpec, possible_links};
-pub use states::{CostEstimate, StateOptions, expected_cost};
+pub use states::{CostEstimate, StateOptions, expected_cost, expected_cost_below};
 
 /// What to plan for: the team's belief before the move and the world's parameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -98,7 +99,7 @@ impl Default for PlanOptions {
             epsilon: 1e-9,
             delta: 1e-4,
             state_budget: 4096,
-            action_budget: 3125,
+            action_budget: 625,
             tie_break: TieBreak::First,
         }
     }
@@ -202,9 +203,10 @@ pub fn plan(
     let mut states_evaluated = 0u64;
     let mut baseline_actions = 0u64;
     let seen = {
-        let mut memo = search::Memo::new(|joint: &[usize]| {
+        let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
             cancel.check()?;
-            let estimate = evaluate_joint(&mut predictor, &prior, joint, &state_options, cancel)?;
+            let estimate =
+                evaluate_joint_below(&mut predictor, &prior, joint, &state_options, bar, cancel)?;
             states_evaluated += estimate.states_evaluated;
             Ok(estimate)
         });
@@ -273,6 +275,19 @@ pub fn evaluate_joint(
     options: &StateOptions,
     cancel: &Cancel,
 ) -> Result<CostEstimate, PlanError> {
+    evaluate_joint_below(predictor, prior, joint, options, None, cancel)
+}
+
+/// [`evaluate_joint`] that may stop refining once the lower bound is beyond `bar`
+/// ([`states::expected_cost_below`]).
+pub fn evaluate_joint_below(
+    predictor: &mut LinkPredictor<'_>,
+    prior: &PredictedPrior,
+    joint: &[usize],
+    options: &StateOptions,
+    bar: Option<f64>,
+    cancel: &Cancel,
+) -> Result<CostEstimate, PlanError> {
     let count = predictor.links().len();
     let mut jacobians = Vec::with_capacity(count);
     let mut probabilities = Vec::with_capacity(count);
@@ -281,7 +296,7 @@ pub fn evaluate_joint(
         jacobians.push(outcome.jacobian);
         probabilities.push(outcome.probability);
     }
-    expected_cost(prior, &jacobians, &probabilities, options, cancel)
+    states::expected_cost_below(prior, &jacobians, &probabilities, options, bar, cancel)
 }
 
 /// The A-optimality baseline's coordinate descent from `start`: the OS-MDP search's seed.
@@ -304,9 +319,9 @@ fn baseline_descent(
         delta: 0.0,
         state_budget: 1,
     };
-    let mut memo = search::Memo::new(|joint: &[usize]| {
+    let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
         cancel.check()?;
-        evaluate_joint(&mut predictor, prior, joint, &options, cancel)
+        evaluate_joint_below(&mut predictor, prior, joint, &options, bar, cancel)
     });
     let end = memo.descend(start, problem.follower_actions.len())?;
     Ok((end, memo.seen.len() as u64))

@@ -23,10 +23,20 @@ pub const TIE_TOLERANCE: f64 = 1e-12;
 pub const MAX_SWEEPS: usize = 32;
 
 pub fn ties(a: f64, b: f64) -> bool {
+    if !(a.is_finite() && b.is_finite()) {
+        return a == b;
+    }
     (a - b).abs() <= TIE_TOLERANCE * a.abs().max(b.abs())
 }
 
-/// Evaluates joint actions once each (memoised), in any order.
+/// `lower` is above `bar` beyond the tie tolerance: an action with this lower bound can
+/// neither beat nor tie one whose cost is ≤ `bar`.
+pub fn beyond(lower: f64, bar: f64) -> bool {
+    lower > bar && !ties(lower, bar)
+}
+
+/// Evaluates joint actions (memoised), in any order. The evaluator gets a bar: it may stop
+/// refining (a `pruned` estimate) once the action's lower bound is [`beyond`] it.
 pub struct Memo<F> {
     pub evaluate: F,
     pub seen: HashMap<Vec<usize>, CostEstimate>,
@@ -34,7 +44,7 @@ pub struct Memo<F> {
 
 impl<F> Memo<F>
 where
-    F: FnMut(&[usize]) -> Result<CostEstimate, PlanError>,
+    F: FnMut(&[usize], Option<f64>) -> Result<CostEstimate, PlanError>,
 {
     pub fn new(evaluate: F) -> Self {
         Self {
@@ -43,25 +53,35 @@ where
         }
     }
 
-    pub fn get(&mut self, joint: &[usize]) -> Result<CostEstimate, PlanError> {
+    /// The estimate of `joint`, refined at least until it is final or beyond `bar`
+    /// (`None`: final).
+    pub fn get(&mut self, joint: &[usize], bar: Option<f64>) -> Result<CostEstimate, PlanError> {
         if let Some(hit) = self.seen.get(joint) {
-            return Ok(*hit);
+            // A pruned estimate only answers a question it already settles.
+            if !hit.pruned || bar.is_some_and(|b| beyond(hit.lower, b)) {
+                return Ok(*hit);
+            }
         }
-        let fresh = (self.evaluate)(joint)?;
+        let fresh = (self.evaluate)(joint, bar)?;
         self.seen.insert(joint.to_vec(), fresh);
         Ok(fresh)
     }
 
-    /// Every joint action in enumeration order.
+    /// Every joint action: first each one's root bounds, then in order of lower bound each
+    /// one is refined against the best upper bound so far; once a lower bound is beyond it,
+    /// no later action (larger lower bound) can beat or tie the best and the rest stay
+    /// pruned. Safe for the argmin and for the tie set (overlapping intervals are refined).
     pub fn exhaustive(&mut self, followers: usize, actions: usize) -> Result<(), PlanError> {
         let mut joint = vec![0usize; followers];
-        loop {
-            self.get(&joint)?;
+        let mut all = Vec::new();
+        'enumerate: loop {
+            let root = self.get(&joint, Some(f64::NEG_INFINITY))?;
+            all.push((root.lower, joint.clone()));
             // Increment the last digit first: lexicographic order.
             let mut f = followers;
             loop {
                 if f == 0 {
-                    return Ok(());
+                    break 'enumerate;
                 }
                 f -= 1;
                 joint[f] += 1;
@@ -71,6 +91,18 @@ where
                 joint[f] = 0;
             }
         }
+        all.sort_by(|x, y| x.0.total_cmp(&y.0).then_with(|| x.1.cmp(&y.1)));
+        let mut best_upper = f64::INFINITY;
+        for (lower, joint) in all {
+            if beyond(lower, best_upper) {
+                break;
+            }
+            let estimate = self.get(&joint, Some(best_upper))?;
+            if !estimate.pruned {
+                best_upper = best_upper.min(estimate.upper);
+            }
+        }
+        Ok(())
     }
 
     /// Coordinate descent (iterated best response): each follower in robot order moves to
@@ -79,7 +111,7 @@ where
     /// action in order wins.
     pub fn descend(&mut self, start: &[usize], actions: usize) -> Result<Vec<usize>, PlanError> {
         let mut current = start.to_vec();
-        let mut current_cost = self.get(&current)?.expected;
+        let mut current_cost = self.get(&current, None)?;
         for _ in 0..MAX_SWEEPS {
             let mut changed = false;
             for f in 0..current.len() {
@@ -87,9 +119,11 @@ where
                 for a in 0..actions {
                     let mut candidate = current.clone();
                     candidate[f] = a;
-                    let cost = self.get(&candidate)?.expected;
-                    if cost < best.1 && !ties(cost, best.1) {
-                        best = (a, cost);
+                    // Refined only until it is known not to beat the best so far.
+                    let estimate = self.get(&candidate, Some(best.1.upper))?;
+                    let cost = estimate.expected;
+                    if !estimate.pruned && cost < best.1.expected && !ties(cost, best.1.expected) {
+                        best = (a, estimate);
                     }
                 }
                 if best.0 != current[f] {
@@ -106,15 +140,17 @@ where
     }
 }
 
-/// The chosen joint action among the evaluated ones, and how many tied with it.
+/// The chosen joint action among the evaluated ones, and how many tied with it. Pruned
+/// estimates are left out: their lower bound is beyond a final estimate's upper bound.
 pub fn choose(seen: &HashMap<Vec<usize>, CostEstimate>, tie_break: TieBreak) -> (Vec<usize>, u32) {
     let min = seen
         .values()
+        .filter(|e| !e.pruned)
         .map(|e| e.expected)
         .fold(f64::INFINITY, f64::min);
     let mut tied: Vec<&Vec<usize>> = seen
         .iter()
-        .filter(|(_, e)| ties(e.expected, min))
+        .filter(|(_, e)| !e.pruned && ties(e.expected, min))
         .map(|(k, _)| k)
         .collect();
     tied.sort(); // enumeration order

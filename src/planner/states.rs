@@ -19,6 +19,7 @@ use std::collections::BinaryHeap;
 use nalgebra::DMatrix;
 
 use super::PlanError;
+use super::bound_tree::{Refinement, TreeLink, TreeProblem, leader_cost};
 use super::cost::PredictedPrior;
 use crate::cancel::Cancel;
 use crate::measurement::LinkJacobian;
@@ -44,7 +45,13 @@ pub struct CostEstimate {
     /// Probability mass not evaluated (ε-fixed deviations plus cut states).
     pub unexplored_mass: f64,
     pub uncertain_links: usize,
+    /// Refinement stopped early because the lower bound exceeded the caller's bar (see
+    /// [`expected_cost_below`]): the interval is rigorous but wider than the target.
+    pub pruned: bool,
 }
+
+/// Up to this many uncertain links the 2^k states are enumerated (cheap exactness).
+pub const ENUMERATE_MAX_LINKS: usize = 4;
 
 struct Uncertain {
     link: usize,
@@ -89,6 +96,135 @@ impl Ord for Entry {
 /// Expected cost (eq. 20) of one joint action given each link's Jacobian and probability.
 /// This is the part of the planner that does not care how probabilities were obtained.
 pub fn expected_cost(
+    prior: &PredictedPrior,
+    links: &[LinkJacobian],
+    probabilities: &[f64],
+    options: &StateOptions,
+    cancel: &Cancel,
+) -> Result<CostEstimate, PlanError> {
+    expected_cost_below(prior, links, probabilities, options, None, cancel)
+}
+
+/// [`expected_cost`] that may stop refining (`pruned = true`) once its lower bound exceeds
+/// `bar` beyond the tie tolerance: the caller only needs to know the action is worse.
+///
+/// The k uncertain links' 2^k states are enumerated when k ≤ [`ENUMERATE_MAX_LINKS`], or
+/// when δ = 0 and 2^k fits the state budget; otherwise the bound tree (`bound_tree.rs`)
+/// refines until its width is ≤ δ·(C_none − C_all) — never wider than leaving mass δ
+/// unexplored would allow — or the budget (tree nodes) is spent.
+pub fn expected_cost_below(
+    prior: &PredictedPrior,
+    links: &[LinkJacobian],
+    probabilities: &[f64],
+    options: &StateOptions,
+    bar: Option<f64>,
+    cancel: &Cancel,
+) -> Result<CostEstimate, PlanError> {
+    assert_eq!(links.len(), probabilities.len(), "one probability per link");
+    let epsilon = options.epsilon.max(0.0);
+    let branchable = links
+        .iter()
+        .zip(probabilities)
+        .filter(|(j, p)| {
+            let p = crate::link::clamp_probability(**p);
+            let q = p.min(1.0 - p);
+            j.rows > 0 && q >= epsilon && q > 0.0
+        })
+        .count();
+    let budget = options.state_budget.max(1) as u64;
+    let fits = branchable < 63 && (1u64 << branchable) <= budget;
+    let enumerate = branchable <= ENUMERATE_MAX_LINKS || (fits && options.delta <= 0.0);
+    if !enumerate
+        && let Some(information) = &prior.information
+        && let Some(estimate) = tree_estimate(
+            information,
+            prior,
+            links,
+            probabilities,
+            options,
+            bar,
+            cancel,
+        )?
+    {
+        return Ok(estimate);
+    }
+    enumerate_states(prior, links, probabilities, options, cancel)
+}
+
+/// The bound tree's estimate, or `None` on a numerical failure (the caller enumerates).
+fn tree_estimate(
+    information: &DMatrix<f64>,
+    prior: &PredictedPrior,
+    links: &[LinkJacobian],
+    probabilities: &[f64],
+    options: &StateOptions,
+    bar: Option<f64>,
+    cancel: &Cancel,
+) -> Result<Option<CostEstimate>, PlanError> {
+    let epsilon = options.epsilon.max(0.0);
+    let mut base = information.clone();
+    let mut all = information.clone();
+    let mut tree_links = Vec::new();
+    for (jac, &p) in links.iter().zip(probabilities) {
+        let p = crate::link::clamp_probability(p);
+        if jac.rows == 0 || p == 0.0 {
+            continue;
+        }
+        let Some(block) = jac.information_block() else {
+            return Ok(None);
+        };
+        jac.add_information(&mut all, 1.0);
+        if p == 1.0 {
+            jac.add_information(&mut base, 1.0);
+            continue;
+        }
+        let q = p.min(1.0 - p);
+        tree_links.push(TreeLink {
+            jacobian: *jac,
+            information: block,
+            probability: p,
+            rank: if q >= epsilon { 0 } else { usize::MAX },
+        });
+    }
+    let mut problem = TreeProblem {
+        base,
+        leader_coords: &prior.leader_coords,
+        links: tree_links,
+        order: Vec::new(),
+    };
+    let Some(order) = problem.branching_order() else {
+        return Ok(None);
+    };
+    for (rank, &l) in order.iter().enumerate() {
+        problem.links[l].rank = rank;
+    }
+    problem.order = order;
+    let cost_none = prior.leader_trace(&prior.covariance);
+    let Some(cost_all) = leader_cost(all, &prior.leader_coords) else {
+        return Ok(None);
+    };
+    let rules = Refinement {
+        target_width: options.delta.max(0.0) * (cost_none - cost_all).max(0.0),
+        node_budget: options.state_budget.max(1) as u64,
+        bar,
+    };
+    let Some(result) = problem.refine(&rules, cancel)? else {
+        return Ok(None);
+    };
+    Ok(Some(CostEstimate {
+        expected: result.estimate.clamp(result.lower, result.upper),
+        lower: result.lower,
+        upper: result.upper,
+        exact: result.complete,
+        states_evaluated: result.nodes,
+        unexplored_mass: result.unexplored_mass,
+        uncertain_links: problem.order.len(),
+        pruned: result.pruned,
+    }))
+}
+
+/// The ordered enumeration of link states (module docs).
+fn enumerate_states(
     prior: &PredictedPrior,
     links: &[LinkJacobian],
     probabilities: &[f64],
@@ -262,6 +398,7 @@ pub fn expected_cost(
         states_evaluated: states,
         unexplored_mass: missing,
         uncertain_links: uncertain.len(),
+        pruned: false,
     })
 }
 
