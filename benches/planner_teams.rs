@@ -21,8 +21,9 @@ pub fn paper_team() -> PlanningProblem {
 pub const SIZES: [(usize, usize, usize); 5] =
     [(1, 2, 1), (2, 3, 3), (2, 5, 5), (3, 6, 7), (4, 8, 8)];
 
-/// A team of the given composition on a jittered grid with 3.5 m spacing (so that many
-/// links are near ρ = 5), deterministic. Roles cycle anchor, leader, follower over the grid.
+/// A team of the given composition on a jittered grid with 3.5 m spacing (each node has a
+/// few neighbours within ρ = 5, diagonals near ρ), deterministic. Roles cycle anchor,
+/// leader, follower over the grid. Robot variances 0.1–0.5 m², correlated by distance.
 pub fn scaled_team(leaders: usize, followers: usize, anchors: usize) -> PlanningProblem {
     let total = leaders + followers + anchors;
     let side = (total as f64).sqrt().ceil() as usize;
@@ -39,7 +40,10 @@ pub fn scaled_team(leaders: usize, followers: usize, anchors: usize) -> Planning
     let (mut l, mut f, mut a) = (0, 0, 0);
     for k in 0..total {
         let (i, j) = (k % side, k / side);
-        let p = (3.5 * i as f64 + jitter(), 3.5 * j as f64 + jitter());
+        let p = (
+            3.5 * i as f64 + 1.5 * jitter(),
+            3.5 * j as f64 + 1.5 * jitter(),
+        );
         let want = [k % 3, (k + 1) % 3, (k + 2) % 3];
         for kind in want {
             match kind {
@@ -62,7 +66,27 @@ pub fn scaled_team(leaders: usize, followers: usize, anchors: usize) -> Planning
             break;
         }
     }
-    build(&robot_points, &roles, &anchor_points)
+    let mut problem = build(&robot_points, &roles, &anchor_points);
+    let variances: Vec<f64> = (0..robot_points.len())
+        .map(|_| 0.3 + 0.4 * jitter())
+        .collect();
+    problem.team.covariance = correlated_covariance(&robot_points, &variances);
+    problem
+}
+
+/// Σ = S (0.7 I + 0.3 K) S per axis, K_ij = exp(−d_ij / 5 m) (a positive definite kernel),
+/// S = diag(σ_i): cooperative localization correlates nearby robots.
+fn correlated_covariance(points: &[(f64, f64)], variances: &[f64]) -> DMatrix<f64> {
+    let n = points.len();
+    DMatrix::from_fn(2 * n, 2 * n, |r, c| {
+        let (i, j) = (r / 2, c / 2);
+        if r % 2 != c % 2 {
+            return 0.0;
+        }
+        let d = ((points[i].0 - points[j].0).powi(2) + (points[i].1 - points[j].1).powi(2)).sqrt();
+        let k = if i == j { 1.0 } else { 0.3 * (-d / 5.0).exp() };
+        k * (variances[i] * variances[j]).sqrt()
+    })
 }
 
 fn build(robots: &[(f64, f64)], roles: &[Role], anchors: &[(f64, f64)]) -> PlanningProblem {
@@ -103,14 +127,10 @@ fn build(robots: &[(f64, f64)], roles: &[Role], anchors: &[(f64, f64)]) -> Plann
     }
 }
 
-/// Options of the benches: the default budgets; link probabilities by seeded Monte Carlo
-/// (200 samples) until the exact method lands on this branch.
+/// Options of the benches: the defaults (exact link probabilities, default budgets).
 pub fn bench_options() -> PlanOptions {
     PlanOptions {
-        method: Method::MonteCarlo {
-            samples: 200,
-            seed: 1,
-        },
+        method: Method::Exact,
         ..PlanOptions::default()
     }
 }

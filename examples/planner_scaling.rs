@@ -24,14 +24,16 @@ fn main() {
     );
     for (label, problem) in rows {
         let nodes = problem.team.robot_count() + problem.team.anchors.len();
-        let runs = 5;
+        // One warm-up plan (also the result shown), then the mean of up to 5 timed plans.
         let start = Instant::now();
-        let mut result = None;
+        let p = plan(&problem, &options, &Cancel::never()).expect("plans");
+        let first = start.elapsed().as_secs_f64();
+        let runs = if first > 1.0 { 1 } else { 5 };
+        let start = Instant::now();
         for _ in 0..runs {
-            result = Some(plan(&problem, &options, &Cancel::never()).expect("plans"));
+            plan(&problem, &options, &Cancel::never()).expect("plans");
         }
         let ms = start.elapsed().as_secs_f64() * 1e3 / runs as f64;
-        let p = result.expect("ran");
         let width = (p.cost_upper - p.cost_lower) / p.expected_cost;
         println!(
             "| {nodes} | {label} | {} | {} | {} | {} | {} | {} | {:.2e} | {:.3} |",

@@ -276,8 +276,10 @@ impl TreeProblem<'_> {
         }
         let (mut sum_lower, mut sum_upper) = (lower, upper);
         let mut pruned = false;
+        // A target below the running sums' rounding means "expand completely".
+        let exhaust = rules.target_width <= 1e-14 * upper.abs();
         loop {
-            if sum_upper - sum_lower <= rules.target_width {
+            if !exhaust && sum_upper - sum_lower <= rules.target_width {
                 break;
             }
             if let Some(bar) = rules.bar
@@ -290,12 +292,9 @@ impl TreeProblem<'_> {
             if evaluated + 2 > rules.node_budget.max(1) {
                 break;
             }
-            let Some(Key(width, index)) = heap.pop() else {
+            let Some(Key(_, index)) = heap.pop() else {
                 break;
             };
-            if width <= 0.0 {
-                break;
-            }
             if evaluated % 64 == 1 {
                 cancel.check()?;
             }
