@@ -225,16 +225,40 @@ impl TreeProblem<'_> {
         upper.is_finite().then_some(upper)
     }
 
-    /// Leader-trace reduction of adding one link to covariance `p`.
+    /// Leader-trace reduction of adding one link to covariance `p`:
+    /// Σ_c (HP)_{:,c}ᵀ (H P Hᵀ + R)⁻¹ (HP)_{:,c} over the leader coordinates c, from the
+    /// 2×2 blocks of P at the link's two ends (no allocation).
     fn reduction(&self, p: &DMatrix<f64>, j: &LinkJacobian) -> Option<f64> {
-        let cols: Vec<usize> = self.leader_coords.to_vec();
-        let pl = DMatrix::from_fn(p.nrows(), cols.len(), |r, c| p[(r, cols[c])]);
-        let hpl = j.times(&pl);
-        let hp = j.times(p);
-        let mut s = j.times(&hp.transpose());
-        s += j.noise_block();
-        let x = s.cholesky()?.solve(&hpl);
-        Some(hpl.component_mul(&x).sum().max(0.0))
+        let a = 2 * j.a;
+        let block = |r: usize, c: usize| p.fixed_view::<2, 2>(r, c).into_owned();
+        let mut pd = block(a, a);
+        if let Some(b) = j.b {
+            let b = 2 * b;
+            pd += block(b, b) - block(a, b) - block(b, a);
+        }
+        let c = if j.rows == 1 {
+            Matrix2::new(j.coeff[(0, 0)], j.coeff[(0, 1)], 0.0, 0.0)
+        } else {
+            j.coeff
+        };
+        let mut s = c * pd * c.transpose() + j.noise;
+        if j.rows == 1 {
+            // Unused second row: identity keeps S invertible and adds nothing.
+            s[(0, 1)] = 0.0;
+            s[(1, 0)] = 0.0;
+            s[(1, 1)] = 1.0;
+        }
+        let s_inv = s.try_inverse()?;
+        let mut total = 0.0;
+        for &col in self.leader_coords {
+            let mut v = nalgebra::Vector2::new(p[(a, col)], p[(a + 1, col)]);
+            if let Some(b) = j.b {
+                v -= nalgebra::Vector2::new(p[(2 * b, col)], p[(2 * b + 1, col)]);
+            }
+            let hp = c * v;
+            total += hp.dot(&(s_inv * hp));
+        }
+        total.is_finite().then_some(total.max(0.0))
     }
 
     fn evaluate(&self, present: &[bool]) -> Option<(f64, f64)> {
