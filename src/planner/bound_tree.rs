@@ -161,13 +161,68 @@ impl TreeProblem<'_> {
         (0..self.links.len()).filter(move |&l| self.links[l].rank >= depth)
     }
 
-    /// f(Λ_F + Σ_R p J): the Jensen lower bound of a node; exact when R is empty.
-    fn jensen(&self, lambda_fixed: &DMatrix<f64>, depth: usize) -> Option<f64> {
+    /// The Jensen lower bound and the fixed-gain upper bound of a node (module docs):
+    /// with P̄ = (Λ_F + Σ_R p J)⁻¹ and the gains K_l = P̄ H_lᵀ R_l⁻¹ applied to whichever
+    /// links are present, E[error covariance] = P̄ + Σ_R p(1−p) K_l H_l P_F H_lᵀ K_lᵀ, and the
+    /// optimal posterior of every state is below that linear estimator's error covariance.
+    fn jensen_and_gain_upper(
+        &self,
+        lambda_fixed: &DMatrix<f64>,
+        depth: usize,
+    ) -> Option<(f64, f64)> {
         let mut lambda = lambda_fixed.clone();
         for l in self.remaining(depth) {
             self.add(&mut lambda, l, self.links[l].probability);
         }
-        leader_cost(lambda, self.leader_coords)
+        let d = lambda.nrows();
+        let selector = DMatrix::from_fn(d, self.leader_coords.len(), |r, c| {
+            if self.leader_coords[c] == r { 1.0 } else { 0.0 }
+        });
+        let pe = lambda.cholesky()?.solve(&selector); // P̄ E_L
+        let lower: f64 = self
+            .leader_coords
+            .iter()
+            .enumerate()
+            .map(|(c, &r)| pe[(r, c)])
+            .sum();
+        let p_fixed = lambda_fixed.clone().cholesky()?.inverse();
+        let mut extra = 0.0;
+        for l in self.remaining(depth) {
+            let t = &self.links[l];
+            let q = t.probability * (1.0 - t.probability);
+            if q == 0.0 {
+                continue;
+            }
+            let j = &t.jacobian;
+            let a = 2 * j.a;
+            let block = |r: usize, c: usize| p_fixed.fixed_view::<2, 2>(r, c).into_owned();
+            let mut pd = block(a, a);
+            if let Some(b) = j.b {
+                let b = 2 * b;
+                pd += block(b, b) - block(a, b) - block(b, a);
+            }
+            let (c, r_inv) = if j.rows == 1 {
+                (
+                    Matrix2::new(j.coeff[(0, 0)], j.coeff[(0, 1)], 0.0, 0.0),
+                    Matrix2::new(1.0 / j.noise[(0, 0)], 0.0, 0.0, 0.0),
+                )
+            } else {
+                (j.coeff, j.noise.try_inverse()?)
+            };
+            let m = r_inv * (c * pd * c.transpose()) * r_inv;
+            let mut term = 0.0;
+            for col in 0..self.leader_coords.len() {
+                let mut v = nalgebra::Vector2::new(pe[(a, col)], pe[(a + 1, col)]);
+                if let Some(b) = j.b {
+                    v -= nalgebra::Vector2::new(pe[(2 * b, col)], pe[(2 * b + 1, col)]);
+                }
+                let x = c * v;
+                term += x.dot(&(m * x));
+            }
+            extra += q * term.max(0.0);
+        }
+        let upper = lower + extra;
+        (lower.is_finite() && upper.is_finite()).then_some((lower, upper))
     }
 
     /// The monotone-chain upper bound of a node (module docs).
@@ -269,11 +324,12 @@ impl TreeProblem<'_> {
                 self.add(&mut lambda, self.order[i], 1.0);
             }
         }
-        let lower = self.jensen(&lambda, depth)?;
         if self.remaining(depth).next().is_none() {
-            return Some((lower, lower));
+            let exact = leader_cost(lambda, self.leader_coords)?;
+            return Some((exact, exact));
         }
-        let upper = self.chain_upper(&lambda, depth)?;
+        let (lower, gain_upper) = self.jensen_and_gain_upper(&lambda, depth)?;
+        let upper = gain_upper.min(self.chain_upper(&lambda, depth)?);
         Some((lower, upper.max(lower)))
     }
 
