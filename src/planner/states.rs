@@ -51,7 +51,7 @@ pub struct CostEstimate {
 }
 
 /// Up to this many uncertain links the 2^k states are enumerated (cheap exactness).
-pub const ENUMERATE_MAX_LINKS: usize = 4;
+pub const ENUMERATE_MAX_LINKS: usize = 6;
 
 struct Uncertain {
     link: usize,
@@ -108,8 +108,8 @@ pub fn expected_cost(
 /// [`expected_cost`] that may stop refining (`pruned = true`) once its lower bound exceeds
 /// `bar` beyond the tie tolerance: the caller only needs to know the action is worse.
 ///
-/// The k uncertain links' 2^k states are enumerated when k ≤ [`ENUMERATE_MAX_LINKS`], or
-/// when δ = 0 and 2^k fits the state budget; otherwise the bound tree (`bound_tree.rs`)
+/// The k uncertain links' 2^k states are enumerated when k ≤ [`ENUMERATE_MAX_LINKS`] (all
+/// of them, δ ignored, up to the budget), or when δ = 0 and 2^k fits the state budget; otherwise the bound tree (`bound_tree.rs`)
 /// refines until its width is ≤ δ·(C_none − C_all) — never wider than leaving mass δ
 /// unexplored would allow — or the budget (tree nodes) is spent.
 pub fn expected_cost_below(
@@ -148,7 +148,16 @@ pub fn expected_cost_below(
     {
         return Ok(estimate);
     }
-    enumerate_states(prior, links, probabilities, options, cancel)
+    // Few uncertain links: all 2^k states (no δ cut), within the budget.
+    let options = if branchable <= ENUMERATE_MAX_LINKS {
+        StateOptions {
+            delta: 0.0,
+            ..*options
+        }
+    } else {
+        *options
+    };
+    enumerate_states(prior, links, probabilities, &options, cancel)
 }
 
 /// The bound tree's estimate, or `None` on a numerical failure (the caller enumerates).
