@@ -81,9 +81,10 @@ pub struct PlanOptions {
     pub assume_independent: bool,
     /// Links with probability < ε or > 1 − ε are fixed to 0 or 1.
     pub epsilon: f64,
-    /// Largest link-state probability mass left unexplored.
+    /// Largest link-state probability mass left unexplored (enumeration); the bound tree
+    /// stops once its interval is ≤ δ·(C_none − C_all), the width that mass could cause.
     pub delta: f64,
-    /// Most link states evaluated per joint action.
+    /// Most link states (enumeration) or bound-tree nodes evaluated per joint action.
     pub state_budget: usize,
     /// Most joint actions evaluated exhaustively; beyond, the joint action is searched.
     pub action_budget: usize,
