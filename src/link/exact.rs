@@ -64,7 +64,20 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
         // Rank 1: y₁ = m₁ surely, so the probability is that of y₂ on the chord.
         return chord_probability(m1, m2, s2, range);
     }
+    // Well-conditioned links near the boundary (the common hard case of a real team) first try
+    // the cheap tangential Gauss–Hermite rule; it falls back when its check fails.
+    if eig.major <= FAST_PATH_MAX_CONDITION * eig.minor
+        && let Some(p) = tangential_hermite(&mean, &cov, distance, range)
+    {
+        return p;
+    }
+    eigenbasis_quadrature(&eig, m1, m2, range)
+}
+
+/// The general method: adaptive G7K15 over the minor-axis coordinate (full rank, λ₁ > 0).
+fn eigenbasis_quadrature(eig: &Eigen2, m1: f64, m2: f64, range: f64) -> f64 {
     let s1 = eig.minor.sqrt();
+    let s2 = eig.major.sqrt();
     let problem = Outer {
         m1,
         inv_two_var1: 0.5 / eig.minor,
@@ -85,6 +98,152 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
         return chord_probability(m1.clamp(-range, range), m2, s2, range);
     }
     problem.integrate(lo, hi).clamp(0.0, 1.0)
+}
+
+/// Largest λ_max/λ_min for which the Gauss–Hermite fast path is tried: beyond it the
+/// conditional law across the tangent is so narrow that the rule's check would fail anyway.
+const FAST_PATH_MAX_CONDITION: f64 = 1e4;
+/// The fast path accepts when its two rules agree to this (absolute; the budget is 1e-10).
+const FAST_PATH_AGREEMENT: f64 = 1e-12;
+/// Orders of the two Gauss–Hermite rules compared by the fast path.
+const HERMITE_LOW: usize = 20;
+const HERMITE_HIGH: usize = 32;
+
+/// Fast path: split Δ into a tangential coordinate a (perpendicular to μ, so E[a] = 0) and the
+/// radial b. Then P = E_a[P(|b| ≤ √(ρ² − a²) | a)] with b | a Gaussian (regression on a), and the
+/// outer expectation over a ~ N(0, s_a²) is a Gauss–Hermite sum. Near ρ along the radial
+/// direction, which is where links are uncertain, the integrand is smooth across the whole
+/// Gaussian (the circle's ends ±ρ lie many s_a away), so 20–32 nodes reach 1e-13; two rules of
+/// different order must agree to [`FAST_PATH_AGREEMENT`], otherwise `None` sends the link to the
+/// adaptive quadrature. About 50 integrand evaluations instead of ~300.
+fn tangential_hermite(
+    mean: &nalgebra::Vector2<f64>,
+    cov: &nalgebra::Matrix2<f64>,
+    distance: f64,
+    range: f64,
+) -> Option<f64> {
+    let (ux, uy) = if distance > 0.0 {
+        (mean.x / distance, mean.y / distance)
+    } else {
+        (1.0, 0.0)
+    };
+    // Tangent w = (−u_y, u_x).
+    let (sxx, sxy, syy) = (cov[(0, 0)], 0.5 * (cov[(0, 1)] + cov[(1, 0)]), cov[(1, 1)]);
+    let var_a = uy * uy * sxx - 2.0 * ux * uy * sxy + ux * ux * syy;
+    let var_b = ux * ux * sxx + 2.0 * ux * uy * sxy + uy * uy * syy;
+    let cov_ab = -ux * uy * sxx + (ux * ux - uy * uy) * sxy + ux * uy * syy;
+    if !(var_a > 0.0 && var_b > 0.0) {
+        return None;
+    }
+    let slope = cov_ab / var_a;
+    let var_b_given_a = var_b - cov_ab * slope;
+    if var_b_given_a <= var_b * 1e-8 {
+        return None;
+    }
+    let s_a = var_a.sqrt();
+    let s_b = var_b_given_a.sqrt();
+    let rules = hermite_rules();
+    // The circle's ends ±ρ must lie beyond 8 s_a (Gaussian mass there < 1.3e-15), so that the
+    // square-root singularity of h at ±ρ does not reach the integrand where it has weight.
+    if 8.0 * s_a >= range {
+        return None;
+    }
+    let integrand = |t: f64| {
+        let a = s_a * t;
+        let half_chord = ((range - a) * (range + a)).max(0.0).sqrt();
+        interval_probability(half_chord, distance + slope * a, s_b)
+    };
+    let low = rules.low.integrate(integrand);
+    let high = rules.high.integrate(integrand);
+    if (low - high).abs() <= FAST_PATH_AGREEMENT {
+        Some(high.clamp(0.0, 1.0))
+    } else {
+        None
+    }
+}
+
+/// A Gauss–Hermite rule for E[f(Z)], Z ~ N(0, 1): nodes ascending, weights summing to 1.
+struct HermiteRule<const N: usize> {
+    nodes: [f64; N],
+    weights: [f64; N],
+}
+
+impl<const N: usize> HermiteRule<N> {
+    /// Nodes by Newton's method on the orthonormal Hermite recurrence, from the classical
+    /// asymptotic starting guesses (Numerical Recipes' `gauher`), then mapped from the weight
+    /// e^{−x²} to the standard normal (t = √2·x, weights / √π). Allocation-free: it runs once,
+    /// lazily, inside `predict_batch` (see [`hermite_rules`]).
+    fn new() -> Self {
+        const PI_M4: f64 = 0.751_125_544_464_942_5; // π^(−1/4)
+        let n = N;
+        let mut x = [0.0_f64; N];
+        let mut w = [0.0_f64; N];
+        let mut z = 0.0_f64;
+        for i in 0..n.div_ceil(2) {
+            z = match i {
+                0 => {
+                    let m = (2 * n + 1) as f64;
+                    m.sqrt() - 1.855_75 * m.powf(-1.0 / 6.0)
+                }
+                1 => z - 1.14 * (n as f64).powf(0.426) / z,
+                2 => 1.86 * z - 0.86 * x[0],
+                3 => 1.91 * z - 0.91 * x[1],
+                _ => 2.0 * z - x[i - 2],
+            };
+            let mut derivative = 1.0;
+            for _ in 0..100 {
+                let (mut p1, mut p2) = (PI_M4, 0.0);
+                for j in 1..=n {
+                    let p3 = p2;
+                    p2 = p1;
+                    let jf = j as f64;
+                    p1 = z * (2.0 / jf).sqrt() * p2 - ((jf - 1.0) / jf).sqrt() * p3;
+                }
+                derivative = (2.0 * n as f64).sqrt() * p2;
+                let step = p1 / derivative;
+                z -= step;
+                if step.abs() <= 1e-15 * z.abs().max(1.0) {
+                    break;
+                }
+            }
+            x[i] = z;
+            x[n - 1 - i] = -z;
+            w[i] = 2.0 / (derivative * derivative);
+            w[n - 1 - i] = w[i];
+        }
+        let total: f64 = w.iter().sum();
+        let mut rule = Self {
+            nodes: [0.0; N],
+            weights: [0.0; N],
+        };
+        // Newton ran from the largest node down: store ascending.
+        for k in 0..n {
+            rule.nodes[k] = std::f64::consts::SQRT_2 * x[n - 1 - k];
+            rule.weights[k] = w[n - 1 - k] / total;
+        }
+        rule
+    }
+
+    fn integrate(&self, f: impl Fn(f64) -> f64) -> f64 {
+        self.nodes
+            .iter()
+            .zip(&self.weights)
+            .map(|(&t, &w)| w * f(t))
+            .sum()
+    }
+}
+
+struct HermiteRules {
+    low: HermiteRule<HERMITE_LOW>,
+    high: HermiteRule<HERMITE_HIGH>,
+}
+
+fn hermite_rules() -> &'static HermiteRules {
+    static RULES: std::sync::OnceLock<HermiteRules> = std::sync::OnceLock::new();
+    RULES.get_or_init(|| HermiteRules {
+        low: HermiteRule::new(),
+        high: HermiteRule::new(),
+    })
 }
 
 /// P(|y₂| ≤ √(ρ² − y₁²)) for y₂ ~ N(m₂, s₂²): the rank-1 closed form.
@@ -329,6 +488,68 @@ fn gauss_kronrod_15(f: impl Fn(f64) -> f64, a: f64, b: f64) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{Matrix2, Vector2};
+
+    /// An N-point Gauss–Hermite rule is exact for polynomials of degree ≤ 2N − 1: the normal
+    /// moments E[Z^{2k}] = (2k − 1)!!.
+    #[test]
+    fn hermite_rules_integrate_normal_moments_exactly() {
+        let rules = hermite_rules();
+        let mut double_factorial = 1.0;
+        for k in 0..20 {
+            if k > 0 {
+                double_factorial *= f64::from(2 * k - 1);
+            }
+            let power = 2 * k;
+            let tolerance = 1e-13 * double_factorial.max(1.0);
+            let odd = rules.high.integrate(|t| t.powi(power + 1));
+            assert!(odd.abs() <= tolerance, "odd moment {}: {odd}", power + 1);
+            let high = rules.high.integrate(|t| t.powi(power));
+            assert!(
+                (high - double_factorial).abs() <= tolerance,
+                "E[Z^{power}] = {high}"
+            );
+            if power < 2 * HERMITE_LOW as i32 {
+                let low = rules.low.integrate(|t| t.powi(power));
+                assert!(
+                    (low - double_factorial).abs() <= tolerance,
+                    "low E[Z^{power}] = {low}"
+                );
+            }
+        }
+    }
+
+    /// The fast path, where it accepts, agrees with the adaptive quadrature (a different
+    /// algorithm with its own error control) far inside the 1e-10 budget. Cases: means near
+    /// the circle in every direction, correlated covariances of several shapes and scales.
+    #[test]
+    fn tangential_hermite_agrees_with_adaptive_quadrature() {
+        let mut accepted = 0;
+        for i in 0..400 {
+            let t = f64::from(i);
+            let range = 0.5 + (t * 0.37).rem_euclid(20.0);
+            let angle = t * 0.61;
+            let scale = range * (0.01 + 0.09 * (t * 0.13).sin().abs());
+            let distance = range + scale * 3.0 * (t * 0.29).sin();
+            let mean = Vector2::new(distance * angle.cos(), distance * angle.sin());
+            let (a, c) = (1.0 + 0.9 * (t * 0.7).sin(), 1.0 + 0.9 * (t * 1.3).cos());
+            let b = 0.8 * (a * c).sqrt() * (t * 0.23).sin();
+            let cov = Matrix2::new(a, b, b, c) * (scale * scale);
+            let Some(fast) = tangential_hermite(&mean, &cov, distance, range) else {
+                continue;
+            };
+            accepted += 1;
+            let eig = Eigen2::of(&cov);
+            let (m1, m2) = eig.coordinates(&mean);
+            let slow = eigenbasis_quadrature(&eig, m1, m2, range);
+            assert!(
+                (fast - slow).abs() <= 1e-12,
+                "case {i}: fast {fast}, adaptive {slow}"
+            );
+        }
+        // Coverage guard: the eccentric half of these cases legitimately falls back.
+        assert!(accepted >= 200, "fast path accepted only {accepted} of 400");
+    }
 
     #[test]
     fn kronrod_rule_integrates_degree_22_polynomials_exactly() {
