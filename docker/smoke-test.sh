@@ -41,7 +41,10 @@ say "building the static binary (release, crt-static)"
 RUSTFLAGS='-C target-feature=+crt-static' \
   cargo build --quiet --release --locked --target x86_64-unknown-linux-gnu --bin clamp-planner
 binary="$root/target/x86_64-unknown-linux-gnu/release/clamp-planner"
-if ldd "$binary" >/dev/null 2>&1; then fail "$binary is dynamically linked"; fi
+# A static-pie has no program interpreter (`ldd` exits 0 on it too, so it cannot tell).
+if readelf -lW "$binary" | grep -q 'Requesting program interpreter'; then
+  fail "$binary is dynamically linked"
+fi
 # Only the binary goes into the build context; debug info stays on the host.
 strip -o "$root/target/image/clamp-planner" "$binary"
 
@@ -103,9 +106,15 @@ port="$(free_port)"
 sed -e "s|__IMAGE__|$image|" -e "s|__PORT__|$port|" docker/k8s/podman/deployment.yaml >"$work/kube.yaml"
 say "podman kube play (hostNetwork) on 127.0.0.1:$port"
 podman kube play --replace "$work/kube.yaml" >/dev/null
-wait_serving "$port" || { podman pod logs clamp-planner-pod 2>&1 | tail -20; fail "kube play: no SERVING"; }
+# podman 4.3 names a Deployment's pod `<name>-pod-<replica>` and its containers
+# `<pod>-<container>`: clamp-planner-pod-0-planner.
+container="$(podman ps --format '{{.Names}}' | grep -E '^clamp-planner-pod(-[0-9]+)?-planner$' | head -1)"
+[ -n "$container" ] || { podman ps -a; fail "kube play: no planner container"; }
+wait_serving "$port" || { podman logs "$container" 2>&1 | tail -20; fail "kube play: no SERVING"; }
+# The command a Kubernetes exec probe would run, inside the container (podman's own probe
+# conversion needs a shell; see docker/k8s/podman/deployment.yaml).
+say "kube play: $container SERVING; inside it, clamp-planner health: $(podman exec "$container" /clamp-planner health)"
 exercise "$port"
-container="$(podman ps --filter pod=clamp-planner-pod --filter name=planner --format '{{.Names}}' | head -1)"
 podman stop -t 20 "$container" >/dev/null
 code="$(podman inspect --format '{{.State.ExitCode}}' "$container")"
 [ "$code" = 0 ] || fail "kube play: exit code $code after SIGTERM"

@@ -2,8 +2,10 @@
 # (docker/smoke-test.sh fills in __IMAGE__ and __PORT__):
 # - hostNetwork on 127.0.0.1 only (no bridge network, no private address ranges);
 # - one replica (podman runs one pod per Deployment);
-# - an exec probe running the image's own `clamp-planner health`, since podman turns probes
-#   into container health checks and does not implement `grpc:` probes.
+# - no probe: podman 4.3 implements no `grpc:` probe and turns an `exec` probe into a
+#   CMD-SHELL health check (`/bin/sh -c "... || exit 1"`), which cannot run in `scratch` (no
+#   shell), so it always reports unhealthy; it ignores the image's HEALTHCHECK too. The smoke
+#   test checks health from the host and with `podman exec ... /clamp-planner health`.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -36,11 +38,6 @@ spec:
               value: "127.0.0.1:__PORT__"
             - name: CLAMP_HEALTH_ADDR
               value: "127.0.0.1:__PORT__"
-          livenessProbe:
-            exec:
-              command: ["/clamp-planner", "health"]
-            periodSeconds: 10
-            timeoutSeconds: 3
           resources:
             requests:
               cpu: 500m
