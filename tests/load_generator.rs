@@ -1,5 +1,7 @@
-//! The load generator against real tonic servers on 127.0.0.1:0, and its summary on
-//! synthetic recordings.
+//! The load generator against real tonic servers on 127.0.0.1:0 (a stand-in planner with
+//! exact shedding, and the real clamp-planner server), and its summary on synthetic recordings.
+
+mod common;
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
@@ -216,6 +218,54 @@ async fn zero_concurrency_is_rejected() {
     ))
     .await;
     assert!(result.is_err());
+}
+
+/// Every RPC of the load generator against the real server (`service::start` on 127.0.0.1:0,
+/// as the service tests run it), below its concurrency limit: every call answered OK, and
+/// the links of every call counted.
+#[tokio::test]
+async fn every_rpc_against_the_real_server() {
+    let concurrency = 3;
+    let server = common::TestServer::start_with(clamp_planner::service::ServeConfig {
+        max_concurrent_requests: concurrency,
+        ..Default::default()
+    })
+    .await;
+    let target = format!("http://{}", server.addr);
+    let cases = [
+        (Rpc::Health, 0, Team::Paper, 40),
+        (Rpc::PredictConnectivity, 200, Team::Paper, 12),
+        (Rpc::PlanFollowers, 0, Team::Paper, 12),
+        (Rpc::PlanFollowers, 0, Team::Generated(4), 3),
+    ];
+    for (rpc, links, team, requests) in cases {
+        let workload = Workload::build(rpc, links, PredictionMethod::Exact, team, 11);
+        let summary = run(config(
+            target.clone(),
+            workload,
+            concurrency,
+            Bound::Requests(requests),
+        ))
+        .await
+        .unwrap();
+        let case = format!("{rpc:?} {team:?}: {:?}", summary.errors);
+        assert_eq!(summary.count, requests, "{case}");
+        assert_eq!(summary.status_codes.get("OK"), Some(&requests), "{case}");
+        assert_eq!(summary.status_codes.len(), 1, "{case}");
+        assert!(summary.errors.is_empty(), "{case}");
+        assert_eq!(
+            summary.histogram.iter().map(|b| b.count).sum::<u64>(),
+            requests,
+            "{case}"
+        );
+        if rpc == Rpc::PredictConnectivity {
+            let items = summary.items.as_ref().expect("links are counted");
+            assert_eq!((items.item.as_str(), items.per_request), ("links", links));
+            let expected = (requests * links as u64) as f64 / (summary.total_ms / 1e3);
+            assert!((items.per_second - expected).abs() <= 1e-9 * expected);
+        }
+    }
+    server.stop().await;
 }
 
 fn synthetic_summary() -> Summary {
