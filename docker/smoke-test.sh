@@ -37,10 +37,14 @@ CONF
 export CONTAINERS_CONF="$work/containers.conf"
 
 # --- image --------------------------------------------------------------------------------
-say "building the static binary (release, crt-static)"
+# CI builds this from scratch on every clean clone: the light `container` profile (Cargo.toml)
+# costs far less than `--release` (docs/deployment.md). CLAMP_IMAGE_PROFILE=release tests the
+# production build.
+profile="${CLAMP_IMAGE_PROFILE:-container}"
+say "building the static binary (profile $profile, crt-static)"
 RUSTFLAGS='-C target-feature=+crt-static' \
-  cargo build --quiet --release --locked --target x86_64-unknown-linux-gnu --bin clamp-planner
-binary="$root/target/x86_64-unknown-linux-gnu/release/clamp-planner"
+  cargo build --quiet --profile "$profile" --locked --target x86_64-unknown-linux-gnu --bin clamp-planner
+binary="$root/target/x86_64-unknown-linux-gnu/$profile/clamp-planner"
 # A static-pie has no program interpreter (`ldd` exits 0 on it too, so it cannot tell).
 if readelf -lW "$binary" | grep -q 'Requesting program interpreter'; then
   fail "$binary is dynamically linked"

@@ -2,26 +2,29 @@
 # Reproduces the tables of docs/benchmarks.md: a release server and the load generator on this
 # host (127.0.0.1 only), each RPC at concurrency 1, 4, 16, 64 beside the health-Check baseline,
 # then the overload run. Usage: scripts/bench-load.sh [DURATION]   (default 5s per cell)
+# Extra `serve` flags through CLAMP_BENCH_SERVE_ARGS, e.g.
+#   CLAMP_BENCH_SERVE_ARGS='--max-concurrent-requests 64' scripts/bench-load.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 duration="${1:-5s}"
 out="target/bench-load"
 mkdir -p "$out"
 
-# The same static release binary as the container image (one release build for both).
-RUSTFLAGS='-C target-feature=+crt-static' \
-  cargo build --quiet --release --locked --target x86_64-unknown-linux-gnu --bin clamp-planner
-bin=target/x86_64-unknown-linux-gnu/release/clamp-planner
+# The plain release build (the production image's binary is the same code, linked statically).
+cargo build --quiet --release --locked --bin clamp-planner
+bin=target/release/clamp-planner
 port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
 target="http://127.0.0.1:$port"
 
-CLAMP_LOG_LEVEL=warn "$bin" serve --listen "127.0.0.1:$port" &
+# shellcheck disable=SC2086 # word splitting of the extra flags is intended
+CLAMP_LOG_LEVEL=warn "$bin" serve --listen "127.0.0.1:$port" ${CLAMP_BENCH_SERVE_ARGS:-} &
 server=$!
 trap 'kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true' EXIT
 for _ in $(seq 1 50); do "$bin" health --addr "127.0.0.1:$port" >/dev/null 2>&1 && break; sleep 0.2; done
 rss() { awk '/VmRSS/ {print $2}' "/proc/$server/status"; }
 
-echo "server pid $server on $target; $(nproc) cores; $duration per cell; RSS at start $(rss) kB"
+echo "server pid $server on $target (serve ${CLAMP_BENCH_SERVE_ARGS:-with defaults}); $(nproc) cores;"
+echo "$duration per cell; RSS at start $(rss) kB; load at start: $(uptime | sed 's/.*load/load/')"
 echo
 echo "| RPC | concurrency | requests/s (all) | OK/s | p50 ms | p99 ms | shed % | links/s | health Check req/s (same run) |"
 echo "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
@@ -45,7 +48,7 @@ PY
   done
 done
 echo
-echo "RSS after the table: $(rss) kB"
+echo "RSS after the table: $(rss) kB; load: $(uptime | sed 's/.*load/load/')"
 
 echo
 echo "Overload: 64 PredictConnectivity workers (10000 links each) past the concurrency limit,"
@@ -53,19 +56,25 @@ echo "with a health-Check client alongside"
 "$bin" load --target "$target" --rpc predict-connectivity --links 10000 --concurrency 64 \
   --duration "$duration" --format json >"$out/overload.json" &
 flood=$!
+# RSS sampled from /proc every 100 ms while the flood runs.
+(while kill -0 "$flood" 2>/dev/null; do rss; sleep 0.1; done) >"$out/overload-rss.txt" &
+sampler=$!
 sleep 1
 "$bin" load --target "$target" --rpc health --concurrency 1 --duration 2s --format json \
   >"$out/overload-health.json"
-rss_during="$(rss)"
 wait "$flood"
-python3 - "$out/overload.json" "$out/overload-health.json" "$rss_during" "$(rss)" <<'PY'
+wait "$sampler"
+python3 - "$out/overload.json" "$out/overload-health.json" "$out/overload-rss.txt" "$(rss)" <<'PY'
 import json, sys
 s = json.load(open(sys.argv[1])); h = json.load(open(sys.argv[2]))
+samples = [int(line) for line in open(sys.argv[3]) if line.strip()]
 print(f'  flood: {s["count"]} calls, {s["requests_per_second"]:,.0f}/s, status codes {s["status_codes"]}')
 print(f'  flood latency p50 {s["latency_ms"]["p50"]:.3f} ms, p99 {s["latency_ms"]["p99"]:.3f} ms')
 if s["errors"]:
     print(f'  errors: {s["errors"]}')
 print(f'  health during the flood: {h["count"]} calls, {h["status_codes"]}, '
       f'p50 {h["latency_ms"]["p50"]:.3f} ms, p99 {h["latency_ms"]["p99"]:.3f} ms')
-print(f'  RSS during {sys.argv[3]} kB, after {sys.argv[4]} kB')
+print(f'  RSS during the flood ({len(samples)} samples): min {min(samples)} kB, '
+      f'max {max(samples)} kB; after {sys.argv[4]} kB')
 PY
+echo "load at the end: $(uptime | sed 's/.*load/load/')"
