@@ -127,7 +127,12 @@ impl Schedule {
             Bound::Duration(d) if not_before >= self.start + d => return None,
             _ => {}
         }
-        tokio::time::sleep_until(not_before).await;
+        // Sleep only when paced: tokio's timer has millisecond granularity, so even a
+        // `sleep_until(now)` waits for the next tick, ~1 ms per call (it capped a closed-loop
+        // worker at ~700 calls/s).
+        if self.rate.is_some() {
+            tokio::time::sleep_until(not_before).await;
+        }
         match self.bound {
             Bound::Duration(d) if Instant::now() >= self.start + d => None,
             _ => Some(index),
