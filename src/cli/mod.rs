@@ -1,7 +1,9 @@
 //! The `clamp-planner` command line: a thin dispatcher; each subcommand lives in its own file.
 
 mod health;
+mod reproduce;
 mod serve;
+mod simulate;
 
 use clap::{Parser, Subcommand};
 
@@ -21,6 +23,10 @@ pub enum Command {
     Serve(serve::ServeArgs),
     /// Check a server's health (grpc.health.v1.Health/Check); exit code 0 iff SERVING.
     Health(health::HealthArgs),
+    /// Run a simulated CLAMP-LF scenario, planning in process or through a server.
+    Simulate(simulate::SimulateArgs),
+    /// Regenerate the paper's Fig. 2, Fig. 4 and Table II (Figs. 5-6) into docs/results.
+    Reproduce(reproduce::ReproduceArgs),
     /// Load-tests a running server (ghz-style summary).
     Load(load::LoadArgs),
 }
@@ -30,6 +36,8 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
         Command::Serve(args) => serve::run(args),
         Command::Health(args) => health::run(args),
+        Command::Simulate(args) => simulate::run(args),
+        Command::Reproduce(args) => reproduce::run(args),
         Command::Load(args) => load::run(args),
     }
 }
