@@ -37,14 +37,16 @@ CONF
 export CONTAINERS_CONF="$work/containers.conf"
 
 # --- image --------------------------------------------------------------------------------
-# CI builds this from scratch on every clean clone: the light `container` profile (Cargo.toml)
-# costs far less than `--release` (docs/deployment.md). CLAMP_IMAGE_PROFILE=release tests the
-# production build.
+# scripts/test passes CLAMP_IMAGE_PROFILE=dev: its tests were built for the same static target,
+# so the binary is already there. Run alone, the light `container` profile (Cargo.toml) is the
+# default; CLAMP_IMAGE_PROFILE=release tests the production build (docs/deployment.md).
 profile="${CLAMP_IMAGE_PROFILE:-container}"
 say "building the static binary (profile $profile, crt-static)"
 RUSTFLAGS='-C target-feature=+crt-static' \
   cargo build --quiet --profile "$profile" --locked --target x86_64-unknown-linux-gnu --bin clamp-planner
-binary="$root/target/x86_64-unknown-linux-gnu/$profile/clamp-planner"
+profile_dir="$profile"
+[ "$profile" = dev ] && profile_dir=debug
+binary="$root/target/x86_64-unknown-linux-gnu/$profile_dir/clamp-planner"
 # A static-pie has no program interpreter (`ldd` exits 0 on it too, so it cannot tell).
 if readelf -lW "$binary" | grep -q 'Requesting program interpreter'; then
   fail "$binary is dynamically linked"
