@@ -46,7 +46,7 @@ pub struct LoadArgs {
     #[arg(long, default_value_t = 1)]
     pub connections: usize,
     /// Run for this long (`500ms`, `10s`, `2m`).
-    #[arg(long, value_parser = parse_duration)]
+    #[arg(long, value_parser = crate::service::parse_duration)]
     pub duration: Option<Duration>,
     /// Stop after this many calls.
     #[arg(long)]
@@ -64,7 +64,7 @@ pub struct LoadArgs {
     #[arg(long)]
     pub rate: Option<f64>,
     /// Per-call deadline.
-    #[arg(long, value_parser = parse_duration, default_value = "20s")]
+    #[arg(long, value_parser = crate::service::parse_duration, default_value = "20s")]
     pub timeout: Duration,
     /// Seed of the generated requests.
     #[arg(long, default_value_t = 1)]
@@ -123,45 +123,4 @@ pub fn run(args: LoadArgs) -> Result<(), Box<dyn std::error::Error>> {
         FormatArg::Json => println!("{}", summary.to_json()),
     }
     Ok(())
-}
-
-/// Parses `250ms`, `10s`, `1.5s`, `2m` (a bare number means seconds).
-pub fn parse_duration(s: &str) -> Result<Duration, String> {
-    let s = s.trim();
-    let split = s
-        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
-        .unwrap_or(s.len());
-    let (number, unit) = s.split_at(split);
-    let value: f64 = number
-        .parse()
-        .map_err(|_| format!("`{s}` is not a duration like 500ms, 10s or 2m"))?;
-    let seconds = match unit {
-        "ms" => value / 1e3,
-        "" | "s" => value,
-        "m" => value * 60.0,
-        "h" => value * 3600.0,
-        _ => {
-            return Err(format!(
-                "unknown duration unit `{unit}` (use ms, s, m or h)"
-            ));
-        }
-    };
-    Duration::try_from_secs_f64(seconds).map_err(|e| format!("`{s}`: {e}"))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn durations_parse_with_units() {
-        assert_eq!(parse_duration("500ms"), Ok(Duration::from_millis(500)));
-        assert_eq!(parse_duration("10s"), Ok(Duration::from_secs(10)));
-        assert_eq!(parse_duration("1.5s"), Ok(Duration::from_millis(1500)));
-        assert_eq!(parse_duration("2m"), Ok(Duration::from_secs(120)));
-        assert_eq!(parse_duration("3"), Ok(Duration::from_secs(3)));
-        assert!(parse_duration("ten").is_err());
-        assert!(parse_duration("5 parsecs").is_err());
-        assert!(parse_duration("").is_err());
-    }
 }

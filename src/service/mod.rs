@@ -19,5 +19,5 @@ pub mod planner_service;
 pub mod server;
 pub mod telemetry;
 
-pub use config::ServeConfig;
+pub use config::{ServeConfig, parse_duration};
 pub use server::{RunningServer, ServeError, bind_and_start, start};
