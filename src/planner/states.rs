@@ -134,6 +134,12 @@ pub fn expected_cost_below(
     let budget = options.state_budget.max(1) as u64;
     let fits = branchable < 63 && (1u64 << branchable) <= budget;
     let enumerate = branchable <= ENUMERATE_MAX_LINKS || (fits && options.delta <= 0.0);
+    if enumerate
+        && let Some(bar) = bar
+        && let Some(pruned) = jensen_prune(prior, links, probabilities, bar, branchable)
+    {
+        return Ok(pruned);
+    }
     if !enumerate
         && let Some(information) = &prior.information
         && let Some(estimate) = tree_estimate(
@@ -158,6 +164,42 @@ pub fn expected_cost_below(
         *options
     };
     enumerate_states(prior, links, probabilities, &options, cancel)
+}
+
+/// Before enumerating 2^k states for a caller that only needs to know whether the action can
+/// beat `bar`: the Jensen value at the mean information (one Cholesky) is a rigorous lower
+/// bound (the cost is convex in the information, `bound_tree.rs`), so an action whose bound
+/// is already [`beyond`](super::search::beyond) the bar is answered as pruned at once. The
+/// no-link cost is its rigorous upper bound (monotonicity). `None`: enumerate.
+fn jensen_prune(
+    prior: &PredictedPrior,
+    links: &[LinkJacobian],
+    probabilities: &[f64],
+    bar: f64,
+    uncertain_links: usize,
+) -> Option<CostEstimate> {
+    let mut mean_information = prior.information.as_ref()?.clone();
+    for (jac, &p) in links.iter().zip(probabilities) {
+        let p = crate::link::clamp_probability(p);
+        if jac.rows > 0 && p > 0.0 && !jac.add_information(&mut mean_information, p) {
+            return None;
+        }
+    }
+    let lower = super::bound_tree::leader_cost(mean_information, &prior.leader_coords)?;
+    if !super::search::beyond(lower, bar) {
+        return None;
+    }
+    let upper = prior.leader_trace(&prior.covariance).max(lower);
+    Some(CostEstimate {
+        expected: lower,
+        lower,
+        upper,
+        exact: false,
+        states_evaluated: 1,
+        unexplored_mass: 1.0,
+        uncertain_links,
+        pruned: true,
+    })
 }
 
 /// The bound tree's estimate, or `None` on a numerical failure (the caller enumerates).
