@@ -381,3 +381,48 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
     assert!(body.contains("clamp_requests_in_flight"), "{body}");
     server.stop().await;
 }
+
+/// Admission happens from the headers, before the message is read: with the only permit
+/// taken, an over-size request is shed as overloaded — had the server decoded it first, the
+/// answer would name `max_message_bytes` instead.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn overload_is_decided_before_the_message_is_decoded() {
+    let server = TestServer::start_with(ServeConfig {
+        max_concurrent_requests: 1,
+        limits: clamp_planner::service::config::Limits {
+            max_message_bytes: 1024,
+            ..clamp_planner::service::config::Limits::DEFAULT
+        },
+        ..ServeConfig::default()
+    })
+    .await;
+    let mut heavy_client = server.client.clone();
+    let mut heavy = Request::new(monte_carlo_request(1, 1_000_000));
+    heavy.set_timeout(Duration::from_secs(30));
+    let heavy = tokio::spawn(async move { heavy_client.predict_connectivity(heavy).await });
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    wait_until_shedding(&server).await;
+
+    let oversized = predict_request(
+        paper_links(PAPER_CONTROLS)
+            .into_iter()
+            .cycle()
+            .take(60)
+            .collect(),
+        pb::PredictionMethod::MeanDistance,
+    );
+    let status = server
+        .client
+        .clone()
+        .predict_connectivity(oversized)
+        .await
+        .expect_err("shed");
+    assert_eq!(status.code(), Code::ResourceExhausted);
+    assert!(
+        status.message().contains("max_concurrent_requests = 1"),
+        "{}",
+        status.message()
+    );
+    heavy.abort();
+    server.stop().await;
+}

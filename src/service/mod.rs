@@ -9,6 +9,7 @@
 //! - [`server`]: startup, health, reflection, TLS and graceful shutdown;
 //! - [`telemetry`], [`metrics`]: logs/spans and Prometheus metrics.
 
+pub mod admission;
 pub mod config;
 pub mod convert;
 pub mod deadline;

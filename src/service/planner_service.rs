@@ -33,10 +33,12 @@ pub struct PlannerService {
     limits: Limits,
     default_timeout: Duration,
     max_concurrent: usize,
-    /// Admission: a request that finds no permit is shed at once (no queue). A semaphore in
-    /// the service, not tower's `LoadShed` layer, because tonic would turn the layer's
-    /// `Overloaded` error into `UNKNOWN`-ish statuses; here we answer `RESOURCE_EXHAUSTED`
-    /// ourselves, and only PlannerService is limited (health stays responsive).
+    /// Admission: a request that finds no permit is shed at once (no queue). A semaphore, not
+    /// tower's `LoadShed` layer, because tonic would turn the layer's `Overloaded` error into
+    /// `UNKNOWN`-ish statuses; we answer `RESOURCE_EXHAUSTED` ourselves, and only
+    /// PlannerService is limited (health stays responsive). The server's
+    /// [`AdmissionLayer`](super::admission::AdmissionLayer) takes the permit from these same
+    /// permits before the message is decoded; the check here covers direct calls.
     permits: Arc<Semaphore>,
 }
 
@@ -49,6 +51,11 @@ impl PlannerService {
             max_concurrent,
             permits: Arc::new(Semaphore::new(max_concurrent)),
         }
+    }
+
+    /// The admission permits, shared with the server's admission layer.
+    pub fn permits(&self) -> (Arc<Semaphore>, usize) {
+        (self.permits.clone(), self.max_concurrent)
     }
 
     /// Runs `work` off the reactor under admission control and the request's deadline.
@@ -64,7 +71,11 @@ impl PlannerService {
     {
         // The clock starts when the request's headers arrived, before the message was decoded.
         let start = deadline::arrival(extensions).unwrap_or_else(Instant::now);
-        let Ok(permit) = self.permits.clone().try_acquire_owned() else {
+        let admitted = extensions
+            .get::<super::admission::Admitted>()
+            .and_then(|admitted| admitted.take());
+        let Some(permit) = admitted.or_else(|| self.permits.clone().try_acquire_owned().ok())
+        else {
             metrics::record_load_shed(rpc);
             return Err(ServiceError::Overloaded {
                 limit: self.max_concurrent,

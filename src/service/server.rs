@@ -18,6 +18,7 @@ use tonic_health::server::HealthReporter;
 
 use crate::proto::clamp_v1::planner_service_server::{PlannerServiceServer, SERVICE_NAME};
 
+use super::admission::AdmissionLayer;
 use super::config::ServeConfig;
 use super::deadline;
 use super::message_limit::MessageLimitLayer;
@@ -130,8 +131,10 @@ where
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
         .build_v1alpha()?;
     let max_message_bytes = config.limits.max_message_bytes;
-    let planner = PlannerServiceServer::new(PlannerService::new(&config))
-        .max_decoding_message_size(max_message_bytes);
+    let planner_service = PlannerService::new(&config);
+    let (permits, limit) = planner_service.permits();
+    let planner =
+        PlannerServiceServer::new(planner_service).max_decoding_message_size(max_message_bytes);
 
     let mut builder = Server::builder().tcp_nodelay(true);
     if let Some(tls) = tls {
@@ -141,6 +144,7 @@ where
         .layer(
             tower::ServiceBuilder::new()
                 .layer(MessageLimitLayer::new(max_message_bytes))
+                .layer(AdmissionLayer::new(permits, limit))
                 .map_request(deadline::capture_client_timeout)
                 .into_inner(),
         )
