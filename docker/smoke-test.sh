@@ -18,6 +18,8 @@ for tool in podman buildah runc; do command -v "$tool" >/dev/null || missing+=("
 if [ ${#missing[@]} -gt 0 ]; then
   [ "$(id -u)" = 0 ] || fail "need ${missing[*]} (apt-get install -y podman buildah runc, as root)"
   say "installing ${missing[*]} from Debian"
+  # A fresh machine may have no package lists yet.
+  DEBIAN_FRONTEND=noninteractive apt-get update -qq >/dev/null
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq podman buildah runc >/dev/null
 fi
 
