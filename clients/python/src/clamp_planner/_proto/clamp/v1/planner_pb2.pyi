@@ -550,13 +550,17 @@ class PlanFollowersRequest(_message.Message):
     seed: _builtins.int
     """Seed for MONTE_CARLO and TIE_BREAK_RANDOM."""
     epsilon: _builtins.float
-    """Links with probability < epsilon or > 1 - epsilon are fixed; absent means 1e-9."""
+    """Links with probability < epsilon or > 1 - epsilon are never branched on (their
+    neglected mass stays inside the cost interval); absent means 1e-9.
+    """
     delta: _builtins.float
-    """Largest link-state mass left unexplored; absent means 1e-4."""
+    """Precision target: enumeration leaves at most this link-state mass unexplored; the bound
+    tree stops once its interval is <= delta * (no-link cost - all-link cost). Absent means 1e-4.
+    """
     state_budget: _builtins.int
-    """Most link states evaluated per joint action; 0 means the default."""
+    """Most link states (enumeration) or bound-tree nodes per joint action; 0 means 4096."""
     action_budget: _builtins.int
-    """Most joint actions evaluated exhaustively; 0 means the default."""
+    """Most joint actions evaluated exhaustively (beyond: coordinate descent); 0 means 625."""
     assume_independent: _builtins.bool
     """Ignore the joint covariance's cross terms when predicting links (the paper's assumption)."""
     tie_break: Global___TieBreak.ValueType
