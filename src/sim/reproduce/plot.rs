@@ -41,12 +41,21 @@ pub struct Frame<'a> {
     pub y: Range<f64>,
 }
 
-/// Lines on one chart; points outside the y range are clipped to it, non-finite ones split
-/// the line (a raw series that diverges is drawn up to where it leaves the frame).
-pub fn line_chart(path: &Path, frame: &Frame, lines: &[Line]) -> Result<(), ReproduceError> {
-    let root = SVGBackend::new(path, (900, 560)).into_drawing_area();
+/// A white canvas with the frame's caption, axes, mesh and axis labels: the part every chart
+/// here shares.
+fn framed_chart<'r, 'b>(
+    root: &'r DrawingArea<SVGBackend<'b>, plotters::coord::Shift>,
+    frame: &Frame,
+) -> Result<
+    ChartContext<
+        'r,
+        SVGBackend<'b>,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    ReproduceError,
+> {
     root.fill(&WHITE).map_err(plot_error)?;
-    let mut chart = ChartBuilder::on(&root)
+    let mut chart = ChartBuilder::on(root)
         .caption(frame.title, ("sans-serif", 20))
         .margin(12)
         .x_label_area_size(45)
@@ -59,6 +68,14 @@ pub fn line_chart(path: &Path, frame: &Frame, lines: &[Line]) -> Result<(), Repr
         .y_desc(frame.y_label)
         .draw()
         .map_err(plot_error)?;
+    Ok(chart)
+}
+
+/// Lines on one chart; points outside the y range are clipped to it, non-finite ones split
+/// the line (a raw series that diverges is drawn up to where it leaves the frame).
+pub fn line_chart(path: &Path, frame: &Frame, lines: &[Line]) -> Result<(), ReproduceError> {
+    let root = SVGBackend::new(path, (900, 560)).into_drawing_area();
+    let mut chart = framed_chart(&root, frame)?;
     for line in lines {
         let style = line.color.stroke_width(2);
         let (lo, hi) = (frame.y.start, frame.y.end);
@@ -127,20 +144,7 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
 /// side by side at each x.
 pub fn box_chart(path: &Path, frame: &Frame, groups: &[BoxGroup]) -> Result<(), ReproduceError> {
     let root = SVGBackend::new(path, (1000, 560)).into_drawing_area();
-    root.fill(&WHITE).map_err(plot_error)?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(frame.title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(45)
-        .y_label_area_size(60)
-        .build_cartesian_2d(frame.x.clone(), frame.y.clone())
-        .map_err(plot_error)?;
-    chart
-        .configure_mesh()
-        .x_desc(frame.x_label)
-        .y_desc(frame.y_label)
-        .draw()
-        .map_err(plot_error)?;
+    let mut chart = framed_chart(&root, frame)?;
     let slot = 0.8 / groups.len().max(1) as f64;
     let half = slot * 0.4;
     for (g, group) in groups.iter().enumerate() {
