@@ -123,6 +123,7 @@ fn root_bounds_bracket_the_exact_expectation() {
                     epsilon: 0.0,
                     delta: 0.0,
                     state_budget: 1,
+                    screen: false,
                 },
             );
             assert_eq!(est.states_evaluated, 1);
@@ -154,6 +155,7 @@ fn cut_trees_contain_the_exact_expectation() {
                 epsilon: [0.0, 1e-3, 0.05][case % 3],
                 delta: [0.0, 1e-3, 1e-2][case % 3],
                 state_budget: rng.random_range(3..60),
+                screen: false,
             };
             let est = estimate(&t, &model, &probs, &options);
             let slack = 1e-12 * brute;
@@ -186,6 +188,7 @@ fn fully_expanded_tree_equals_brute_force() {
                     epsilon: 0.0,
                     delta: 1e-300,
                     state_budget: usize::MAX,
+                    screen: false,
                 },
             );
             assert!(est.exact, "{model:?}");
@@ -212,6 +215,7 @@ fn a_pruned_estimate_is_beyond_its_bar_and_still_rigorous() {
         epsilon: 0.0,
         delta: 1e-6,
         state_budget: 4096,
+        screen: false,
     };
     let jac = jacobians(&t, &model);
     let bar = 0.5 * brute;

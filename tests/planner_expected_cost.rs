@@ -14,6 +14,7 @@ const NO_CUT: StateOptions = StateOptions {
     epsilon: 0.0,
     delta: 0.0,
     state_budget: usize::MAX,
+    screen: false,
 };
 
 /// Jacobians of every possible link of `t` at its current means (no move).
@@ -217,6 +218,7 @@ fn interval_contains_brute_force_when_states_are_cut() {
                 epsilon,
                 delta,
                 state_budget: budget,
+                screen: false,
             };
             let est = expected_cost(
                 &prior,
@@ -254,6 +256,7 @@ fn epsilon_fixing_keeps_the_neglected_mass_inside_the_interval() {
         epsilon: 1e-3,
         delta: 0.0,
         state_budget: usize::MAX,
+        screen: false,
     };
     let est = expected_cost(
         &prior,

@@ -1,42 +1,54 @@
 //! Branch and bound over the uncertain links' states: rigorous bounds per subtree.
 //!
-//! A tree node fixes the states of the first `depth` links of the branching order; its mass
-//! is the product of those links' state probabilities. Every other link (the node's
-//! *remaining* links R, including the ε-links that are never branched on) is bounded:
+//! A tree node fixes the states of some uncertain links; its mass is the product of those
+//! links' state probabilities. Every other link (the node's *remaining* links R, including
+//! the ε-links that are never branched on) is bounded in closed form. With Λ_F the node's
+//! information (prior, certain links, fixed-present links), J_l = H_lᵀR_l⁻¹H_l,
+//! f(Λ) = tr(E_Lᵀ Λ⁻¹ E_L) (the leaders' trace, eq. 19), v_l = p_l(1 − p_l) and
+//! Λ̄ = Λ_F + Σ_R p_l J_l the mean information:
 //!
-//! - **Lower (Jensen).** The cost f(Λ) = tr(E_Lᵀ Λ⁻¹ E_L) is convex in the information
-//!   matrix Λ (Λ ↦ Λ⁻¹ is operator convex on positive definite matrices) and Λ is affine in
-//!   the links' indicator variables, so E[f | node] ≥ f(Λ_F + Σ_R p_l J_l), J_l = HᵀR⁻¹H.
-//! - **Upper (monotone chains).** More links never increase f. Sort the remaining likely
-//!   links A (p ≥ ½) by p descending and split the probability space by the first absent
-//!   one: on "A₁..A_{i−1} present, A_i absent" the cost is ≤ f(Λ_F + J(A_{<i})). On "all of
-//!   A present" split again by the first *present* unlikely link B_j (B by p descending):
-//!   cost ≤ f(Λ_F + J(A) + J_j); if none is present the state is exactly F + A. The events
-//!   partition the space, so the sum of probability × bound is a rigorous upper bound.
+//! - **Lower (second order).** For Λ = Λ̄ + Δ, Δ = Σ_R (b_l − p_l) J_l, the exact identity
+//!   Λ⁻¹ = Λ̄⁻¹ − Λ̄⁻¹ΔΛ̄⁻¹ + Λ̄⁻¹ΔΛ⁻¹ΔΛ̄⁻¹ holds. The middle term has zero mean; every
+//!   state has Λ ≤ Λ_hi = Λ_F + Σ_R J_l, so Λ⁻¹ ≥ Λ_hi⁻¹ and, with independent links
+//!   (eq. 18), E[f | node] ≥ f(Λ̄) + Σ_R v_l tr(E_Lᵀ Λ̄⁻¹ J_l Λ_hi⁻¹ J_l Λ̄⁻¹ E_L). This is
+//!   the Jensen bound f(Λ̄) (convexity) plus a non-negative second-order term.
+//! - **Upper (optimal fixed gains).** The posterior of every state is the best linear
+//!   estimate, so its covariance is below that of any estimator x̂ = x̂_F + Σ b_l K_l r_l
+//!   with gains fixed in advance. The expected error covariance over independent b is
+//!   quadratic in the gains and is minimised by K_l = X H_lᵀ R̃_l⁻¹ with the *inflated*
+//!   noise R̃_l = R_l + (1 − p_l) H_l Λ_F⁻¹ H_lᵀ, where it equals
+//!   X = (Λ_F + Σ_R p_l H_lᵀ R̃_l⁻¹ H_l)⁻¹. So E[f | node] ≤ tr_L(X): one Cholesky, exact
+//!   when every remaining link is certain. (Taking the second-order identity with
+//!   Λ⁻¹ ≤ Λ_F⁻¹ instead gives the sub-optimal gains K_l = Λ̄⁻¹H_lᵀR_l⁻¹; both bounds are
+//!   computed and the smaller is used.)
+//! - **Estimate.** The second-order Taylor value, f(Λ̄) + Σ_R v_l tr(E_Lᵀ Λ̄⁻¹ J_l Λ̄⁻¹
+//!   J_l Λ̄⁻¹ E_L), clamped into [lower, upper].
+//!
+//! The three second-order sums differ only in the middle matrix (Λ_hi⁻¹, Λ̄⁻¹, Λ_F⁻¹), and
+//! their per-link difference v_l·(term with Λ_F⁻¹ − term with Λ_hi⁻¹) says how much of the
+//! node's width link l causes: each node is split on its own widest branchable link.
 //!
 //! The tree is refined best-first: the leaf with the largest mass × (upper − lower) is split
-//! on its next link until Σ mass·(upper − lower) ≤ the target, the node budget is reached,
-//! or (pruning) the lower bound already exceeds a caller's bar. The point estimate is
-//! Σ mass × Jensen value (the lower bound: the Jensen gap is second order in the remaining
-//! links' spread, the chains' slack first order).
+//! until Σ mass·(upper − lower) ≤ the target, the node budget is reached, no leaf can be
+//! split, or (pruning) the lower bound already exceeds a caller's bar.
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-use nalgebra::{DMatrix, Matrix2};
+use nalgebra::{DMatrix, Matrix2, Vector2};
 
 use super::PlanError;
 use crate::cancel::Cancel;
 use crate::measurement::LinkJacobian;
 
-/// One link that carries information and has non-zero probability.
+/// One link that carries information and has a probability strictly inside (0, 1).
 pub(super) struct TreeLink {
     pub jacobian: LinkJacobian,
     /// Cᵀ R⁻¹ C, added at the (a,a), (b,b), −(a,b), −(b,a) blocks.
     pub information: Matrix2<f64>,
     pub probability: f64,
-    /// Position in the branching order, `usize::MAX` if never branched on (ε-link).
-    pub rank: usize,
+    /// May be branched on (false: an ε-link, always bounded).
+    pub branchable: bool,
 }
 
 /// What the tree needs besides its links.
@@ -45,8 +57,6 @@ pub(super) struct TreeProblem<'a> {
     pub base: DMatrix<f64>,
     pub leader_coords: &'a [usize],
     pub links: Vec<TreeLink>,
-    /// Link indices (into `links`) in branching order.
-    pub order: Vec<usize>,
 }
 
 /// Where refinement stopped.
@@ -70,11 +80,20 @@ pub(super) struct Refinement {
     pub bar: Option<f64>,
 }
 
-struct Node {
-    present: Vec<bool>,
-    mass: f64,
+/// One node's bounds and the link it would be split on (`None`: nothing left to branch).
+#[derive(Clone, Copy)]
+struct Bounds {
     lower: f64,
     upper: f64,
+    estimate: f64,
+    split: Option<usize>,
+}
+
+struct Node {
+    /// (link, present) for every link this node fixes.
+    fixed: Vec<(usize, bool)>,
+    mass: f64,
+    bounds: Bounds,
 }
 
 /// Max-heap key: mass × width, then the node index (deterministic order).
@@ -120,217 +139,257 @@ pub(super) fn leader_cost(lambda: DMatrix<f64>, leader_coords: &[usize]) -> Opti
     total.is_finite().then_some(total)
 }
 
+/// Adds `block` at a link's (a,a), (b,b), −(a,b), −(b,a) 2×2 blocks (robot indices).
+fn add_block(lambda: &mut DMatrix<f64>, j: &LinkJacobian, block: Matrix2<f64>) {
+    let a = 2 * j.a;
+    let mut add = |r: usize, c: usize, m: Matrix2<f64>| {
+        let mut view = lambda.fixed_view_mut::<2, 2>(r, c);
+        view += m;
+    };
+    add(a, a, block);
+    if let Some(b) = j.b {
+        let b = 2 * b;
+        add(b, b, block);
+        add(a, b, -block);
+        add(b, a, -block);
+    }
+}
+
+/// The 2×2 covariance of the link's relative coordinate p_a − p_b (p_a for an anchor link)
+/// under covariance `p`.
+fn relative_block(p: &DMatrix<f64>, j: &LinkJacobian) -> Matrix2<f64> {
+    let a = 2 * j.a;
+    let block = |r: usize, c: usize| p.fixed_view::<2, 2>(r, c).into_owned();
+    let mut out = block(a, a);
+    if let Some(b) = j.b {
+        let b = 2 * b;
+        out += block(b, b) - block(a, b) - block(b, a);
+    }
+    out
+}
+
+/// Λ⁻¹ of a symmetric positive definite Λ, or `None` if it is not: Cholesky Λ = LLᵀ, then
+/// L⁻¹ and Λ⁻¹ = L⁻ᵀL⁻¹, all in place (a third of the flops of solving against I).
+pub(super) fn spd_inverse(mut a: DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let n = a.nrows();
+    // Cholesky, lower triangle (column-major: a[(i, k)] with i ≥ k).
+    for k in 0..n {
+        let mut diag = a[(k, k)];
+        for m in 0..k {
+            diag -= a[(k, m)] * a[(k, m)];
+        }
+        if !(diag > 0.0 && diag.is_finite()) {
+            return None;
+        }
+        let diag = diag.sqrt();
+        a[(k, k)] = diag;
+        for i in k + 1..n {
+            let mut s = a[(i, k)];
+            for m in 0..k {
+                s -= a[(i, m)] * a[(k, m)];
+            }
+            a[(i, k)] = s / diag;
+        }
+    }
+    // L⁻¹ in place (lower triangle).
+    for k in 0..n {
+        a[(k, k)] = 1.0 / a[(k, k)];
+        for i in k + 1..n {
+            let mut s = 0.0;
+            for m in k..i {
+                s -= a[(i, m)] * a[(m, k)];
+            }
+            a[(i, k)] = s / a[(i, i)];
+        }
+    }
+    // Λ⁻¹ = L⁻ᵀ L⁻¹: entry (i, k), i ≥ k, is Σ_{m ≥ i} L⁻¹(m, i) L⁻¹(m, k).
+    for k in 0..n {
+        for i in k..n {
+            let mut s = 0.0;
+            for m in i..n {
+                s += a[(m, i)] * a[(m, k)];
+            }
+            a[(i, k)] = s;
+        }
+    }
+    for k in 0..n {
+        for i in k + 1..n {
+            a[(k, i)] = a[(i, k)];
+        }
+    }
+    a.iter().all(|v| v.is_finite()).then_some(a)
+}
+
 impl TreeProblem<'_> {
     fn add(&self, lambda: &mut DMatrix<f64>, link: usize, weight: f64) {
         let t = &self.links[link];
-        let j = t.information * weight;
-        let a = 2 * t.jacobian.a;
-        let mut add = |r: usize, c: usize, m: Matrix2<f64>| {
-            let mut view = lambda.fixed_view_mut::<2, 2>(r, c);
-            view += m;
-        };
-        add(a, a, j);
-        if let Some(b) = t.jacobian.b {
-            let b = 2 * b;
-            add(b, b, j);
-            add(a, b, -j);
-            add(b, a, -j);
-        }
+        add_block(lambda, &t.jacobian, t.information * weight);
     }
 
-    /// Branchable links (rank 0 on entry) by p(1 − p) × their effect at the root: the
-    /// leader-trace reduction of adding the link to the Jensen covariance.
-    pub fn branching_order(&self) -> Option<Vec<usize>> {
-        let mut lambda = self.base.clone();
-        for l in 0..self.links.len() {
-            self.add(&mut lambda, l, self.links[l].probability);
-        }
-        let p = lambda.cholesky()?.inverse();
-        let mut scored = Vec::new();
-        for (l, t) in self.links.iter().enumerate() {
-            if t.rank == 0 {
-                let q = t.probability * (1.0 - t.probability);
-                scored.push((q * self.reduction(&p, &t.jacobian)?, l));
+    /// The number of links that may be branched on.
+    pub fn branchable(&self) -> usize {
+        self.links.iter().filter(|t| t.branchable).count()
+    }
+
+    /// A node's bounds (module docs), or `None` on a numerical failure.
+    fn evaluate(&self, fixed: &[(usize, bool)]) -> Option<Bounds> {
+        let mut free = vec![true; self.links.len()];
+        let mut lambda_fixed = self.base.clone();
+        for &(l, on) in fixed {
+            free[l] = false;
+            if on {
+                self.add(&mut lambda_fixed, l, 1.0);
             }
         }
-        scored.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(&y.1)));
-        Some(scored.into_iter().map(|(_, l)| l).collect())
-    }
-
-    fn remaining(&self, depth: usize) -> impl Iterator<Item = usize> + '_ {
-        (0..self.links.len()).filter(move |&l| self.links[l].rank >= depth)
-    }
-
-    /// The Jensen lower bound and the fixed-gain upper bound of a node (module docs):
-    /// with P̄ = (Λ_F + Σ_R p J)⁻¹ and the gains K_l = P̄ H_lᵀ R_l⁻¹ applied to whichever
-    /// links are present, E[error covariance] = P̄ + Σ_R p(1−p) K_l H_l P_F H_lᵀ K_lᵀ, and the
-    /// optimal posterior of every state is below that linear estimator's error covariance.
-    fn jensen_and_gain_upper(
-        &self,
-        lambda_fixed: &DMatrix<f64>,
-        depth: usize,
-    ) -> Option<(f64, f64)> {
-        let mut lambda = lambda_fixed.clone();
-        for l in self.remaining(depth) {
-            self.add(&mut lambda, l, self.links[l].probability);
+        let remaining: Vec<usize> = (0..self.links.len()).filter(|&l| free[l]).collect();
+        if remaining.is_empty() {
+            let exact = leader_cost(lambda_fixed, self.leader_coords)?;
+            return Some(Bounds {
+                lower: exact,
+                upper: exact,
+                estimate: exact,
+                split: None,
+            });
         }
-        let d = lambda.nrows();
-        let selector = DMatrix::from_fn(d, self.leader_coords.len(), |r, c| {
-            if self.leader_coords[c] == r { 1.0 } else { 0.0 }
-        });
-        let pe = lambda.cholesky()?.solve(&selector); // P̄ E_L
-        let lower: f64 = self
-            .leader_coords
-            .iter()
-            .enumerate()
-            .map(|(c, &r)| pe[(r, c)])
-            .sum();
-        let p_fixed = lambda_fixed.clone().cholesky()?.inverse();
-        let mut extra = 0.0;
-        for l in self.remaining(depth) {
+        let mut mean_information = lambda_fixed.clone();
+        for &l in &remaining {
+            self.add(&mut mean_information, l, self.links[l].probability);
+        }
+        let p_fixed = spd_inverse(lambda_fixed)?;
+        let p_mean = spd_inverse(mean_information.clone())?;
+        let jensen: f64 = self.leader_coords.iter().map(|&c| p_mean[(c, c)]).sum();
+        let (mut low, mut mid) = (0.0, 0.0);
+        let mut variational = mean_information.clone();
+        let mut split: Option<(f64, usize)> = None;
+        for &l in &remaining {
             let t = &self.links[l];
-            let q = t.probability * (1.0 - t.probability);
-            if q == 0.0 {
+            let v = t.probability * (1.0 - t.probability);
+            if v == 0.0 {
                 continue;
             }
+            // tr(E_Lᵀ Λ̄⁻¹ J_l X J_l Λ̄⁻¹ E_L) = tr(X_rel W), W = Σ_c (J y_c)(J y_c)ᵀ, y_c the
+            // relative coordinate of the leader column c of Λ̄⁻¹.
             let j = &t.jacobian;
-            let a = 2 * j.a;
-            let block = |r: usize, c: usize| p_fixed.fixed_view::<2, 2>(r, c).into_owned();
-            let mut pd = block(a, a);
-            if let Some(b) = j.b {
-                let b = 2 * b;
-                pd += block(b, b) - block(a, b) - block(b, a);
-            }
-            let (c, r_inv) = if j.rows == 1 {
-                (
-                    Matrix2::new(j.coeff[(0, 0)], j.coeff[(0, 1)], 0.0, 0.0),
-                    Matrix2::new(1.0 / j.noise[(0, 0)], 0.0, 0.0, 0.0),
-                )
-            } else {
-                (j.coeff, j.noise.try_inverse()?)
-            };
-            let m = r_inv * (c * pd * c.transpose()) * r_inv;
-            let mut term = 0.0;
-            for col in 0..self.leader_coords.len() {
-                let mut v = nalgebra::Vector2::new(pe[(a, col)], pe[(a + 1, col)]);
+            let mut w = Matrix2::zeros();
+            for &c in self.leader_coords {
+                let mut y = Vector2::new(p_mean[(2 * j.a, c)], p_mean[(2 * j.a + 1, c)]);
                 if let Some(b) = j.b {
-                    v -= nalgebra::Vector2::new(pe[(2 * b, col)], pe[(2 * b + 1, col)]);
+                    y -= Vector2::new(p_mean[(2 * b, c)], p_mean[(2 * b + 1, c)]);
                 }
-                let x = c * v;
-                term += x.dot(&(m * x));
+                let x = t.information * y;
+                w += x * x.transpose();
             }
-            extra += q * term.max(0.0);
+            let term = |s: Matrix2<f64>| (s * w).trace().max(0.0);
+            let s_mean = relative_block(&p_mean, j);
+            // The lower bound's middle matrix (Λ̄ + (1 − 2p) J_l)⁻¹ has the relative block
+            // S (I + c J S)⁻¹ (Woodbury), S that of Λ̄⁻¹, c = 1 − 2p.
+            let c = 1.0 - 2.0 * t.probability;
+            let inflate = Matrix2::identity() + t.information * s_mean * c;
+            let s_low = s_mean * inflate.try_inverse()?;
+            let (lo, me) = (term(s_low).min(term(s_mean)), term(s_mean));
+            let jsj = t.information * s_low * t.information;
+            add_block(&mut variational, j, -(jsj + jsj.transpose()) * (0.5 * v));
+            low += v * lo;
+            mid += v * me;
+            if t.branchable {
+                // How much of the width this link causes: its spread times the difference
+                // between knowing nothing more (Λ_F⁻¹) and the lower bound's middle matrix.
+                let width = v * (term(relative_block(&p_fixed, j)) - lo);
+                if split.is_none_or(|(best, _)| width > best) {
+                    split = Some((width, l));
+                }
+            }
         }
-        let upper = lower + extra;
-        (lower.is_finite() && upper.is_finite()).then_some((lower, upper))
+        let decoupled = jensen + low;
+        let joint = leader_cost(variational, self.leader_coords).unwrap_or(decoupled);
+        let lower = decoupled.max(joint);
+        let upper = self.sequential_upper(p_fixed, &remaining)?.max(lower);
+        let estimate = (jensen + mid).clamp(lower, upper);
+        (lower.is_finite() && upper.is_finite()).then_some(Bounds {
+            lower,
+            upper,
+            estimate,
+            split: split.map(|(_, l)| l),
+        })
     }
 
-    /// The monotone-chain upper bound of a node (module docs).
-    fn chain_upper(&self, lambda_fixed: &DMatrix<f64>, depth: usize) -> Option<f64> {
-        let chol = lambda_fixed.clone().cholesky()?;
-        let mut p = chol.inverse();
-        let trace = |p: &DMatrix<f64>| self.leader_coords.iter().map(|&c| p[(c, c)]).sum::<f64>();
-        let mut cost = trace(&p);
-        let mut likely: Vec<usize> = self
-            .remaining(depth)
-            .filter(|&l| self.links[l].probability >= 0.5)
+    /// Sequential fixed gains: the remaining links in order of p descending, each with the
+    /// gain K_l = Ē H_lᵀ(H_l Ē H_lᵀ + R_l)⁻¹ of the expected covariance Ē so far, applied if
+    /// the link is present. The gains do not depend on the states, and each link's state is
+    /// independent of the error before it, so the expected error covariance follows exactly
+    /// Ē ← Ē − p_l Ē H_lᵀ(H_l Ē H_lᵀ + R_l)⁻¹ H_l Ē; every state's posterior is below it.
+    /// Links with p < 1e-12 are left out (an estimator may ignore a measurement).
+    fn sequential_upper(&self, mut e: DMatrix<f64>, remaining: &[usize]) -> Option<f64> {
+        let mut order: Vec<usize> = remaining
+            .iter()
+            .copied()
+            .filter(|&l| self.links[l].probability >= 1e-12)
             .collect();
-        let mut unlikely: Vec<usize> = self
-            .remaining(depth)
-            .filter(|&l| self.links[l].probability < 0.5)
-            .collect();
-        let by_p_desc = |x: &usize, y: &usize| {
+        order.sort_by(|x, y| {
             self.links[*y]
                 .probability
                 .total_cmp(&self.links[*x].probability)
                 .then(x.cmp(y))
-        };
-        likely.sort_by(by_p_desc);
-        unlikely.sort_by(by_p_desc);
-        let mut upper = 0.0;
-        let mut all_present = 1.0;
-        for &l in &likely {
+        });
+
+        let d = e.nrows();
+        // Rows of HĒ and of p·S⁻¹HĒ, one vector per measurement row (vectorisable loops).
+        let (mut h0, mut h1) = (vec![0.0; d], vec![0.0; d]);
+        let (mut g0, mut g1) = (vec![0.0; d], vec![0.0; d]);
+        for &l in &order {
             let t = &self.links[l];
-            upper += all_present * (1.0 - t.probability) * cost;
-            all_present *= t.probability;
-            // P ← P − (HP)ᵀ (H P Hᵀ + R)⁻¹ (HP).
-            let hp = t.jacobian.times(&p);
-            let mut s = t.jacobian.times(&hp.transpose());
-            s += t.jacobian.noise_block();
-            let gain = s.cholesky()?.solve(&hp);
-            p -= hp.transpose() * gain;
-            cost = trace(&p);
-        }
-        // All likely present: split by the first present unlikely link.
-        let mut none_present = 1.0;
-        let mut tail = 0.0;
-        for &l in &unlikely {
-            let t = &self.links[l];
-            // Below 1e-12 the reduction is not worth computing: cost ≥ cost − reduction.
-            let with = if t.probability < 1e-12 {
-                cost
+            let j = &t.jacobian;
+            // Ē is symmetric: row a of Ē is column a, contiguous in memory.
+            let data = e.as_slice();
+            let column = |c: usize| &data[c * d..(c + 1) * d];
+            let (ax, ay) = (column(2 * j.a), column(2 * j.a + 1));
+            let (c00, c01, c10, c11) = (
+                j.coeff[(0, 0)],
+                j.coeff[(0, 1)],
+                j.coeff[(1, 0)],
+                j.coeff[(1, 1)],
+            );
+            match j.b {
+                Some(b) => {
+                    let (bx, by) = (column(2 * b), column(2 * b + 1));
+                    for k in 0..d {
+                        let (rx, ry) = (ax[k] - bx[k], ay[k] - by[k]);
+                        h0[k] = c00 * rx + c01 * ry;
+                        h1[k] = c10 * rx + c11 * ry;
+                    }
+                }
+                None => {
+                    for k in 0..d {
+                        h0[k] = c00 * ax[k] + c01 * ay[k];
+                        h1[k] = c10 * ax[k] + c11 * ay[k];
+                    }
+                }
+            }
+            let s = j.coeff * relative_block(&e, j) * j.coeff.transpose() + j.noise;
+            let s_inv = if j.rows == 1 {
+                let s00 = s[(0, 0)];
+                if !(s00 > 0.0 && s00.is_finite()) {
+                    return None;
+                }
+                Matrix2::new(1.0 / s00, 0.0, 0.0, 0.0)
             } else {
-                cost - self.reduction(&p, &t.jacobian)?
+                s.cholesky()?.inverse()
             };
-            tail += none_present * t.probability * with;
-            none_present *= 1.0 - t.probability;
-        }
-        tail += none_present * cost;
-        upper += all_present * tail;
-        upper.is_finite().then_some(upper)
-    }
-
-    /// Leader-trace reduction of adding one link to covariance `p`:
-    /// Σ_c (HP)_{:,c}ᵀ (H P Hᵀ + R)⁻¹ (HP)_{:,c} over the leader coordinates c, from the
-    /// 2×2 blocks of P at the link's two ends (no allocation).
-    fn reduction(&self, p: &DMatrix<f64>, j: &LinkJacobian) -> Option<f64> {
-        let a = 2 * j.a;
-        let block = |r: usize, c: usize| p.fixed_view::<2, 2>(r, c).into_owned();
-        let mut pd = block(a, a);
-        if let Some(b) = j.b {
-            let b = 2 * b;
-            pd += block(b, b) - block(a, b) - block(b, a);
-        }
-        let c = if j.rows == 1 {
-            Matrix2::new(j.coeff[(0, 0)], j.coeff[(0, 1)], 0.0, 0.0)
-        } else {
-            j.coeff
-        };
-        let mut s = c * pd * c.transpose() + j.noise;
-        if j.rows == 1 {
-            // Unused second row: identity keeps S invertible and adds nothing.
-            s[(0, 1)] = 0.0;
-            s[(1, 0)] = 0.0;
-            s[(1, 1)] = 1.0;
-        }
-        let s_inv = s.try_inverse()?;
-        let mut total = 0.0;
-        for &col in self.leader_coords {
-            let mut v = nalgebra::Vector2::new(p[(a, col)], p[(a + 1, col)]);
-            if let Some(b) = j.b {
-                v -= nalgebra::Vector2::new(p[(2 * b, col)], p[(2 * b + 1, col)]);
+            let m = s_inv * t.probability;
+            for k in 0..d {
+                g0[k] = m[(0, 0)] * h0[k] + m[(0, 1)] * h1[k];
+                g1[k] = m[(1, 0)] * h0[k] + m[(1, 1)] * h1[k];
             }
-            let hp = c * v;
-            total += hp.dot(&(s_inv * hp));
-        }
-        total.is_finite().then_some(total.max(0.0))
-    }
-
-    fn evaluate(&self, present: &[bool]) -> Option<(f64, f64)> {
-        let depth = present.len();
-        let mut lambda = self.base.clone();
-        for (i, &on) in present.iter().enumerate() {
-            if on {
-                self.add(&mut lambda, self.order[i], 1.0);
+            let data = e.as_mut_slice();
+            for (k, column) in data.chunks_exact_mut(d).enumerate() {
+                let (x, y) = (g0[k], g1[k]);
+                for ((value, a), b) in column.iter_mut().zip(&h0).zip(&h1) {
+                    *value -= a * x + b * y;
+                }
             }
         }
-        if self.remaining(depth).next().is_none() {
-            let exact = leader_cost(lambda, self.leader_coords)?;
-            return Some((exact, exact));
-        }
-        let (lower, gain_upper) = self.jensen_and_gain_upper(&lambda, depth)?;
-        let upper = gain_upper.min(self.chain_upper(&lambda, depth)?);
-        Some((lower, upper.max(lower)))
+        let cost: f64 = self.leader_coords.iter().map(|&c| e[(c, c)]).sum();
+        cost.is_finite().then_some(cost)
     }
 
     /// Refines the tree from its root; `None` on a numerical failure (caller falls back).
@@ -339,34 +398,32 @@ impl TreeProblem<'_> {
         rules: &Refinement,
         cancel: &Cancel,
     ) -> Result<Option<TreeResult>, PlanError> {
-        let branchable = self.order.len();
-        let Some((lower, upper)) = self.evaluate(&[]) else {
+        let Some(root) = self.evaluate(&[]) else {
             return Ok(None);
         };
         let mut nodes = vec![Node {
-            present: Vec::new(),
+            fixed: Vec::new(),
             mass: 1.0,
-            lower,
-            upper,
+            bounds: root,
         }];
         let mut evaluated = 1u64;
         let mut heap = BinaryHeap::new();
-        if branchable > 0 {
-            heap.push(Key(upper - lower, 0));
+        if root.split.is_some() {
+            heap.push(Key(root.upper - root.lower, 0));
         }
-        let (mut sum_lower, mut sum_upper) = (lower, upper);
+        let (mut sum_lower, mut sum_upper) = (root.lower, root.upper);
         let mut pruned = false;
         // A target below the running sums' rounding means "expand completely".
-        let exhaust = rules.target_width <= 1e-14 * upper.abs();
+        let exhaust = rules.target_width <= 1e-14 * root.upper.abs();
         loop {
-            if !exhaust && sum_upper - sum_lower <= rules.target_width {
-                break;
-            }
+            // Beyond the bar first: the caller learns the action cannot win.
             if let Some(bar) = rules.bar
-                && sum_lower > bar
-                && !super::search::ties(sum_lower, bar)
+                && super::search::beyond(sum_lower, bar)
             {
                 pruned = true;
+                break;
+            }
+            if !exhaust && sum_upper - sum_lower <= rules.target_width {
                 break;
             }
             if evaluated + 2 > rules.node_budget.max(1) {
@@ -381,37 +438,33 @@ impl TreeProblem<'_> {
             let parent = std::mem::replace(
                 &mut nodes[index],
                 Node {
-                    present: Vec::new(),
+                    fixed: Vec::new(),
                     mass: 0.0,
-                    lower: 0.0,
-                    upper: 0.0,
+                    bounds: root,
                 },
             );
-            sum_lower -= parent.mass * parent.lower;
-            sum_upper -= parent.mass * parent.upper;
-            let link = &self.links[self.order[parent.present.len()]];
+            let Some(link) = parent.bounds.split else {
+                continue;
+            };
+            sum_lower -= parent.mass * parent.bounds.lower;
+            sum_upper -= parent.mass * parent.bounds.upper;
+            let p = self.links[link].probability;
             for on in [true, false] {
-                let mut present = parent.present.clone();
-                present.push(on);
-                let Some((lower, upper)) = self.evaluate(&present) else {
+                let mut fixed = parent.fixed.clone();
+                fixed.push((link, on));
+                let Some(bounds) = self.evaluate(&fixed) else {
                     return Ok(None);
                 };
-                let p = if on {
-                    link.probability
-                } else {
-                    1.0 - link.probability
-                };
-                let mass = parent.mass * p;
-                sum_lower += mass * lower;
-                sum_upper += mass * upper;
-                if present.len() < branchable {
-                    heap.push(Key(mass * (upper - lower), nodes.len()));
+                let mass = parent.mass * if on { p } else { 1.0 - p };
+                sum_lower += mass * bounds.lower;
+                sum_upper += mass * bounds.upper;
+                if bounds.split.is_some() {
+                    heap.push(Key(mass * (bounds.upper - bounds.lower), nodes.len()));
                 }
                 nodes.push(Node {
-                    present,
+                    fixed,
                     mass,
-                    lower,
-                    upper,
+                    bounds,
                 });
             }
             evaluated += 2;
@@ -420,15 +473,16 @@ impl TreeProblem<'_> {
         let eps_keep: f64 = self
             .links
             .iter()
-            .filter(|t| t.rank == usize::MAX)
+            .filter(|t| !t.branchable)
             .map(|t| t.probability.max(1.0 - t.probability))
             .product();
-        let (mut lower, mut upper, mut unexplored) = (0.0, 0.0, 0.0);
+        let (mut lower, mut upper, mut estimate, mut unexplored) = (0.0, 0.0, 0.0, 0.0);
         let mut complete = true;
         for n in nodes.iter().filter(|n| n.mass > 0.0) {
-            lower += n.mass * n.lower;
-            upper += n.mass * n.upper;
-            if n.present.len() < branchable {
+            lower += n.mass * n.bounds.lower;
+            upper += n.mass * n.bounds.upper;
+            estimate += n.mass * n.bounds.estimate;
+            if n.bounds.split.is_some() {
                 complete = false;
                 unexplored += n.mass;
             } else {
@@ -439,7 +493,7 @@ impl TreeProblem<'_> {
         Ok(Some(TreeResult {
             lower,
             upper,
-            estimate: lower,
+            estimate: estimate.clamp(lower, upper),
             nodes: evaluated,
             complete,
             unexplored_mass: unexplored.clamp(0.0, 1.0),

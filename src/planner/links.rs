@@ -40,6 +40,9 @@ pub struct LinkOutcome {
 
 /// Predicts links under joint actions, caching per (link, action of a, action of b): a
 /// link only depends on its two ends' moves, so a joint-action search re-predicts little.
+/// Between two followers it depends only on the difference of their moves (the relative
+/// position's mean moves by u_a − u_b, its covariance not at all), so pairs of actions with
+/// the same difference share one prediction: with the paper's five actions, 13 of 25.
 pub struct LinkPredictor<'a> {
     team: &'a TeamBelief,
     model: MeasurementModel,
@@ -50,6 +53,8 @@ pub struct LinkPredictor<'a> {
     /// Robot → index among the followers.
     follower_slot: Vec<Option<usize>>,
     links: Vec<LinkSpec>,
+    /// Action pair (i·k + j) → the first pair with the same difference of moves.
+    same_difference: Vec<usize>,
     cache: Vec<Option<LinkOutcome>>,
 }
 
@@ -74,7 +79,16 @@ impl<'a> LinkPredictor<'a> {
             })
             .collect();
         let links = possible_links(team.robot_count(), team.anchors.len());
-        let slots = links.len() * actions.len() * actions.len();
+        let k = actions.len();
+        let slots = links.len() * k * k;
+        let same_difference = (0..k * k)
+            .map(|pair| {
+                let difference = actions[pair / k] - actions[pair % k];
+                (0..=pair)
+                    .find(|&first| actions[first / k] - actions[first % k] == difference)
+                    .unwrap_or(pair)
+            })
+            .collect();
         Self {
             team,
             model,
@@ -84,6 +98,7 @@ impl<'a> LinkPredictor<'a> {
             actions,
             follower_slot,
             links,
+            same_difference,
             cache: vec![None; slots],
         }
     }
@@ -112,17 +127,42 @@ impl<'a> LinkPredictor<'a> {
     pub fn outcome(&mut self, index: usize, joint: &[usize]) -> LinkOutcome {
         let spec = self.links[index];
         let k = self.actions.len();
-        let slot =
-            (index * k + self.action_index(spec.a, joint)) * k + self.action_index(spec.b, joint);
+        let mut pair = self.action_index(spec.a, joint) * k + self.action_index(spec.b, joint);
+        let followers = self.is_follower(spec.a) && self.is_follower(spec.b);
+        if followers {
+            pair = self.same_difference[pair];
+        }
+        let slot = index * k * k + pair;
         if let Some(hit) = self.cache[slot] {
             return hit;
         }
-        let fresh = self.predict(index, spec, joint);
+        let (control_a, control_b) = if followers {
+            (self.actions[pair / k], self.actions[pair % k])
+        } else {
+            (
+                self.control(spec.a, joint),
+                self.node_control(spec.b, joint),
+            )
+        };
+        let fresh = self.predict(index, spec, control_a, control_b);
         self.cache[slot] = Some(fresh);
         fresh
     }
 
-    fn node_belief(&self, node: usize, joint: &[usize]) -> NodeBelief {
+    fn is_follower(&self, node: usize) -> bool {
+        self.follower_slot.get(node).is_some_and(Option::is_some)
+    }
+
+    /// The move of node `node` (zero for an anchor).
+    fn node_control(&self, node: usize, joint: &[usize]) -> Vector2<f64> {
+        if node < self.team.robot_count() {
+            self.control(node, joint)
+        } else {
+            Vector2::zeros()
+        }
+    }
+
+    fn node_belief(&self, node: usize, control: Vector2<f64>) -> NodeBelief {
         let n = self.team.robot_count();
         if node >= n {
             return NodeBelief::fixed(self.team.anchors[node - n].position);
@@ -130,15 +170,21 @@ impl<'a> LinkPredictor<'a> {
         NodeBelief {
             mean: self.team.position(node),
             covariance: self.team.block(node, node),
-            control: self.control(node, joint),
+            control,
             motion_noise: self.team.robots[node].motion_noise,
         }
     }
 
-    fn predict(&self, index: usize, spec: LinkSpec, joint: &[usize]) -> LinkOutcome {
+    fn predict(
+        &self,
+        index: usize,
+        spec: LinkSpec,
+        control_a: Vector2<f64>,
+        control_b: Vector2<f64>,
+    ) -> LinkOutcome {
         let n = self.team.robot_count();
-        let a = self.node_belief(spec.a, joint);
-        let b = self.node_belief(spec.b, joint);
+        let a = self.node_belief(spec.a, control_a);
+        let b = self.node_belief(spec.b, control_b);
         // Cross-covariance Cov(p_a, p_b) from the joint belief (default); anchors have none.
         let cross = (spec.b < n && !self.independent).then(|| self.team.block(spec.a, spec.b));
         let query = LinkQuery {

@@ -178,6 +178,12 @@ pub fn plan(
         epsilon: options.epsilon,
         delta: options.delta,
         state_budget: options.state_budget,
+        screen: false,
+    };
+    // Candidates are compared on screened estimates; only the chosen one is refined.
+    let screen_options = StateOptions {
+        screen: true,
+        ..state_options
     };
     let method = match options.policy {
         Policy::ExpectedCost => options.method,
@@ -207,7 +213,7 @@ pub fn plan(
         let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
             cancel.check()?;
             let estimate =
-                evaluate_joint_below(&mut predictor, &prior, joint, &state_options, bar, cancel)?;
+                evaluate_joint_below(&mut predictor, &prior, joint, &screen_options, bar, cancel)?;
             states_evaluated += estimate.states_evaluated;
             Ok(estimate)
         });
@@ -227,7 +233,19 @@ pub fn plan(
         memo.seen
     };
     let (chosen, tied_actions) = search::choose(&seen, options.tie_break);
-    let estimate = seen[&chosen];
+    let mut estimate = seen[&chosen];
+    if !estimate.exact {
+        // The chosen action's interval is refined to the target (δ, the state budget).
+        estimate = evaluate_joint_below(
+            &mut predictor,
+            &prior,
+            &chosen,
+            &state_options,
+            None,
+            cancel,
+        )?;
+        states_evaluated += estimate.states_evaluated;
+    }
     let links = (0..predictor.links().len())
         .map(|l| {
             let spec = predictor.links()[l];
@@ -322,6 +340,7 @@ fn baseline_descent(
         epsilon: 0.0,
         delta: 0.0,
         state_budget: 1,
+        screen: false,
     };
     let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
         cancel.check()?;

@@ -74,8 +74,11 @@ where
     pub fn exhaustive(&mut self, followers: usize, actions: usize) -> Result<(), PlanError> {
         let mut joint = vec![0usize; followers];
         let mut all = Vec::new();
+        // The least root upper bound: the best action costs at most this.
+        let mut best_upper = f64::INFINITY;
         'enumerate: loop {
             let root = self.get(&joint, Some(f64::NEG_INFINITY))?;
+            best_upper = best_upper.min(root.upper);
             all.push((root.lower, joint.clone()));
             // Increment the last digit first: lexicographic order.
             let mut f = followers;
@@ -92,7 +95,6 @@ where
             }
         }
         all.sort_by(|x, y| x.0.total_cmp(&y.0).then_with(|| x.1.cmp(&y.1)));
-        let mut best_upper = f64::INFINITY;
         for (lower, joint) in all {
             if beyond(lower, best_upper) {
                 break;

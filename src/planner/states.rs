@@ -30,6 +30,10 @@ pub struct StateOptions {
     pub epsilon: f64,
     pub delta: f64,
     pub state_budget: usize,
+    /// Screening (the joint-action search comparing candidates): the bound tree stops at
+    /// its root — closed-form bounds and the second-order estimate — whatever the budget.
+    /// The enumeration of few uncertain links is unaffected.
+    pub screen: bool,
 }
 
 /// The expected cost of one joint action and what it took.
@@ -136,9 +140,27 @@ pub fn expected_cost_below(
     let enumerate = branchable <= ENUMERATE_MAX_LINKS || (fits && options.delta <= 0.0);
     if enumerate
         && let Some(bar) = bar
-        && let Some(pruned) = jensen_prune(prior, links, probabilities, bar, branchable)
+        && let Some(information) = &prior.information
     {
-        return Ok(pruned);
+        // Before enumerating 2^k states for a caller that only needs to know whether the
+        // action can beat `bar`: the bound tree's root bounds are rigorous, so an action
+        // whose lower bound is already beyond the bar is answered as pruned at once.
+        let screen = StateOptions {
+            screen: true,
+            ..*options
+        };
+        if let Some(root) = tree_estimate(
+            information,
+            prior,
+            links,
+            probabilities,
+            &screen,
+            Some(bar),
+            cancel,
+        )? && root.pruned
+        {
+            return Ok(root);
+        }
     }
     if !enumerate
         && let Some(information) = &prior.information
@@ -164,42 +186,6 @@ pub fn expected_cost_below(
         *options
     };
     enumerate_states(prior, links, probabilities, &options, cancel)
-}
-
-/// Before enumerating 2^k states for a caller that only needs to know whether the action can
-/// beat `bar`: the Jensen value at the mean information (one Cholesky) is a rigorous lower
-/// bound (the cost is convex in the information, `bound_tree.rs`), so an action whose bound
-/// is already [`beyond`](super::search::beyond) the bar is answered as pruned at once. The
-/// no-link cost is its rigorous upper bound (monotonicity). `None`: enumerate.
-fn jensen_prune(
-    prior: &PredictedPrior,
-    links: &[LinkJacobian],
-    probabilities: &[f64],
-    bar: f64,
-    uncertain_links: usize,
-) -> Option<CostEstimate> {
-    let mut mean_information = prior.information.as_ref()?.clone();
-    for (jac, &p) in links.iter().zip(probabilities) {
-        let p = crate::link::clamp_probability(p);
-        if jac.rows > 0 && p > 0.0 && !jac.add_information(&mut mean_information, p) {
-            return None;
-        }
-    }
-    let lower = super::bound_tree::leader_cost(mean_information, &prior.leader_coords)?;
-    if !super::search::beyond(lower, bar) {
-        return None;
-    }
-    let upper = prior.leader_trace(&prior.covariance).max(lower);
-    Some(CostEstimate {
-        expected: lower,
-        lower,
-        upper,
-        exact: false,
-        states_evaluated: 1,
-        unexplored_mass: 1.0,
-        uncertain_links,
-        pruned: true,
-    })
 }
 
 /// The bound tree's estimate, or `None` on a numerical failure (the caller enumerates).
@@ -234,29 +220,25 @@ fn tree_estimate(
             jacobian: *jac,
             information: block,
             probability: p,
-            rank: if q >= epsilon { 0 } else { usize::MAX },
+            branchable: q >= epsilon,
         });
     }
-    let mut problem = TreeProblem {
+    let problem = TreeProblem {
         base,
         leader_coords: &prior.leader_coords,
         links: tree_links,
-        order: Vec::new(),
     };
-    let Some(order) = problem.branching_order() else {
-        return Ok(None);
-    };
-    for (rank, &l) in order.iter().enumerate() {
-        problem.links[l].rank = rank;
-    }
-    problem.order = order;
     let cost_none = prior.leader_trace(&prior.covariance);
     let Some(cost_all) = leader_cost(all, &prior.leader_coords) else {
         return Ok(None);
     };
     let rules = Refinement {
         target_width: options.delta.max(0.0) * (cost_none - cost_all).max(0.0),
-        node_budget: options.state_budget.max(1) as u64,
+        node_budget: if options.screen {
+            1
+        } else {
+            options.state_budget.max(1) as u64
+        },
         bar,
     };
     let Some(result) = problem.refine(&rules, cancel)? else {
@@ -269,7 +251,7 @@ fn tree_estimate(
         exact: result.complete,
         states_evaluated: result.nodes,
         unexplored_mass: result.unexplored_mass,
-        uncertain_links: problem.order.len(),
+        uncertain_links: problem.branchable(),
         pruned: result.pruned,
     }))
 }
