@@ -1,6 +1,7 @@
 //! The bound tree over uncertain links (`bound_tree.rs`) against brute force: its interval
-//! contains the exact expectation however it is cut, its root bounds (Jensen below, the
-//! monotone chains above) bracket it, and fully expanded it is exact.
+//! contains the exact expectation however it is cut, its root bounds (the variational lower
+//! bound, the sequential fixed-gain upper bound) bracket it and are no looser than Jensen and
+//! the no-link cost, and fully expanded it is exact.
 
 mod planner_support;
 
@@ -108,9 +109,9 @@ fn estimate(
 
 #[test]
 fn root_bounds_bracket_the_exact_expectation() {
-    // Budget 1: the root only, i.e. the Jensen lower bound and the chain upper bound.
+    // Budget 1: the root only, i.e. the closed-form lower and upper bounds.
     let mut rng = ChaCha8Rng::seed_from_u64(7);
-    for case in 0..12 {
+    for case in 0..40 {
         let t = random_team(&mut rng);
         let probs = random_probabilities(&mut rng, 9);
         for model in models() {
@@ -131,12 +132,12 @@ fn root_bounds_bracket_the_exact_expectation() {
             let slack = 1e-12 * brute;
             assert!(
                 est.lower <= brute + slack,
-                "case {case} {model:?}: Jensen {} > exact {brute}",
+                "case {case} {model:?}: lower {} > exact {brute}",
                 est.lower
             );
             assert!(
                 brute <= est.upper + slack,
-                "case {case} {model:?}: chain {} < exact {brute}",
+                "case {case} {model:?}: upper {} < exact {brute}",
                 est.upper
             );
         }
@@ -227,4 +228,105 @@ fn a_pruned_estimate_is_beyond_its_bar_and_still_rigorous() {
     let full = expected_cost(&prior, &jac, &probs, &options, &Cancel::never()).unwrap();
     assert!(!full.pruned);
     assert!(full.states_evaluated > est.states_evaluated);
+}
+
+/// A team drawn with varied scales: 4 robots (1–3 leaders), 2 anchors, prior variance
+/// 0.01–2 m², correlations, so the information matrices range from well to badly conditioned.
+fn varied_team(rng: &mut ChaCha8Rng) -> TeamBelief {
+    let leaders = rng.random_range(1..=3);
+    let robots: Vec<(f64, f64, Role)> = (0..4)
+        .map(|i| {
+            let role = if i < leaders {
+                Role::Leader
+            } else {
+                Role::Follower
+            };
+            (
+                rng.random_range(-5.0..5.0),
+                rng.random_range(-5.0..5.0),
+                role,
+            )
+        })
+        .collect();
+    let anchors: Vec<(f64, f64)> = (0..2)
+        .map(|_| (rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)))
+        .collect();
+    let variance = 10f64.powf(rng.random_range(-2.0..0.3));
+    let mut t = team(&robots, &anchors, variance, 0.04);
+    correlate(&mut t, 0.3 * variance.sqrt() * rng.random::<f64>());
+    t
+}
+
+/// Twelve of the fourteen links uncertain (4096 states by brute force), the other two
+/// certain, with noise from precise to poor: the root interval brackets the exact value, its
+/// lower bound is at least the Jensen value and its upper bound at most the no-link cost
+/// (both computed here from dense matrices, independently of the crate).
+#[test]
+fn root_bounds_bracket_brute_force_on_varied_teams_and_beat_jensen() {
+    let mut rng = ChaCha8Rng::seed_from_u64(2026);
+    for case in 0..24 {
+        let t = varied_team(&mut rng);
+        let noise = 10f64.powf(rng.random_range(-2.5..0.0));
+        let model = if case % 2 == 0 {
+            MeasurementModel::RelativePosition {
+                noise: Matrix2::new(noise, 0.3 * noise, 0.3 * noise, 1.5 * noise),
+            }
+        } else {
+            MeasurementModel::Range {
+                noise_variance: noise,
+            }
+        };
+        let mut probs = random_probabilities(&mut rng, 14);
+        probs[case % 14] = 1.0;
+        probs[(case + 5) % 14] = 0.0;
+        let brute = reference(&t, &model, &probs);
+        let est = estimate(
+            &t,
+            &model,
+            &probs,
+            &StateOptions {
+                epsilon: 0.0,
+                delta: 1e-3,
+                state_budget: 1,
+                screen: false,
+            },
+        );
+        let slack = 1e-11 * brute;
+        assert!(
+            est.lower <= brute + slack && brute <= est.upper + slack,
+            "case {case} {model:?}: {brute} ∉ [{}, {}]",
+            est.lower,
+            est.upper
+        );
+        // Independent Jensen value and no-link cost from the dense Hᵀ R⁻¹ H.
+        let n = t.robot_count();
+        let prior = predicted_covariance(&t);
+        let mut mean_information = prior.clone().try_inverse().unwrap();
+        for (s, &p) in possible_links(n, t.anchors.len()).iter().zip(&probs) {
+            let (b, pb) = if s.b < n {
+                (Some(s.b), t.position(s.b))
+            } else {
+                (None, t.anchors[s.b - n].position)
+            };
+            let (h, r) = dense_h(&model, 2 * n, s.a, t.position(s.a), b, pb);
+            mean_information += h.transpose() * r.try_inverse().unwrap() * h * p;
+        }
+        let leader_trace = |p: &nalgebra::DMatrix<f64>| -> f64 {
+            t.leaders()
+                .map(|i| p[(2 * i, 2 * i)] + p[(2 * i + 1, 2 * i + 1)])
+                .sum()
+        };
+        let jensen = leader_trace(&mean_information.try_inverse().unwrap());
+        let no_link = leader_trace(&prior);
+        assert!(
+            est.lower >= jensen * (1.0 - 1e-12),
+            "case {case}: lower {} below Jensen {jensen}",
+            est.lower
+        );
+        assert!(
+            est.upper <= no_link * (1.0 + 1e-12),
+            "case {case}: upper {} above the no-link cost {no_link}",
+            est.upper
+        );
+    }
 }

@@ -501,3 +501,27 @@ impl TreeProblem<'_> {
         }))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The in-place inverse against nalgebra's LU inverse on SPD matrices of several sizes
+    /// and conditions; a matrix that is not positive definite is refused.
+    #[test]
+    fn spd_inverse_matches_a_general_inverse_and_refuses_indefinite_matrices() {
+        for (n, scale) in [(1, 1.0), (2, 1e-3), (6, 1.0), (13, 1e3), (24, 1.0)] {
+            let a = DMatrix::from_fn(n, n, |i, j| ((i * 7 + j * 3) % 5) as f64 - 2.0 + 0.1);
+            let spd = (&a * a.transpose() + DMatrix::identity(n, n)) * scale;
+            let ours = spd_inverse(spd.clone()).expect("SPD");
+            let reference = spd.try_inverse().expect("invertible");
+            let error = (&ours - &reference).abs().max() / reference.abs().max();
+            assert!(error <= 1e-12, "n = {n}: relative error {error}");
+            assert_eq!(ours, ours.transpose(), "symmetric by construction");
+        }
+        let indefinite = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
+        assert!(spd_inverse(indefinite).is_none());
+        let nan = DMatrix::from_row_slice(1, 1, &[f64::NAN]);
+        assert!(spd_inverse(nan).is_none());
+    }
+}
