@@ -106,16 +106,16 @@ const FAST_PATH_MAX_CONDITION: f64 = 1e4;
 /// The fast path accepts when its two rules agree to this (absolute; the budget is 1e-10).
 const FAST_PATH_AGREEMENT: f64 = 1e-12;
 /// Orders of the two Gauss–Hermite rules compared by the fast path.
-const HERMITE_LOW: usize = 20;
-const HERMITE_HIGH: usize = 32;
+const HERMITE_LOW: usize = 16;
+const HERMITE_HIGH: usize = 24;
 
 /// Fast path: split Δ into a tangential coordinate a (perpendicular to μ, so E[a] = 0) and the
 /// radial b. Then P = E_a[P(|b| ≤ √(ρ² − a²) | a)] with b | a Gaussian (regression on a), and the
 /// outer expectation over a ~ N(0, s_a²) is a Gauss–Hermite sum. Near ρ along the radial
 /// direction, which is where links are uncertain, the integrand is smooth across the whole
-/// Gaussian (the circle's ends ±ρ lie many s_a away), so 20–32 nodes reach 1e-13; two rules of
+/// Gaussian (the circle's ends ±ρ lie many s_a away), so 16–24 nodes reach 1e-13; two rules of
 /// different order must agree to [`FAST_PATH_AGREEMENT`], otherwise `None` sends the link to the
-/// adaptive quadrature. About 50 integrand evaluations instead of ~300.
+/// adaptive quadrature. 40 integrand evaluations instead of ~300.
 fn tangential_hermite(
     mean: &nalgebra::Vector2<f64>,
     cov: &nalgebra::Matrix2<f64>,
