@@ -169,55 +169,61 @@ fn relative_block(p: &DMatrix<f64>, j: &LinkJacobian) -> Matrix2<f64> {
 }
 
 /// Λ⁻¹ of a symmetric positive definite Λ, or `None` if it is not: Cholesky Λ = LLᵀ, then
-/// L⁻¹ and Λ⁻¹ = L⁻ᵀL⁻¹, all in place (a third of the flops of solving against I).
-pub(super) fn spd_inverse(mut a: DMatrix<f64>) -> Option<DMatrix<f64>> {
+/// X = L⁻¹ and Λ⁻¹ = XᵀX, on row-major lower triangles so every inner loop runs over
+/// contiguous slices (a third of the flops of solving against I, no bounds checks inside).
+pub(super) fn spd_inverse(a: DMatrix<f64>) -> Option<DMatrix<f64>> {
     let n = a.nrows();
-    // Cholesky, lower triangle (column-major: a[(i, k)] with i ≥ k).
-    for k in 0..n {
-        let mut diag = a[(k, k)];
-        for m in 0..k {
-            diag -= a[(k, m)] * a[(k, m)];
-        }
-        if !(diag > 0.0 && diag.is_finite()) {
-            return None;
-        }
-        let diag = diag.sqrt();
-        a[(k, k)] = diag;
-        for i in k + 1..n {
-            let mut s = a[(i, k)];
-            for m in 0..k {
-                s -= a[(i, m)] * a[(k, m)];
+    // Row i of a lower triangle starts at i(i+1)/2 and holds columns 0..=i.
+    let start = |i: usize| i * (i + 1) / 2;
+    let mut l = vec![0.0; start(n)];
+    for i in 0..n {
+        for k in 0..=i {
+            // Λ is symmetric: its lower triangle, row by row (column-major: (i, k) = (k, i)).
+            let row_i = &l[start(i)..start(i) + k];
+            let row_k = &l[start(k)..start(k) + k];
+            let dot: f64 = row_i.iter().zip(row_k).map(|(x, y)| x * y).sum();
+            let value = a[(i, k)] - dot;
+            if i == k {
+                if !(value > 0.0 && value.is_finite()) {
+                    return None;
+                }
+                l[start(i) + i] = value.sqrt();
+            } else {
+                l[start(i) + k] = value / l[start(k) + k];
             }
-            a[(i, k)] = s / diag;
         }
     }
-    // L⁻¹ in place (lower triangle).
-    for k in 0..n {
-        a[(k, k)] = 1.0 / a[(k, k)];
-        for i in k + 1..n {
-            let mut s = 0.0;
-            for m in k..i {
-                s -= a[(i, m)] * a[(m, k)];
+    // X = L⁻¹, row by row: X_i = (e_i − Σ_{m<i} L_im X_m) / L_ii (rows are lower-triangular).
+    let mut x = vec![0.0; start(n)];
+    for i in 0..n {
+        let (done, rest) = x.split_at_mut(start(i));
+        let row = &mut rest[..=i];
+        for m in 0..i {
+            let factor = l[start(i) + m];
+            for (value, xm) in row[..=m].iter_mut().zip(&done[start(m)..start(m) + m + 1]) {
+                *value -= factor * xm;
             }
-            a[(i, k)] = s / a[(i, i)];
         }
+        row[i] += 1.0;
+        let inv = 1.0 / l[start(i) + i];
+        row.iter_mut().for_each(|v| *v *= inv);
     }
-    // Λ⁻¹ = L⁻ᵀ L⁻¹: entry (i, k), i ≥ k, is Σ_{m ≥ i} L⁻¹(m, i) L⁻¹(m, k).
-    for k in 0..n {
-        for i in k..n {
-            let mut s = 0.0;
-            for m in i..n {
-                s += a[(m, i)] * a[(m, k)];
+    // Λ⁻¹ = XᵀX = Σ_m X_mᵀ X_m: rank-one updates of the lower triangle by each row of X.
+    let mut p = vec![0.0; start(n)];
+    for m in 0..n {
+        let xm = &x[start(m)..start(m) + m + 1];
+        for i in 0..=m {
+            let factor = xm[i];
+            for (value, xk) in p[start(i)..start(i) + i + 1].iter_mut().zip(&xm[..=i]) {
+                *value += factor * xk;
             }
-            a[(i, k)] = s;
         }
     }
-    for k in 0..n {
-        for i in k + 1..n {
-            a[(k, i)] = a[(i, k)];
-        }
-    }
-    a.iter().all(|v| v.is_finite()).then_some(a)
+    let out = DMatrix::from_fn(n, n, |i, k| {
+        let (i, k) = if i >= k { (i, k) } else { (k, i) };
+        p[start(i) + k]
+    });
+    out.iter().all(|v| v.is_finite()).then_some(out)
 }
 
 impl TreeProblem<'_> {

@@ -228,12 +228,18 @@ fn tree_estimate(
         leader_coords: &prior.leader_coords,
         links: tree_links,
     };
-    let cost_none = prior.leader_trace(&prior.covariance);
-    let Some(cost_all) = leader_cost(all, &prior.leader_coords) else {
-        return Ok(None);
+    // The target needs C_all (one more factorisation); a screened root has no use for it.
+    let target_width = if options.screen {
+        0.0
+    } else {
+        let cost_none = prior.leader_trace(&prior.covariance);
+        let Some(cost_all) = leader_cost(all, &prior.leader_coords) else {
+            return Ok(None);
+        };
+        options.delta.max(0.0) * (cost_none - cost_all).max(0.0)
     };
     let rules = Refinement {
-        target_width: options.delta.max(0.0) * (cost_none - cost_all).max(0.0),
+        target_width,
         node_budget: if options.screen {
             1
         } else {
