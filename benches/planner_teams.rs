@@ -25,9 +25,21 @@ pub const SIZES: [(usize, usize, usize); 5] =
 /// few neighbours within ρ = 5, diagonals near ρ), deterministic. Roles cycle anchor,
 /// leader, follower over the grid. Robot variances 0.1–0.5 m², correlated by distance.
 pub fn scaled_team(leaders: usize, followers: usize, anchors: usize) -> PlanningProblem {
+    scaled_team_with(leaders, followers, anchors, 3.5, 0x2545_f491_4f6c_dd1d)
+}
+
+/// [`scaled_team`] with another grid spacing (denser teams have more uncertain links) and
+/// another jitter seed.
+pub fn scaled_team_with(
+    leaders: usize,
+    followers: usize,
+    anchors: usize,
+    spacing: f64,
+    seed: u64,
+) -> PlanningProblem {
     let total = leaders + followers + anchors;
     let side = (total as f64).sqrt().ceil() as usize;
-    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut state = seed.max(1);
     let mut jitter = || {
         state ^= state << 13;
         state ^= state >> 7;
@@ -41,8 +53,8 @@ pub fn scaled_team(leaders: usize, followers: usize, anchors: usize) -> Planning
     for k in 0..total {
         let (i, j) = (k % side, k / side);
         let p = (
-            3.5 * i as f64 + 1.5 * jitter(),
-            3.5 * j as f64 + 1.5 * jitter(),
+            spacing * i as f64 + 1.5 * jitter(),
+            spacing * j as f64 + 1.5 * jitter(),
         );
         let want = [k % 3, (k + 1) % 3, (k + 2) % 3];
         for kind in want {

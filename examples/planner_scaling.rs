@@ -7,8 +7,9 @@ mod planner_teams;
 use std::time::Instant;
 
 use clamp_planner::cancel::Cancel;
+use clamp_planner::measurement::MeasurementModel;
 use clamp_planner::planner::plan;
-use planner_teams::{SIZES, bench_options, paper_team, scaled_team};
+use planner_teams::{SIZES, bench_options, paper_team, scaled_team, scaled_team_with};
 
 fn main() {
     println!(
@@ -22,6 +23,23 @@ fn main() {
             .iter()
             .map(|&(l, f, a)| (format!("{l}/{f}/{a}"), scaled_team(l, f, a))),
     );
+    // The goal's size on other layouts: denser and sparser grids, another jitter, and the
+    // range model (eq. 23) instead of relative positions.
+    for (label, spacing, seed) in [("3.0 m grid", 3.0, 7), ("4.0 m grid", 4.0, 11)] {
+        rows.push((
+            format!("4/8/8, {label}"),
+            scaled_team_with(4, 8, 8, spacing, seed),
+        ));
+    }
+    rows.push((
+        "4/8/8, seed 2".to_string(),
+        scaled_team_with(4, 8, 8, 3.5, 2),
+    ));
+    let mut range = scaled_team(4, 8, 8);
+    range.model = MeasurementModel::Range {
+        noise_variance: 0.05,
+    };
+    rows.push(("4/8/8, range model".to_string(), range));
     for (label, problem) in rows {
         let nodes = problem.team.robot_count() + problem.team.anchors.len();
         // One warm-up plan (also the result shown), then the mean of up to 5 timed plans.
