@@ -39,81 +39,114 @@ pub struct PlanInput {
     pub options: PlanOptions,
 }
 
-// ---------------------------------------------------------------- scalars, vectors, matrices
+// ---------------------------------------------------------------- field paths
 
-fn finite(path: &str, value: f64) -> Result<f64> {
-    if value.is_finite() {
-        Ok(value)
-    } else {
-        Err(ServiceError::invalid(
-            path,
-            format!("must be finite (got {value})"),
-        ))
+/// A field path such as `links[3].a.covariance`, built on the stack as the checks descend and
+/// formatted only when one of them fails: a valid 1000-link request used to format some
+/// twenty path strings per link (≈ 2 µs per link, more than decoding it).
+#[derive(Debug, Clone, Copy)]
+enum Path<'a> {
+    Root(&'static str),
+    Field(&'a Path<'a>, &'static str),
+    Index(&'a Path<'a>, usize),
+}
+
+impl<'a> Path<'a> {
+    fn field(&'a self, name: &'static str) -> Path<'a> {
+        Path::Field(self, name)
+    }
+
+    fn index(&'a self, index: usize) -> Path<'a> {
+        Path::Index(self, index)
     }
 }
 
-fn positive_range(path: &str, value: f64) -> Result<f64> {
+impl std::fmt::Display for Path<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Path::Root(name) => f.write_str(name),
+            Path::Field(parent, name) => write!(f, "{parent}.{name}"),
+            Path::Index(parent, index) => write!(f, "{parent}[{index}]"),
+        }
+    }
+}
+
+fn invalid(path: Path<'_>, reason: impl Into<String>) -> ServiceError {
+    ServiceError::invalid(path.to_string(), reason)
+}
+
+// ---------------------------------------------------------------- scalars, vectors, matrices
+
+fn finite(path: Path<'_>, value: f64) -> Result<f64> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(invalid(path, format!("must be finite (got {value})")))
+    }
+}
+
+fn positive_range(path: Path<'_>, value: f64) -> Result<f64> {
     if value.is_finite() && value > 0.0 {
         Ok(value)
     } else {
-        Err(ServiceError::invalid(
+        Err(invalid(
             path,
             format!("must be finite and > 0 (got {value})"),
         ))
     }
 }
 
-fn vec2(path: &str, v: &pb::Vec2) -> Result<Vector2<f64>> {
+fn vec2(path: Path<'_>, v: &pb::Vec2) -> Result<Vector2<f64>> {
     Ok(Vector2::new(
-        finite(&format!("{path}.x"), v.x)?,
-        finite(&format!("{path}.y"), v.y)?,
+        finite(path.field("x"), v.x)?,
+        finite(path.field("y"), v.y)?,
     ))
 }
 
-fn required_vec2(path: &str, v: Option<&pb::Vec2>) -> Result<Vector2<f64>> {
+fn required_vec2(path: Path<'_>, v: Option<&pb::Vec2>) -> Result<Vector2<f64>> {
     match v {
         Some(v) => vec2(path, v),
-        None => Err(ServiceError::invalid(path, "required")),
+        None => Err(invalid(path, "required")),
     }
 }
 
 /// Absent means zero (a control that does not move, a noise-free node).
-fn optional_vec2(path: &str, v: Option<&pb::Vec2>) -> Result<Vector2<f64>> {
+fn optional_vec2(path: Path<'_>, v: Option<&pb::Vec2>) -> Result<Vector2<f64>> {
     v.map_or(Ok(Vector2::zeros()), |v| vec2(path, v))
 }
 
 /// A symmetric positive semi-definite 2×2; absent means zero.
-fn cov2(path: &str, c: Option<&pb::Cov2>) -> Result<Matrix2<f64>> {
+fn cov2(path: Path<'_>, c: Option<&pb::Cov2>) -> Result<Matrix2<f64>> {
     let Some(c) = c else {
         return Ok(Matrix2::zeros());
     };
     let m = Matrix2::new(
-        finite(&format!("{path}.xx"), c.xx)?,
-        finite(&format!("{path}.xy"), c.xy)?,
+        finite(path.field("xx"), c.xx)?,
+        finite(path.field("xy"), c.xy)?,
         c.xy,
-        finite(&format!("{path}.yy"), c.yy)?,
+        finite(path.field("yy"), c.yy)?,
     );
     psd2(path, &m)?;
     Ok(m)
 }
 
-fn psd2(path: &str, m: &Matrix2<f64>) -> Result<()> {
-    link::check_covariance(m).map_err(|e| ServiceError::invalid(path, e.to_string()))
+fn psd2(path: Path<'_>, m: &Matrix2<f64>) -> Result<()> {
+    link::check_covariance(m).map_err(|e| invalid(path, e.to_string()))
 }
 
-fn mat2(path: &str, m: &pb::Mat2) -> Result<Matrix2<f64>> {
+fn mat2(path: Path<'_>, m: &pb::Mat2) -> Result<Matrix2<f64>> {
     Ok(Matrix2::new(
-        finite(&format!("{path}.xx"), m.xx)?,
-        finite(&format!("{path}.xy"), m.xy)?,
-        finite(&format!("{path}.yx"), m.yx)?,
-        finite(&format!("{path}.yy"), m.yy)?,
+        finite(path.field("xx"), m.xx)?,
+        finite(path.field("xy"), m.xy)?,
+        finite(path.field("yx"), m.yx)?,
+        finite(path.field("yy"), m.yy)?,
     ))
 }
 
-fn limit(path: &str, name: &'static str, max: usize, got: usize) -> Result<()> {
+fn limit(path: Path<'_>, name: &'static str, max: usize, got: usize) -> Result<()> {
     if got > max {
         Err(ServiceError::LimitExceeded {
-            path: path.to_owned(),
+            path: path.to_string(),
             limit: name,
             max: max as u64,
             got: got as u64,
@@ -124,22 +157,21 @@ fn limit(path: &str, name: &'static str, max: usize, got: usize) -> Result<()> {
 }
 
 /// prost keeps unknown enum numbers as plain `i32`: they are rejected, not defaulted.
-fn enumeration<E: TryFrom<i32>>(path: &str, value: i32) -> Result<E> {
-    E::try_from(value)
-        .map_err(|_| ServiceError::invalid(path, format!("unknown enum value {value}")))
+fn enumeration<E: TryFrom<i32>>(path: Path<'_>, value: i32) -> Result<E> {
+    E::try_from(value).map_err(|_| invalid(path, format!("unknown enum value {value}")))
 }
 
 // ---------------------------------------------------------------- prediction method
 
 fn method(
-    prefix: &str,
+    method_field: &'static str,
     method: i32,
     series_degree: u32,
     monte_carlo_samples: u32,
     seed: u64,
     limits: &Limits,
 ) -> Result<Method> {
-    let method: pb::PredictionMethod = enumeration(&format!("{prefix}method"), method)?;
+    let method: pb::PredictionMethod = enumeration(Path::Root(method_field), method)?;
     let degree = if series_degree == 0 {
         DEFAULT_SERIES_DEGREE
     } else {
@@ -151,13 +183,13 @@ fn method(
         monte_carlo_samples
     };
     limit(
-        "series_degree",
+        Path::Root("series_degree"),
         "max_series_degree",
         limits.max_series_degree as usize,
         degree as usize,
     )?;
     limit(
-        "monte_carlo_samples",
+        Path::Root("monte_carlo_samples"),
         "max_monte_carlo_samples",
         limits.max_monte_carlo_samples as usize,
         samples as usize,
@@ -173,28 +205,29 @@ fn method(
 
 // ---------------------------------------------------------------- PredictConnectivity
 
-fn node(path: &str, node: Option<&pb::NodeState>) -> Result<NodeBelief> {
+fn node(path: Path<'_>, node: Option<&pb::NodeState>) -> Result<NodeBelief> {
     let Some(node) = node else {
-        return Err(ServiceError::invalid(path, "required"));
+        return Err(invalid(path, "required"));
     };
     Ok(NodeBelief {
-        mean: required_vec2(&format!("{path}.mean"), node.mean.as_ref())?,
-        covariance: cov2(&format!("{path}.covariance"), node.covariance.as_ref())?,
-        control: optional_vec2(&format!("{path}.control"), node.control.as_ref())?,
-        motion_noise: cov2(&format!("{path}.motion_noise"), node.motion_noise.as_ref())?,
+        mean: required_vec2(path.field("mean"), node.mean.as_ref())?,
+        covariance: cov2(path.field("covariance"), node.covariance.as_ref())?,
+        control: optional_vec2(path.field("control"), node.control.as_ref())?,
+        motion_noise: cov2(path.field("motion_noise"), node.motion_noise.as_ref())?,
     })
 }
 
 fn link_query(index: usize, query: &pb::LinkQuery) -> Result<link::LinkQuery> {
-    let path = format!("links[{index}]");
-    let a = node(&format!("{path}.a"), query.a.as_ref())?;
-    let b = node(&format!("{path}.b"), query.b.as_ref())?;
-    let range = positive_range(&format!("{path}.range"), query.range)?;
-    let cross_path = format!("{path}.cross_covariance");
+    let links = Path::Root("links");
+    let path = links.index(index);
+    let a = node(path.field("a"), query.a.as_ref())?;
+    let b = node(path.field("b"), query.b.as_ref())?;
+    let range = positive_range(path.field("range"), query.range)?;
+    let cross_path = path.field("cross_covariance");
     let cross_covariance = query
         .cross_covariance
         .as_ref()
-        .map(|m| mat2(&cross_path, m))
+        .map(|m| mat2(cross_path, m))
         .transpose()?;
     let query = link::LinkQuery {
         a,
@@ -207,8 +240,8 @@ fn link_query(index: usize, query: &pb::LinkQuery) -> Result<link::LinkQuery> {
         // is inconsistent with the nodes' own covariances.
         let delta = query.relative().covariance;
         link::check_covariance(&delta).map_err(|e| {
-            ServiceError::invalid(
-                &cross_path,
+            invalid(
+                cross_path,
                 format!("inconsistent with a and b: the covariance of a - b is {e}"),
             )
         })?;
@@ -221,9 +254,14 @@ pub fn predict_input(
     request: &pb::PredictConnectivityRequest,
     limits: &Limits,
 ) -> Result<PredictInput> {
-    limit("links", "max_links", limits.max_links, request.links.len())?;
+    limit(
+        Path::Root("links"),
+        "max_links",
+        limits.max_links,
+        request.links.len(),
+    )?;
     let method = method(
-        "",
+        "method",
         request.method,
         request.series_degree,
         request.monte_carlo_samples,
@@ -267,23 +305,23 @@ pub fn predict_response(predictions: &[link::LinkPrediction]) -> pb::PredictConn
 
 // ---------------------------------------------------------------- PlanFollowers
 
-fn role(path: &str, value: i32) -> Result<Role> {
+fn role(path: Path<'_>, value: i32) -> Result<Role> {
     match enumeration::<pb::Role>(path, value)? {
         pb::Role::Leader => Ok(Role::Leader),
         pb::Role::Follower => Ok(Role::Follower),
-        pb::Role::Unspecified => Err(ServiceError::invalid(
+        pb::Role::Unspecified => Err(invalid(
             path,
             "must be ROLE_LEADER or ROLE_FOLLOWER (got ROLE_UNSPECIFIED)",
         )),
     }
 }
 
-fn unique_id<'a>(path: &str, id: &'a str, seen: &mut HashSet<&'a str>) -> Result<()> {
+fn unique_id<'a>(path: Path<'_>, id: &'a str, seen: &mut HashSet<&'a str>) -> Result<()> {
     if id.is_empty() {
-        return Err(ServiceError::invalid(path, "must not be empty"));
+        return Err(invalid(path, "must not be empty"));
     }
     if !seen.insert(id) {
-        return Err(ServiceError::invalid(
+        return Err(invalid(
             path,
             format!("duplicate id {id:?} (ids are unique among robots and anchors)"),
         ));
@@ -305,7 +343,7 @@ fn joint_covariance(values: &[f64], robots: usize) -> Result<DMatrix<f64>> {
         ));
     }
     for (i, &v) in values.iter().enumerate() {
-        finite(&format!("covariance[{i}]"), v)?;
+        finite(Path::Root("covariance").index(i), v)?;
     }
     let m = DMatrix::from_row_slice(dim, dim, values);
     let scale = m.amax().max(1.0);
@@ -336,12 +374,15 @@ fn joint_covariance(values: &[f64], robots: usize) -> Result<DMatrix<f64>> {
 }
 
 fn measurement_model(request: &pb::PlanFollowersRequest) -> Result<MeasurementModel> {
-    match enumeration::<pb::MeasurementModel>("measurement_model", request.measurement_model)? {
+    match enumeration::<pb::MeasurementModel>(
+        Path::Root("measurement_model"),
+        request.measurement_model,
+    )? {
         pb::MeasurementModel::Unspecified | pb::MeasurementModel::RelativePosition => {
             let noise = match &request.relative_position_noise {
                 None => Matrix2::identity() * DEFAULT_RELATIVE_POSITION_NOISE,
                 Some(noise) => {
-                    let m = cov2("relative_position_noise", Some(noise))?;
+                    let m = cov2(Path::Root("relative_position_noise"), Some(noise))?;
                     // The EKF update inverts R (eq. 5): a singular noise is not a sensor.
                     let (l, _) = link::eigen_sorted(&m);
                     if l[0] <= 0.0 {
@@ -360,18 +401,18 @@ fn measurement_model(request: &pb::PlanFollowersRequest) -> Result<MeasurementMo
             let noise_variance = if v == 0.0 {
                 DEFAULT_RANGE_NOISE_VARIANCE
             } else {
-                positive_range("range_noise_variance", v)?
+                positive_range(Path::Root("range_noise_variance"), v)?
             };
             Ok(MeasurementModel::Range { noise_variance })
         }
     }
 }
 
-fn unit_interval(path: &str, value: Option<f64>, default: f64, upper: f64) -> Result<f64> {
+fn unit_interval(path: Path<'_>, value: Option<f64>, default: f64, upper: f64) -> Result<f64> {
     match value {
         None => Ok(default),
         Some(v) if v.is_finite() && (0.0..upper).contains(&v) => Ok(v),
-        Some(v) => Err(ServiceError::invalid(
+        Some(v) => Err(invalid(
             path,
             format!("must be finite and in [0, {upper}) (got {v})"),
         )),
@@ -381,19 +422,19 @@ fn unit_interval(path: &str, value: Option<f64>, default: f64, upper: f64) -> Re
 /// Validates a PlanFollowers request.
 pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result<PlanInput> {
     limit(
-        "robots",
+        Path::Root("robots"),
         "max_robots",
         limits.max_robots,
         request.robots.len(),
     )?;
     limit(
-        "anchors",
+        Path::Root("anchors"),
         "max_anchors",
         limits.max_anchors,
         request.anchors.len(),
     )?;
     limit(
-        "follower_actions",
+        Path::Root("follower_actions"),
         "max_actions",
         limits.max_actions,
         request.follower_actions.len(),
@@ -403,14 +444,15 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
     let mut robots = Vec::with_capacity(request.robots.len());
     let mut mean = DVector::zeros(2 * request.robots.len());
     for (i, robot) in request.robots.iter().enumerate() {
-        let path = format!("robots[{i}]");
-        unique_id(&format!("{path}.id"), &robot.id, &mut seen)?;
-        let role = role(&format!("{path}.role"), robot.role)?;
-        let position = required_vec2(&format!("{path}.mean"), robot.mean.as_ref())?;
+        let robots_path = Path::Root("robots");
+        let path = robots_path.index(i);
+        unique_id(path.field("id"), &robot.id, &mut seen)?;
+        let role = role(path.field("role"), robot.role)?;
+        let position = required_vec2(path.field("mean"), robot.mean.as_ref())?;
         mean[2 * i] = position.x;
         mean[2 * i + 1] = position.y;
-        let motion_noise = cov2(&format!("{path}.motion_noise"), robot.motion_noise.as_ref())?;
-        let control = optional_vec2(&format!("{path}.control"), robot.control.as_ref())?;
+        let motion_noise = cov2(path.field("motion_noise"), robot.motion_noise.as_ref())?;
+        let control = optional_vec2(path.field("control"), robot.control.as_ref())?;
         robots.push(Robot {
             id: robot.id.clone(),
             role,
@@ -438,16 +480,17 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
 
     let mut anchors = Vec::with_capacity(request.anchors.len());
     for (i, anchor) in request.anchors.iter().enumerate() {
-        let path = format!("anchors[{i}]");
-        unique_id(&format!("{path}.id"), &anchor.id, &mut seen)?;
+        let anchors_path = Path::Root("anchors");
+        let path = anchors_path.index(i);
+        unique_id(path.field("id"), &anchor.id, &mut seen)?;
         anchors.push(Anchor {
             id: anchor.id.clone(),
-            position: required_vec2(&format!("{path}.position"), anchor.position.as_ref())?,
+            position: required_vec2(path.field("position"), anchor.position.as_ref())?,
         });
     }
 
     let covariance = joint_covariance(&request.covariance, robots.len())?;
-    let range = positive_range("range", request.range)?;
+    let range = positive_range(Path::Root("range"), request.range)?;
     let model = measurement_model(request)?;
 
     let follower_actions = if request.follower_actions.is_empty() {
@@ -457,23 +500,23 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
             .follower_actions
             .iter()
             .enumerate()
-            .map(|(i, a)| vec2(&format!("follower_actions[{i}]"), a))
+            .map(|(i, a)| vec2(Path::Root("follower_actions").index(i), a))
             .collect::<Result<Vec<_>>>()?
     };
 
     let method = method(
-        "prediction_",
+        "prediction_method",
         request.prediction_method,
         request.series_degree,
         request.monte_carlo_samples,
         request.seed,
         limits,
     )?;
-    let policy = match enumeration::<pb::PlanningPolicy>("policy", request.policy)? {
+    let policy = match enumeration::<pb::PlanningPolicy>(Path::Root("policy"), request.policy)? {
         pb::PlanningPolicy::Unspecified | pb::PlanningPolicy::ExpectedCost => Policy::ExpectedCost,
         pb::PlanningPolicy::MeanDistance => Policy::MeanDistance,
     };
-    let tie_break = match enumeration::<pb::TieBreak>("tie_break", request.tie_break)? {
+    let tie_break = match enumeration::<pb::TieBreak>(Path::Root("tie_break"), request.tie_break)? {
         pb::TieBreak::Unspecified | pb::TieBreak::First => TieBreak::First,
         pb::TieBreak::Random => TieBreak::Random { seed: request.seed },
     };
@@ -482,8 +525,13 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
         policy,
         method,
         assume_independent: request.assume_independent,
-        epsilon: unit_interval("epsilon", request.epsilon, defaults.epsilon, 0.5)?,
-        delta: unit_interval("delta", request.delta, defaults.delta, 1.0)?,
+        epsilon: unit_interval(
+            Path::Root("epsilon"),
+            request.epsilon,
+            defaults.epsilon,
+            0.5,
+        )?,
+        delta: unit_interval(Path::Root("delta"), request.delta, defaults.delta, 1.0)?,
         state_budget: budget(request.state_budget, defaults.state_budget),
         action_budget: budget(request.action_budget, defaults.action_budget),
         tie_break,

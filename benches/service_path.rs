@@ -1,0 +1,80 @@
+//! The service path of one request outside the transport, stage by stage, on the load
+//! generator's own requests (`clamp-planner load`): protobuf decode, validation/conversion to
+//! domain types, compute, response encode. Shows what the server spends per call besides the
+//! math (docs/benchmarks.md, "Where the time goes").
+
+use std::hint::black_box;
+
+use clamp_planner::link::{self, LinkPrediction};
+use clamp_planner::load::{Rpc, Team, Workload};
+use clamp_planner::proto::clamp_v1 as pb;
+use clamp_planner::service::config::Limits;
+use clamp_planner::service::convert;
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use prost::Message;
+
+fn predict_request(method: pb::PredictionMethod) -> pb::PredictConnectivityRequest {
+    match Workload::build(Rpc::PredictConnectivity, 1000, method, Team::Paper, 1) {
+        Workload::PredictConnectivity(pool) => pool[0].clone(),
+        _ => unreachable!("asked for PredictConnectivity"),
+    }
+}
+
+fn predict_connectivity(c: &mut Criterion) {
+    let limits = Limits::DEFAULT;
+    let request = predict_request(pb::PredictionMethod::Exact);
+    let bytes = request.encode_to_vec();
+    let input = convert::predict_input(&request, &limits).expect("valid request");
+    let mut predictions: Vec<LinkPrediction> = Vec::with_capacity(1000);
+    link::predict_batch(&input.queries, input.method, &mut predictions);
+    let response = convert::predict_response(&predictions);
+    let response_bytes = response.encode_to_vec();
+
+    let mut group = c.benchmark_group("service_predict_1000");
+    group.throughput(Throughput::Elements(1000));
+    group.bench_function("client_encode_request", |b| {
+        b.iter(|| black_box(&request).encode_to_vec())
+    });
+    group.bench_function("decode_request", |b| {
+        b.iter(|| pb::PredictConnectivityRequest::decode(black_box(&bytes[..])).unwrap())
+    });
+    group.bench_function("convert_request", |b| {
+        b.iter(|| convert::predict_input(black_box(&request), &limits).unwrap())
+    });
+    group.bench_function("compute_exact", |b| {
+        b.iter(|| link::predict_batch(black_box(&input.queries), input.method, &mut predictions))
+    });
+    group.bench_function("compute_mean_distance", |b| {
+        b.iter(|| {
+            link::predict_batch(
+                black_box(&input.queries),
+                link::Method::MeanDistance,
+                &mut predictions,
+            )
+        })
+    });
+    group.bench_function("convert_and_encode_response", |b| {
+        b.iter(|| convert::predict_response(black_box(&predictions)).encode_to_vec())
+    });
+    group.bench_function("client_decode_response", |b| {
+        b.iter(|| pb::PredictConnectivityResponse::decode(black_box(&response_bytes[..])).unwrap())
+    });
+    group.finish();
+}
+
+fn plan_followers(c: &mut Criterion) {
+    let limits = Limits::DEFAULT;
+    let request = clamp_planner::load::workload::paper_team();
+    let bytes = request.encode_to_vec();
+    let mut group = c.benchmark_group("service_plan_paper");
+    group.bench_function("decode_request", |b| {
+        b.iter(|| pb::PlanFollowersRequest::decode(black_box(&bytes[..])).unwrap())
+    });
+    group.bench_function("convert_request", |b| {
+        b.iter(|| convert::plan_input(black_box(&request), &limits).unwrap())
+    });
+    group.finish();
+}
+
+criterion_group!(benches, predict_connectivity, plan_followers);
+criterion_main!(benches);
