@@ -27,7 +27,7 @@ fn predict_connectivity(c: &mut Criterion) {
     let input = convert::predict_input(&request, &limits).expect("valid request");
     let mut predictions: Vec<LinkPrediction> = Vec::with_capacity(1000);
     link::predict_batch(&input.queries, input.method, &mut predictions);
-    let response = convert::predict_response(&predictions);
+    let response = convert::predict_response(&predictions, false, input.method);
     let response_bytes = response.encode_to_vec();
 
     let mut group = c.benchmark_group("service_predict_1000");
@@ -44,6 +44,18 @@ fn predict_connectivity(c: &mut Criterion) {
     group.bench_function("compute_exact", |b| {
         b.iter(|| link::predict_batch(black_box(&input.queries), input.method, &mut predictions))
     });
+    // The same batch on two threads as the server computes it (blocks of links claimed from a
+    // shared counter): how much of the second core a big batch gets on this machine.
+    group.bench_function("compute_exact_two_threads", |b| {
+        b.iter(|| {
+            clamp_planner::service::planner_service::predict_links(
+                black_box(&input.queries),
+                input.method,
+                &clamp_planner::cancel::Cancel::never(),
+                2,
+            )
+        })
+    });
     group.bench_function("compute_mean_distance", |b| {
         b.iter(|| {
             link::predict_batch(
@@ -54,7 +66,9 @@ fn predict_connectivity(c: &mut Criterion) {
         })
     });
     group.bench_function("convert_and_encode_response", |b| {
-        b.iter(|| convert::predict_response(black_box(&predictions)).encode_to_vec())
+        b.iter(|| {
+            convert::predict_response(black_box(&predictions), false, input.method).encode_to_vec()
+        })
     });
     group.bench_function("client_decode_response", |b| {
         b.iter(|| pb::PredictConnectivityResponse::decode(black_box(&response_bytes[..])).unwrap())

@@ -45,7 +45,10 @@ impl PlannerService for SheddingPlanner {
                 ..Default::default()
             })
             .collect();
-        Ok(Response::new(PredictConnectivityResponse { links }))
+        Ok(Response::new(PredictConnectivityResponse {
+            links,
+            prediction_columns: None,
+        }))
     }
 
     async fn plan_followers(

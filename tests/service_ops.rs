@@ -122,9 +122,11 @@ async fn wait_until_shedding(server: &TestServer) -> tonic::Status {
     panic!("the server never shed load");
 }
 
+/// One compute permit and no queue: a second request is shed at once.
 fn single_permit() -> ServeConfig {
     ServeConfig {
         max_concurrent_requests: 1,
+        max_queued_requests: 0,
         ..ServeConfig::default()
     }
 }
@@ -389,6 +391,7 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
 async fn overload_is_decided_before_the_message_is_decoded() {
     let server = TestServer::start_with(ServeConfig {
         max_concurrent_requests: 1,
+        max_queued_requests: 0,
         limits: clamp_planner::service::config::Limits {
             max_message_bytes: 1024,
             ..clamp_planner::service::config::Limits::DEFAULT
@@ -424,5 +427,107 @@ async fn overload_is_decided_before_the_message_is_decoded() {
         status.message()
     );
     heavy.abort();
+    server.stop().await;
+}
+
+/// With one permit and a queue of one: a request arriving while the permit is taken waits
+/// and is answered once the permit comes back; one more is shed at once (RESOURCE_EXHAUSTED,
+/// naming both bounds) while health answers; a queued request whose deadline passes before
+/// a permit frees is DEADLINE_EXCEEDED.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_bounded_queue_waits_for_a_permit_and_sheds_past_it() {
+    let server = TestServer::start_with(ServeConfig {
+        max_concurrent_requests: 1,
+        max_queued_requests: 1,
+        ..ServeConfig::default()
+    })
+    .await;
+    // Holds the permit for about a second (debug build) and then finishes.
+    let mut first_client = server.client.clone();
+    let first = tokio::spawn(async move {
+        first_client
+            .predict_connectivity(monte_carlo_request(6, 50_000))
+            .await
+    });
+    tokio::time::sleep(Duration::from_millis(200)).await;
+
+    // The queued request: sent while the permit is taken, answered OK later.
+    let mut queued_client = server.client.clone();
+    let queued = tokio::spawn(async move {
+        let started = std::time::Instant::now();
+        let answer = queued_client
+            .predict_connectivity(predict_request(
+                paper_links(PAPER_CONTROLS),
+                pb::PredictionMethod::MeanDistance,
+            ))
+            .await;
+        (answer, started.elapsed())
+    });
+    tokio::time::sleep(Duration::from_millis(100)).await;
+
+    // Permit and queue taken: shed at once, naming both bounds.
+    let started = std::time::Instant::now();
+    let shed = server
+        .client
+        .clone()
+        .predict_connectivity(predict_request(
+            paper_links(PAPER_CONTROLS),
+            pb::PredictionMethod::MeanDistance,
+        ))
+        .await
+        .expect_err("permit and queue are taken");
+    assert_eq!(shed.code(), Code::ResourceExhausted, "{shed:?}");
+    assert!(
+        shed.message().contains("max_concurrent_requests = 1")
+            && shed.message().contains("max_queued_requests = 1"),
+        "{}",
+        shed.message()
+    );
+    assert!(
+        started.elapsed() < Duration::from_secs(1),
+        "shedding is not fast"
+    );
+    assert_eq!(health_status(&server, "").await, ServingStatus::Serving);
+
+    let first = first.await.unwrap().expect("the first request completes");
+    assert_eq!(first.into_inner().links.len(), 6);
+    let (queued, waited) = queued.await.unwrap();
+    assert_eq!(
+        queued
+            .expect("the queued request is served")
+            .into_inner()
+            .links
+            .len(),
+        6
+    );
+    assert!(
+        waited > Duration::from_millis(50),
+        "it did wait: {waited:?}"
+    );
+
+    // A queued request whose deadline passes while waiting.
+    let mut holder_client = server.client.clone();
+    let holder = tokio::spawn(async move {
+        let mut request = Request::new(heavy_request());
+        request.set_timeout(Duration::from_secs(3));
+        holder_client.predict_connectivity(request).await
+    });
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let mut request = Request::new(predict_request(
+        paper_links(PAPER_CONTROLS),
+        pb::PredictionMethod::MeanDistance,
+    ));
+    request.set_timeout(Duration::from_millis(500));
+    let status = server
+        .client
+        .clone()
+        .predict_connectivity(request)
+        .await
+        .expect_err("the permit stays taken past the deadline");
+    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+    assert_eq!(
+        holder.await.unwrap().unwrap_err().code(),
+        Code::DeadlineExceeded
+    );
     server.stop().await;
 }

@@ -23,6 +23,15 @@ pub enum MethodArg {
     MeanDistance,
 }
 
+/// How PredictConnectivity requests carry their links.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum WireArg {
+    /// One `LinkQuery` message per link (`links`).
+    Nested,
+    /// Packed columns (`link_columns`), answered as `prediction_columns`.
+    Columnar,
+}
+
 #[derive(Debug, Clone, Copy, ValueEnum)]
 pub enum FormatArg {
     Text,
@@ -57,6 +66,9 @@ pub struct LoadArgs {
     /// Prediction method of PredictConnectivity requests.
     #[arg(long, value_enum, default_value_t = MethodArg::Exact)]
     pub method: MethodArg,
+    /// Wire form of PredictConnectivity requests (the same links either way).
+    #[arg(long, value_enum, default_value_t = WireArg::Nested)]
+    pub wire: WireArg,
     /// PlanFollowers team: `paper` (Table I) or a robot count for a generated team.
     #[arg(long, default_value = "paper")]
     pub team: Team,
@@ -99,9 +111,13 @@ impl LoadArgs {
             // clap's required `bound` group rules this out; a zero count is rejected later.
             (None, None) => Bound::Requests(0),
         };
+        let mut workload = Workload::build(rpc, self.links, method, self.team, self.seed);
+        if self.wire == WireArg::Columnar {
+            workload = workload.columnar();
+        }
         LoadConfig {
             target,
-            workload: Workload::build(rpc, self.links, method, self.team, self.seed),
+            workload,
             concurrency: self.concurrency,
             connections: self.connections,
             bound,

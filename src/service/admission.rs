@@ -1,19 +1,24 @@
-//! Admission before decoding: a PlannerService request that finds no free permit is answered
-//! `RESOURCE_EXHAUSTED` (trailers-only) from its headers, before its message is read, so that
-//! shedding stays fast and memory flat even when the rejected requests are megabytes large.
-//! The permit travels with the request (an extension) to the handler, which holds it until the
-//! computation really ends. Health and reflection are never limited.
+//! Admission before decoding: a PlannerService request takes a compute permit from its
+//! headers, before its message is read. When every permit is taken it waits in a bounded
+//! queue (at most `max_queued_requests`, each until its deadline, first come first served);
+//! past the queue it is answered `RESOURCE_EXHAUSTED` (trailers-only) at once. A waiting
+//! request's body stays unread in the transport (HTTP/2 flow control holds the sender), so
+//! neither waiting nor rejected requests are decoded, and memory stays flat however many
+//! arrive. The permit travels with the request (an extension) to the handler, which holds it
+//! until the computation really ends. Health and reflection are never limited.
 
 use std::future::Future;
 use std::pin::Pin;
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
+use std::time::{Duration, Instant};
 
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 use tonic::body::Body;
 use tonic::codegen::http;
 use tower::{Layer, Service};
 
+use super::deadline;
 use super::errors::ServiceError;
 use super::metrics;
 
@@ -31,16 +36,47 @@ impl Admitted {
     }
 }
 
+/// The compute permits and the wait queue, shared by the layer and the service's own check.
+#[derive(Debug, Clone)]
+pub struct Permits {
+    /// Requests being computed.
+    pub compute: Arc<Semaphore>,
+    /// Places in the wait queue (a waiting request holds one until it gets a compute permit).
+    pub queue: Arc<Semaphore>,
+    /// Sizes, for the overload message.
+    pub limit: usize,
+    pub queue_limit: usize,
+    /// Deadline of a request that sends no `grpc-timeout`.
+    pub default_timeout: Duration,
+}
+
+impl Permits {
+    pub fn new(limit: usize, queue_limit: usize, default_timeout: Duration) -> Self {
+        Self {
+            compute: Arc::new(Semaphore::new(limit)),
+            queue: Arc::new(Semaphore::new(queue_limit)),
+            limit,
+            queue_limit,
+            default_timeout,
+        }
+    }
+
+    pub fn overloaded(&self) -> ServiceError {
+        ServiceError::Overloaded {
+            limit: self.limit,
+            queue: self.queue_limit,
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct AdmissionLayer {
-    permits: Arc<Semaphore>,
-    limit: usize,
+    permits: Permits,
 }
 
 impl AdmissionLayer {
-    /// Shares `permits` (of which there are `limit`) with the service's own fallback check.
-    pub fn new(permits: Arc<Semaphore>, limit: usize) -> Self {
-        Self { permits, limit }
+    pub fn new(permits: Permits) -> Self {
+        Self { permits }
     }
 }
 
@@ -51,7 +87,6 @@ impl<S> Layer<S> for AdmissionLayer {
         Admission {
             inner,
             permits: self.permits.clone(),
-            limit: self.limit,
         }
     }
 }
@@ -59,14 +94,20 @@ impl<S> Layer<S> for AdmissionLayer {
 #[derive(Debug, Clone)]
 pub struct Admission<S> {
     inner: S,
-    permits: Arc<Semaphore>,
-    limit: usize,
+    permits: Permits,
+}
+
+fn admit<B>(request: &mut http::Request<B>, permit: OwnedSemaphorePermit) {
+    request
+        .extensions_mut()
+        .insert(Admitted(Arc::new(Mutex::new(Some(permit)))));
 }
 
 impl<S, B> Service<http::Request<B>> for Admission<S>
 where
-    S: Service<http::Request<B>, Response = http::Response<Body>>,
+    S: Service<http::Request<B>, Response = http::Response<Body>> + Clone + Send + 'static,
     S::Future: Send + 'static,
+    B: Send + 'static,
 {
     type Response = http::Response<Body>;
     type Error = S::Error;
@@ -78,22 +119,48 @@ where
 
     fn call(&mut self, mut request: http::Request<B>) -> Self::Future {
         let path = request.uri().path();
-        if let Some(method) = path.strip_prefix(LIMITED_PREFIX) {
-            match self.permits.clone().try_acquire_owned() {
-                Ok(permit) => {
-                    request
-                        .extensions_mut()
-                        .insert(Admitted(Arc::new(Mutex::new(Some(permit)))));
+        let Some(method) = path.strip_prefix(LIMITED_PREFIX) else {
+            return Box::pin(self.inner.call(request));
+        };
+        let rpc = rpc_name(method);
+        // Fast path: a free permit (the semaphore hands released permits to waiters first,
+        // so this never overtakes a queued request).
+        if let Ok(permit) = self.permits.compute.clone().try_acquire_owned() {
+            admit(&mut request, permit);
+            return Box::pin(self.inner.call(request));
+        }
+        let Ok(place) = self.permits.queue.clone().try_acquire_owned() else {
+            metrics::record_load_shed(rpc);
+            let status = tonic::Status::from(self.permits.overloaded());
+            return Box::pin(async move { Ok(status.into_http()) });
+        };
+        // Wait for a permit until the request's own deadline; `inner` was polled ready, so
+        // it goes with the request and a fresh clone stays here (tower's clone-and-swap).
+        let clone = self.inner.clone();
+        let mut inner = std::mem::replace(&mut self.inner, clone);
+        let compute = self.permits.compute.clone();
+        let start = deadline::arrival(request.extensions()).unwrap_or_else(Instant::now);
+        let timeout = deadline::request_timeout(request.extensions(), self.permits.default_timeout);
+        let until = deadline::deadline(start, timeout);
+        Box::pin(async move {
+            let waited = tokio::time::timeout_at(until.into(), compute.acquire_owned()).await;
+            drop(place);
+            match waited {
+                Ok(Ok(permit)) => {
+                    admit(&mut request, permit);
+                    inner.call(request).await
                 }
-                Err(_) => {
-                    metrics::record_load_shed(rpc_name(method));
-                    let status =
-                        tonic::Status::from(ServiceError::Overloaded { limit: self.limit });
-                    return Box::pin(async move { Ok(status.into_http()) });
+                // The semaphore is never closed; treat it like a deadline all the same.
+                Ok(Err(_)) | Err(_) => {
+                    let error = ServiceError::DeadlineExceeded {
+                        elapsed_ms: start.elapsed().as_millis(),
+                        deadline_ms: timeout.as_millis(),
+                    };
+                    metrics::record_request(rpc, error.code(), start.elapsed());
+                    Ok(tonic::Status::from(error).into_http())
                 }
             }
-        }
-        Box::pin(self.inner.call(request))
+        })
     }
 }
 

@@ -83,9 +83,13 @@ pub struct ServeConfig {
     /// Address of the Prometheus `/metrics` listener (off when absent).
     #[arg(long, env = "CLAMP_METRICS_ADDR")]
     pub metrics_addr: Option<SocketAddr>,
-    /// PlannerService requests computed at once; more are shed with RESOURCE_EXHAUSTED.
+    /// PlannerService requests computed at once; more wait in the queue.
     #[arg(long, env = "CLAMP_MAX_CONCURRENT_REQUESTS", default_value_t = default_concurrency())]
     pub max_concurrent_requests: usize,
+    /// PlannerService requests waiting (unread, within their deadline) for a compute permit;
+    /// past them requests are shed at once with RESOURCE_EXHAUSTED. 0: no queue.
+    #[arg(long, env = "CLAMP_MAX_QUEUED_REQUESTS", default_value_t = default_queue())]
+    pub max_queued_requests: usize,
     /// Deadline applied when the client sends no `grpc-timeout` (e.g. 30s, 500ms).
     #[arg(long, env = "CLAMP_DEFAULT_TIMEOUT", default_value = "30s", value_parser = parse_duration)]
     pub default_timeout: Duration,
@@ -109,12 +113,20 @@ pub fn default_concurrency() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get()) * 2
 }
 
+/// Sixteen waiting requests per core (eight per permit): a burst that size is served in order
+/// instead of refused, each waiting at most its deadline; it holds no decoded message (the
+/// admission layer waits before reading the body), so memory does not grow with the queue.
+pub fn default_queue() -> usize {
+    std::thread::available_parallelism().map_or(2, |n| n.get()) * 16
+}
+
 impl Default for ServeConfig {
     fn default() -> Self {
         Self {
             listen: SocketAddr::from(([127, 0, 0, 1], 50051)),
             metrics_addr: None,
             max_concurrent_requests: default_concurrency(),
+            max_queued_requests: default_queue(),
             default_timeout: Duration::from_secs(30),
             drain_grace: Duration::from_secs(10),
             limits: Limits::DEFAULT,

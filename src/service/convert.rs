@@ -30,6 +30,8 @@ pub const DEFAULT_RANGE_NOISE_VARIANCE: f64 = 0.01;
 pub struct PredictInput {
     pub queries: Vec<link::LinkQuery>,
     pub method: Method,
+    /// The request sent `link_columns`: answer with `prediction_columns`.
+    pub columnar: bool,
 }
 
 /// A validated PlanFollowers request.
@@ -131,6 +133,19 @@ fn cov2(path: Path<'_>, c: Option<&pb::Cov2>) -> Result<Matrix2<f64>> {
 }
 
 fn psd2(path: Path<'_>, m: &Matrix2<f64>) -> Result<()> {
+    // A finite symmetric 2×2 with non-negative diagonal and determinant is positive
+    // semi-definite; rounding in the determinant is far inside the eigenvalue tolerance of
+    // `check_covariance`, which decides (and explains) every other case. Skipping its
+    // eigen-decomposition for the common valid matrix saves ~0.1 µs per matrix, four per link.
+    let (xx, xy, yx, yy) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
+    if xy == yx
+        && xx >= 0.0
+        && yy >= 0.0
+        && xx * yy - xy * xy >= 0.0
+        && m.iter().all(|v| v.is_finite())
+    {
+        return Ok(());
+    }
     link::check_covariance(m).map_err(|e| invalid(path, e.to_string()))
 }
 
@@ -236,30 +251,16 @@ fn link_query(index: usize, query: &pb::LinkQuery) -> Result<link::LinkQuery> {
         range,
     };
     if cross_covariance.is_some() {
-        // Cov(a − b) = Σa⁺ + Σb⁺ − C − Cᵀ must itself be a covariance; otherwise the cross term
-        // is inconsistent with the nodes' own covariances.
-        let delta = query.relative().covariance;
-        link::check_covariance(&delta).map_err(|e| {
-            invalid(
-                cross_path,
-                format!("inconsistent with a and b: the covariance of a - b is {e}"),
-            )
-        })?;
+        consistent_cross(&query, || cross_path.to_string())?;
     }
     Ok(query)
 }
 
-/// Validates a PredictConnectivity request.
+/// Validates a PredictConnectivity request (either form).
 pub fn predict_input(
     request: &pb::PredictConnectivityRequest,
     limits: &Limits,
 ) -> Result<PredictInput> {
-    limit(
-        Path::Root("links"),
-        "max_links",
-        limits.max_links,
-        request.links.len(),
-    )?;
     let method = method(
         "method",
         request.method,
@@ -268,13 +269,223 @@ pub fn predict_input(
         request.seed,
         limits,
     )?;
+    if let Some(columns) = &request.link_columns {
+        if !request.links.is_empty() {
+            return Err(ServiceError::invalid(
+                "link_columns",
+                "send either links or link_columns, not both",
+            ));
+        }
+        return Ok(PredictInput {
+            queries: column_queries(columns, limits)?,
+            method,
+            columnar: true,
+        });
+    }
+    limit(
+        Path::Root("links"),
+        "max_links",
+        limits.max_links,
+        request.links.len(),
+    )?;
     let queries = request
         .links
         .iter()
         .enumerate()
         .map(|(i, q)| link_query(i, q))
         .collect::<Result<Vec<_>>>()?;
-    Ok(PredictInput { queries, method })
+    Ok(PredictInput {
+        queries,
+        method,
+        columnar: false,
+    })
+}
+
+/// One column of `LinkColumns`: its field name and values.
+struct Column<'a> {
+    name: &'static str,
+    values: &'a [f64],
+}
+
+impl<'a> Column<'a> {
+    /// A column that must hold one value per link.
+    fn required(name: &'static str, values: &'a [f64], links: usize) -> Result<Self> {
+        if values.len() != links {
+            return Err(ServiceError::invalid(
+                format!("link_columns.{name}"),
+                format!(
+                    "has {} values for {links} links (link_columns.range has one per link)",
+                    values.len()
+                ),
+            ));
+        }
+        Ok(Self { name, values })
+    }
+
+    /// A column that holds one value per link or none (zero for every link).
+    fn optional(name: &'static str, values: &'a [f64], links: usize) -> Result<Option<Self>> {
+        if values.is_empty() {
+            Ok(None)
+        } else {
+            Self::required(name, values, links).map(Some)
+        }
+    }
+
+    /// Value `i`, which must be finite.
+    fn at(&self, i: usize) -> Result<f64> {
+        let parent = Path::Root("link_columns");
+        let field = parent.field(self.name);
+        finite(field.index(i), self.values[i])
+    }
+}
+
+fn value_or_zero(column: &Option<Column<'_>>, i: usize) -> Result<f64> {
+    column.as_ref().map_or(Ok(0.0), |c| c.at(i))
+}
+
+/// The columns of one node (`a_` or `b_` prefixed).
+struct NodeColumns<'a> {
+    mean: [Column<'a>; 2],
+    covariance: [Option<Column<'a>>; 3],
+    control: [Option<Column<'a>>; 2],
+    motion_noise: [Option<Column<'a>>; 3],
+    /// `link_columns.a_covariance`, `link_columns.a_motion_noise` (for PSD errors).
+    covariance_name: &'static str,
+    motion_noise_name: &'static str,
+}
+
+impl NodeColumns<'_> {
+    fn node(&self, i: usize) -> Result<NodeBelief> {
+        let cov = |c: &[Option<Column<'_>>; 3], name: &'static str| -> Result<Matrix2<f64>> {
+            let (xx, xy, yy) = (
+                value_or_zero(&c[0], i)?,
+                value_or_zero(&c[1], i)?,
+                value_or_zero(&c[2], i)?,
+            );
+            let m = Matrix2::new(xx, xy, xy, yy);
+            let parent = Path::Root("link_columns");
+            let field = parent.field(name);
+            psd2(field.index(i), &m)?;
+            Ok(m)
+        };
+        Ok(NodeBelief {
+            mean: Vector2::new(self.mean[0].at(i)?, self.mean[1].at(i)?),
+            covariance: cov(&self.covariance, self.covariance_name)?,
+            control: Vector2::new(
+                value_or_zero(&self.control[0], i)?,
+                value_or_zero(&self.control[1], i)?,
+            ),
+            motion_noise: cov(&self.motion_noise, self.motion_noise_name)?,
+        })
+    }
+}
+
+/// Validates `LinkColumns` into queries; paths name the column and the link, e.g.
+/// `link_columns.a_covariance_xy[3]` or `link_columns.b_motion_noise[7]`.
+fn column_queries(c: &pb::LinkColumns, limits: &Limits) -> Result<Vec<link::LinkQuery>> {
+    let n = c.range.len();
+    limit(
+        Path::Root("link_columns.range"),
+        "max_links",
+        limits.max_links,
+        n,
+    )?;
+    let a = NodeColumns {
+        mean: [
+            Column::required("a_mean_x", &c.a_mean_x, n)?,
+            Column::required("a_mean_y", &c.a_mean_y, n)?,
+        ],
+        covariance: [
+            Column::optional("a_covariance_xx", &c.a_covariance_xx, n)?,
+            Column::optional("a_covariance_xy", &c.a_covariance_xy, n)?,
+            Column::optional("a_covariance_yy", &c.a_covariance_yy, n)?,
+        ],
+        control: [
+            Column::optional("a_control_x", &c.a_control_x, n)?,
+            Column::optional("a_control_y", &c.a_control_y, n)?,
+        ],
+        motion_noise: [
+            Column::optional("a_motion_noise_xx", &c.a_motion_noise_xx, n)?,
+            Column::optional("a_motion_noise_xy", &c.a_motion_noise_xy, n)?,
+            Column::optional("a_motion_noise_yy", &c.a_motion_noise_yy, n)?,
+        ],
+        covariance_name: "a_covariance",
+        motion_noise_name: "a_motion_noise",
+    };
+    let b = NodeColumns {
+        mean: [
+            Column::required("b_mean_x", &c.b_mean_x, n)?,
+            Column::required("b_mean_y", &c.b_mean_y, n)?,
+        ],
+        covariance: [
+            Column::optional("b_covariance_xx", &c.b_covariance_xx, n)?,
+            Column::optional("b_covariance_xy", &c.b_covariance_xy, n)?,
+            Column::optional("b_covariance_yy", &c.b_covariance_yy, n)?,
+        ],
+        control: [
+            Column::optional("b_control_x", &c.b_control_x, n)?,
+            Column::optional("b_control_y", &c.b_control_y, n)?,
+        ],
+        motion_noise: [
+            Column::optional("b_motion_noise_xx", &c.b_motion_noise_xx, n)?,
+            Column::optional("b_motion_noise_xy", &c.b_motion_noise_xy, n)?,
+            Column::optional("b_motion_noise_yy", &c.b_motion_noise_yy, n)?,
+        ],
+        covariance_name: "b_covariance",
+        motion_noise_name: "b_motion_noise",
+    };
+    let cross = [
+        Column::optional("cross_covariance_xx", &c.cross_covariance_xx, n)?,
+        Column::optional("cross_covariance_xy", &c.cross_covariance_xy, n)?,
+        Column::optional("cross_covariance_yx", &c.cross_covariance_yx, n)?,
+        Column::optional("cross_covariance_yy", &c.cross_covariance_yy, n)?,
+    ];
+    let cross = match cross {
+        [Some(xx), Some(xy), Some(yx), Some(yy)] => Some([xx, xy, yx, yy]),
+        [None, None, None, None] => None,
+        _ => {
+            return Err(ServiceError::invalid(
+                "link_columns.cross_covariance",
+                "send all four cross_covariance columns or none",
+            ));
+        }
+    };
+    let range = Column::required("range", &c.range, n)?;
+    (0..n)
+        .map(|i| {
+            let query = link::LinkQuery {
+                a: a.node(i)?,
+                b: b.node(i)?,
+                range: {
+                    let parent = Path::Root("link_columns");
+                    let field = parent.field("range");
+                    positive_range(field.index(i), range.values[i])?
+                },
+                cross_covariance: match &cross {
+                    None => None,
+                    Some([xx, xy, yx, yy]) => {
+                        Some(Matrix2::new(xx.at(i)?, xy.at(i)?, yx.at(i)?, yy.at(i)?))
+                    }
+                },
+            };
+            if query.cross_covariance.is_some() {
+                consistent_cross(&query, || format!("link_columns.cross_covariance[{i}]"))?;
+            }
+            Ok(query)
+        })
+        .collect()
+}
+
+/// Cov(a − b) = Σa⁺ + Σb⁺ − C − Cᵀ must itself be a covariance; otherwise the cross term is
+/// inconsistent with the nodes' own covariances.
+fn consistent_cross(query: &link::LinkQuery, path: impl FnOnce() -> String) -> Result<()> {
+    let delta = query.relative().covariance;
+    link::check_covariance(&delta).map_err(|e| {
+        ServiceError::invalid(
+            path(),
+            format!("inconsistent with a and b: the covariance of a - b is {e}"),
+        )
+    })
 }
 
 fn regulation(regulation: Option<link::Regulation>) -> pb::Regulation {
@@ -288,8 +499,30 @@ fn regulation(regulation: Option<link::Regulation>) -> pb::Regulation {
     }
 }
 
-/// Encodes predictions, one per query in order.
-pub fn predict_response(predictions: &[link::LinkPrediction]) -> pb::PredictConnectivityResponse {
+/// Encodes predictions, one per query in order, in the request's form.
+pub fn predict_response(
+    predictions: &[link::LinkPrediction],
+    columnar: bool,
+    method: Method,
+) -> pb::PredictConnectivityResponse {
+    if columnar {
+        let paper = matches!(method, Method::Paper { .. });
+        return pb::PredictConnectivityResponse {
+            links: Vec::new(),
+            prediction_columns: Some(pb::PredictionColumns {
+                probability: predictions.iter().map(|p| p.probability).collect(),
+                mean_distance: predictions.iter().map(|p| p.mean_distance).collect(),
+                regulation: if paper {
+                    predictions
+                        .iter()
+                        .map(|p| regulation(p.regulation) as i32)
+                        .collect()
+                } else {
+                    Vec::new()
+                },
+            }),
+        };
+    }
     pb::PredictConnectivityResponse {
         links: predictions
             .iter()
@@ -300,6 +533,7 @@ pub fn predict_response(predictions: &[link::LinkPrediction]) -> pb::PredictConn
                 raw_series: p.raw_series,
             })
             .collect(),
+        prediction_columns: None,
     }
 }
 
@@ -602,5 +836,45 @@ pub fn plan_response(team: &TeamBelief, plan: &Plan) -> pb::PlanFollowersRespons
             })
             .collect(),
         tied_actions: plan.tied_actions,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The fast accept in `psd2` never accepts a matrix `check_covariance` rejects, and the
+    /// two agree on every verdict, including near-singular and indefinite matrices.
+    #[test]
+    fn fast_psd_check_agrees_with_check_covariance() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let path = Path::Root("m");
+        for i in 0..20_000 {
+            let a: f64 = rng.random_range(-0.1..2.0);
+            let c: f64 = rng.random_range(-0.1..2.0);
+            // Correlations around ±1 give determinants around zero.
+            let rho: f64 = rng.random_range(-1.02..1.02);
+            let b = rho * (a.abs() * c.abs()).sqrt();
+            let scale = if i % 3 == 0 { 1e-6 } else { 1.0 };
+            let m = Matrix2::new(a * scale, b * scale, b * scale, c * scale);
+            assert_eq!(
+                psd2(path, &m).is_ok(),
+                link::check_covariance(&m).is_ok(),
+                "{m:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn paths_name_nested_fields() {
+        let links = Path::Root("links");
+        let link = links.index(3);
+        let node = link.field("a");
+        assert_eq!(
+            node.field("covariance").to_string(),
+            "links[3].a.covariance"
+        );
+        assert_eq!(Path::Root("range").to_string(), "range");
     }
 }

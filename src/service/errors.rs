@@ -19,11 +19,12 @@ pub enum ServiceError {
         max: u64,
         got: u64,
     },
-    /// Too many requests in flight: shed instead of queued.
+    /// Every compute permit taken and the wait queue full: shed at once.
     #[error(
-        "server overloaded: limit max_concurrent_requests = {limit} reached; retry with backoff"
+        "server overloaded: limit max_concurrent_requests = {limit} reached and \
+         max_queued_requests = {queue} waiting; retry with backoff"
     )]
-    Overloaded { limit: usize },
+    Overloaded { limit: usize, queue: usize },
     /// The client's deadline (or the server's default timeout) passed before the answer.
     #[error("deadline exceeded after {elapsed_ms} ms (deadline {deadline_ms} ms)")]
     DeadlineExceeded { elapsed_ms: u128, deadline_ms: u128 },

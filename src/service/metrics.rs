@@ -60,7 +60,7 @@ fn describe() {
     metrics::describe_gauge!(IN_FLIGHT, "PlannerService requests being computed");
     metrics::describe_counter!(
         LOAD_SHED,
-        "requests refused because max_concurrent_requests was reached"
+        "requests refused because max_concurrent_requests and max_queued_requests were reached"
     );
     metrics::describe_counter!(LINKS_PREDICTED, "links predicted by PredictConnectivity");
     metrics::describe_counter!(STATES_EVALUATED, "link states evaluated by PlanFollowers");
@@ -72,9 +72,34 @@ fn describe() {
 
 /// One finished request.
 pub fn record_request(rpc: &'static str, code: tonic::Code, duration: Duration) {
-    let code = format!("{code:?}");
-    counter!(REQUESTS, "rpc" => rpc, "code" => code.clone()).increment(1);
+    let code = code_label(code);
+    counter!(REQUESTS, "rpc" => rpc, "code" => code).increment(1);
     histogram!(REQUEST_DURATION, "rpc" => rpc, "code" => code).record(duration.as_secs_f64());
+}
+
+/// The label of a status code: its Rust name (`Ok`, `ResourceExhausted`, ...), static so that
+/// recording a request allocates nothing.
+fn code_label(code: tonic::Code) -> &'static str {
+    use tonic::Code;
+    match code {
+        Code::Ok => "Ok",
+        Code::Cancelled => "Cancelled",
+        Code::Unknown => "Unknown",
+        Code::InvalidArgument => "InvalidArgument",
+        Code::DeadlineExceeded => "DeadlineExceeded",
+        Code::NotFound => "NotFound",
+        Code::AlreadyExists => "AlreadyExists",
+        Code::PermissionDenied => "PermissionDenied",
+        Code::ResourceExhausted => "ResourceExhausted",
+        Code::FailedPrecondition => "FailedPrecondition",
+        Code::Aborted => "Aborted",
+        Code::OutOfRange => "OutOfRange",
+        Code::Unimplemented => "Unimplemented",
+        Code::Internal => "Internal",
+        Code::Unavailable => "Unavailable",
+        Code::DataLoss => "DataLoss",
+        Code::Unauthenticated => "Unauthenticated",
+    }
 }
 
 pub fn record_load_shed(rpc: &'static str) {
@@ -103,5 +128,17 @@ impl InFlight {
 impl Drop for InFlight {
     fn drop(&mut self) {
         gauge!(IN_FLIGHT, "rpc" => self.0).decrement(1.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn code_labels_are_the_codes_rust_names() {
+        for code in (0..=16).map(tonic::Code::from_i32) {
+            assert_eq!(code_label(code), format!("{code:?}"));
+        }
     }
 }

@@ -3,10 +3,9 @@
 //! connections) never waits on CPU-bound work; errors map through [`super::errors`].
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use tokio::sync::Semaphore;
 use tonic::{Request, Response, Status};
 use tracing::Instrument;
 use tracing::field::Empty;
@@ -16,6 +15,7 @@ use crate::link::{self, Method};
 use crate::planner;
 use crate::proto::clamp_v1 as pb;
 
+use super::admission::Permits;
 use super::config::{Limits, ServeConfig};
 use super::convert;
 use super::deadline;
@@ -27,42 +27,59 @@ use super::metrics;
 /// Monte Carlo links are checked one by one (each may draw up to a million samples).
 const LINKS_PER_CHECK: usize = 64;
 
+/// Where a request's computation runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Placement {
+    /// On the reactor thread that decoded it: for work of a few hundred microseconds at most,
+    /// where the hand-off to the blocking pool (two thread wake-ups) would cost more than it
+    /// protects. Such work still stops at its deadline (the domain checks it).
+    Inline,
+    /// On tokio's blocking pool, so the reactor (health, other connections) never waits.
+    Blocking,
+}
+
 /// The PlannerService implementation; cheap to clone.
 #[derive(Debug, Clone)]
 pub struct PlannerService {
     limits: Limits,
     default_timeout: Duration,
-    max_concurrent: usize,
-    /// Admission: a request that finds no permit is shed at once (no queue). A semaphore, not
-    /// tower's `LoadShed` layer, because tonic would turn the layer's `Overloaded` error into
-    /// `UNKNOWN`-ish statuses; we answer `RESOURCE_EXHAUSTED` ourselves, and only
-    /// PlannerService is limited (health stays responsive). The server's
-    /// [`AdmissionLayer`](super::admission::AdmissionLayer) takes the permit from these same
-    /// permits before the message is decoded; the check here covers direct calls.
-    permits: Arc<Semaphore>,
+    /// Admission: the server's [`AdmissionLayer`](super::admission::AdmissionLayer) takes a
+    /// permit (waiting in its bounded queue if need be) before the message is decoded and
+    /// answers `RESOURCE_EXHAUSTED` past the queue; the check here covers direct calls, which
+    /// are shed at once. A semaphore, not tower's `LoadShed` layer, because tonic would turn
+    /// the layer's `Overloaded` error into `UNKNOWN`-ish statuses; only PlannerService is
+    /// limited (health stays responsive).
+    permits: Permits,
+    /// Threads one PredictConnectivity batch is split over (the machine's cores).
+    batch_threads: usize,
 }
 
 impl PlannerService {
     pub fn new(config: &ServeConfig) -> Self {
-        let max_concurrent = config.max_concurrent_requests.max(1);
         Self {
             limits: config.limits,
             default_timeout: config.default_timeout,
-            max_concurrent,
-            permits: Arc::new(Semaphore::new(max_concurrent)),
+            permits: Permits::new(
+                config.max_concurrent_requests.max(1),
+                config.max_queued_requests,
+                config.default_timeout,
+            ),
+            batch_threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
         }
     }
 
-    /// The admission permits, shared with the server's admission layer.
-    pub fn permits(&self) -> (Arc<Semaphore>, usize) {
-        (self.permits.clone(), self.max_concurrent)
+    /// The admission permits and queue, shared with the server's admission layer.
+    pub fn permits(&self) -> Permits {
+        self.permits.clone()
     }
 
-    /// Runs `work` off the reactor under admission control and the request's deadline.
+    /// Runs `work` (on the blocking pool or inline) under admission control and the
+    /// request's deadline.
     async fn run<T, F>(
         &self,
         rpc: &'static str,
         extensions: &tonic::Extensions,
+        placement: Placement,
         work: F,
     ) -> Result<T, ServiceError>
     where
@@ -74,15 +91,29 @@ impl PlannerService {
         let admitted = extensions
             .get::<super::admission::Admitted>()
             .and_then(|admitted| admitted.take());
-        let Some(permit) = admitted.or_else(|| self.permits.clone().try_acquire_owned().ok())
+        let Some(permit) =
+            admitted.or_else(|| self.permits.compute.clone().try_acquire_owned().ok())
         else {
             metrics::record_load_shed(rpc);
-            return Err(ServiceError::Overloaded {
-                limit: self.max_concurrent,
-            });
+            return Err(self.permits.overloaded());
         };
         let timeout = deadline::request_timeout(extensions, self.default_timeout);
         let deadline = deadline::deadline(start, timeout);
+        let exceeded = || ServiceError::DeadlineExceeded {
+            elapsed_ms: start.elapsed().as_millis(),
+            deadline_ms: timeout.as_millis(),
+        };
+        if placement == Placement::Inline {
+            let _permit = permit;
+            let _in_flight = metrics::InFlight::start(rpc);
+            let cancel = Cancel::with_deadline(deadline);
+            let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| work(&cancel)));
+            return match result {
+                Err(panic) => Err(panicked(rpc, &*panic)),
+                Ok(Err(ServiceError::DeadlineExceeded { .. })) => Err(exceeded()),
+                Ok(result) => result,
+            };
+        }
         let flag = Arc::new(AtomicBool::new(false));
         // Raised when this future is dropped (client gone) or returns (deadline): the blocking
         // work then stops at its next check instead of burning a core for nobody.
@@ -96,19 +127,9 @@ impl PlannerService {
             let _in_flight = in_flight;
             work(&cancel)
         });
-        let exceeded = || ServiceError::DeadlineExceeded {
-            elapsed_ms: start.elapsed().as_millis(),
-            deadline_ms: timeout.as_millis(),
-        };
         match tokio::time::timeout_at(deadline.into(), task).await {
             Err(_elapsed) => Err(exceeded()),
-            Ok(Err(join)) if join.is_panic() => {
-                let message = errors::panic_message(&*join.into_panic());
-                tracing::error!(rpc, %message, "handler panicked");
-                Err(ServiceError::Internal(format!(
-                    "the computation panicked: {message}"
-                )))
-            }
+            Ok(Err(join)) if join.is_panic() => Err(panicked(rpc, &*join.into_panic())),
             Ok(Err(join)) => Err(ServiceError::Internal(format!(
                 "the computation was aborted: {join}"
             ))),
@@ -117,6 +138,12 @@ impl PlannerService {
             Ok(Ok(result)) => result,
         }
     }
+}
+
+fn panicked(rpc: &'static str, panic: &(dyn std::any::Any + Send)) -> ServiceError {
+    let message = errors::panic_message(panic);
+    tracing::error!(rpc, %message, "handler panicked");
+    ServiceError::Internal(format!("the computation panicked: {message}"))
 }
 
 struct RaiseOnDrop(Arc<AtomicBool>);
@@ -153,20 +180,130 @@ fn finish<T>(
     }
 }
 
-/// Predicts every link, checking `cancel` between chunks. Monte Carlo link `i` uses
-/// `link_seed(seed, i)` exactly like [`link::predict_batch`], so the answer does not depend on
-/// the chunking.
-fn predict_links(
+/// Links per thread below which a batch is not split: starting a scoped thread costs some
+/// tens of microseconds, an exact link one to ten.
+const MIN_LINKS_PER_THREAD: usize = 256;
+
+/// Requests at most this small run inline (see [`Placement::Inline`]): an exact or
+/// mean-distance link costs at most ~10 µs, a plan of this size some hundred microseconds.
+const INLINE_MAX_LINKS: usize = 16;
+const INLINE_MAX_NODES: usize = 4;
+const INLINE_MAX_ACTIONS: usize = 5;
+
+fn cheap_method(method: i32) -> bool {
+    matches!(
+        pb::PredictionMethod::try_from(method),
+        Ok(pb::PredictionMethod::Unspecified
+            | pb::PredictionMethod::Exact
+            | pb::PredictionMethod::MeanDistance)
+    )
+}
+
+/// Links in a request of either form.
+fn link_count(request: &pb::PredictConnectivityRequest) -> usize {
+    request.links.len()
+        + request
+            .link_columns
+            .as_ref()
+            .map_or(0, |columns| columns.range.len())
+}
+
+fn predict_placement(request: &pb::PredictConnectivityRequest) -> Placement {
+    if link_count(request) <= INLINE_MAX_LINKS && cheap_method(request.method) {
+        Placement::Inline
+    } else {
+        Placement::Blocking
+    }
+}
+
+fn plan_placement(request: &pb::PlanFollowersRequest) -> Placement {
+    if request.robots.len() + request.anchors.len() <= INLINE_MAX_NODES
+        && request.follower_actions.len() <= INLINE_MAX_ACTIONS
+        && cheap_method(request.prediction_method)
+    {
+        Placement::Inline
+    } else {
+        Placement::Blocking
+    }
+}
+
+/// Links claimed at a time by a thread of a split batch: link costs vary by an order of
+/// magnitude (see docs/exact-method.md), so fixed halves leave one thread idle while the other
+/// finishes; small blocks from a shared counter balance them (measured: 1.25x with halves,
+/// see `cargo bench --bench service_path`).
+const LINKS_PER_BLOCK: usize = 32;
+
+/// Predicts every link, split over up to `threads` threads for a big batch (scoped threads:
+/// one request's links in parallel, so that a lone client gets every core). Monte Carlo link
+/// `i` uses `link_seed(seed, i)` exactly like [`link::predict_batch`], so the answer does not
+/// depend on the split.
+pub fn predict_links(
     queries: &[link::LinkQuery],
     method: Method,
     cancel: &Cancel,
+    threads: usize,
 ) -> Result<Vec<link::LinkPrediction>, crate::cancel::Interrupted> {
+    let threads = threads.min(queries.len() / MIN_LINKS_PER_THREAD).max(1);
+    if threads == 1 {
+        let mut out = Vec::with_capacity(queries.len());
+        predict_chunk(queries, 0, method, cancel, &mut out)?;
+        return Ok(out);
+    }
+    let next_block = AtomicUsize::new(0);
+    // Each thread returns the blocks it computed, tagged with their index.
+    let claim =
+        || -> Result<Vec<(usize, Vec<link::LinkPrediction>)>, crate::cancel::Interrupted> {
+            let mut done = Vec::new();
+            loop {
+                let block = next_block.fetch_add(1, Ordering::Relaxed);
+                let first = block * LINKS_PER_BLOCK;
+                if first >= queries.len() {
+                    return Ok(done);
+                }
+                let part = &queries[first..(first + LINKS_PER_BLOCK).min(queries.len())];
+                let mut out = Vec::with_capacity(part.len());
+                predict_chunk(part, first, method, cancel, &mut out)?;
+                done.push((block, out));
+            }
+        };
+    let parts: Vec<_> = std::thread::scope(|scope| {
+        let helpers: Vec<_> = (1..threads).map(|_| scope.spawn(claim)).collect();
+        let own = claim();
+        std::iter::once(own)
+            .chain(helpers.into_iter().map(|helper| {
+                // A panic in a helper is re-raised here, then caught by the handler (INTERNAL).
+                helper
+                    .join()
+                    .unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+            }))
+            .collect()
+    });
+    let mut blocks = Vec::with_capacity(queries.len().div_ceil(LINKS_PER_BLOCK));
+    for part in parts {
+        blocks.extend(part?);
+    }
+    blocks.sort_unstable_by_key(|(block, _)| *block);
+    let mut out = Vec::with_capacity(queries.len());
+    for (_, part) in blocks {
+        out.extend(part);
+    }
+    Ok(out)
+}
+
+/// Predicts `queries` (the batch's links from index `first` on) into `out`, checking `cancel`
+/// every [`LINKS_PER_CHECK`] links (every link for Monte Carlo).
+fn predict_chunk(
+    queries: &[link::LinkQuery],
+    first: usize,
+    method: Method,
+    cancel: &Cancel,
+    out: &mut Vec<link::LinkPrediction>,
+) -> Result<(), crate::cancel::Interrupted> {
     let check_every = if matches!(method, Method::MonteCarlo { .. }) {
         1
     } else {
         LINKS_PER_CHECK
     };
-    let mut out = Vec::with_capacity(queries.len());
     for (i, query) in queries.iter().enumerate() {
         if i % check_every == 0 {
             cancel.check()?;
@@ -174,13 +311,13 @@ fn predict_links(
         let method = match method {
             Method::MonteCarlo { samples, seed } => Method::MonteCarlo {
                 samples,
-                seed: link::link_seed(seed, i as u64),
+                seed: link::link_seed(seed, (first + i) as u64),
             },
             other => other,
         };
         out.push(link::predict(query, method));
     }
-    Ok(out)
+    Ok(())
 }
 
 #[tonic::async_trait]
@@ -195,18 +332,24 @@ impl pb::planner_service_server::PlannerService for PlannerService {
         let span = tracing::info_span!(
             "grpc_request",
             rpc = RPC,
-            links = message.links.len(),
+            links = link_count(&message),
             code = Empty,
             duration_ms = Empty
         );
         let limits = self.limits;
+        let threads = self.batch_threads;
+        let placement = predict_placement(&message);
         let result = self
-            .run(RPC, &extensions, move |cancel| {
+            .run(RPC, &extensions, placement, move |cancel| {
                 let input = convert::predict_input(&message, &limits)?;
-                let predictions = predict_links(&input.queries, input.method, cancel)
+                let predictions = predict_links(&input.queries, input.method, cancel, threads)
                     .map_err(|i| errors::from_interrupted(i, 0, 0))?;
                 metrics::record_links_predicted(predictions.len());
-                Ok(convert::predict_response(&predictions))
+                Ok(convert::predict_response(
+                    &predictions,
+                    input.columnar,
+                    input.method,
+                ))
             })
             .instrument(span.clone())
             .await;
@@ -229,8 +372,9 @@ impl pb::planner_service_server::PlannerService for PlannerService {
             duration_ms = Empty
         );
         let limits = self.limits;
+        let placement = plan_placement(&message);
         let result = self
-            .run(RPC, &extensions, move |cancel| {
+            .run(RPC, &extensions, placement, move |cancel| {
                 let input = convert::plan_input(&message, &limits)?;
                 let plan = planner::plan(&input.problem, &input.options, cancel)
                     .map_err(|e| errors::from_plan_error(e, 0, 0))?;
@@ -254,13 +398,62 @@ mod tests {
             ..ServeConfig::default()
         });
         let extensions = tonic::Extensions::default();
-        let result: Result<(), _> = service.run("Test", &extensions, |_| panic!("boom")).await;
+        let result: Result<(), _> = service
+            .run("Test", &extensions, Placement::Blocking, |_| panic!("boom"))
+            .await;
         let status = Status::from(result.unwrap_err());
         assert_eq!(status.code(), tonic::Code::Internal);
         assert!(status.message().contains("boom"), "{}", status.message());
         // The single permit came back: the next request is computed, not shed.
-        let ok = service.run("Test", &extensions, |_| Ok(42)).await;
+        let ok = service
+            .run("Test", &extensions, Placement::Blocking, |_| Ok(42))
+            .await;
         assert_eq!(ok, Ok(42));
+    }
+
+    fn load_mix_queries(links: usize) -> Vec<link::LinkQuery> {
+        let crate::load::Workload::PredictConnectivity(pool) = crate::load::Workload::build(
+            crate::load::Rpc::PredictConnectivity,
+            links,
+            pb::PredictionMethod::Exact,
+            crate::load::Team::Paper,
+            3,
+        ) else {
+            unreachable!("asked for PredictConnectivity");
+        };
+        convert::predict_input(&pool[0], &Limits::DEFAULT)
+            .unwrap()
+            .queries
+    }
+
+    #[test]
+    fn a_split_batch_equals_the_sequential_batch_link_by_link() {
+        let queries = load_mix_queries(1000);
+        for method in [
+            Method::MeanDistance,
+            Method::MonteCarlo {
+                samples: 50,
+                seed: 11,
+            },
+        ] {
+            let mut sequential = Vec::new();
+            link::predict_batch(&queries, method, &mut sequential);
+            for threads in [1, 2, 3] {
+                let split = predict_links(&queries, method, &Cancel::never(), threads).unwrap();
+                assert_eq!(split, sequential, "{method:?} over {threads} threads");
+            }
+        }
+    }
+
+    #[test]
+    fn a_split_batch_stops_at_its_deadline() {
+        let queries = load_mix_queries(1000);
+        let past = Cancel::with_deadline(Instant::now() - Duration::from_millis(1));
+        let method = Method::MonteCarlo {
+            samples: 1000,
+            seed: 1,
+        };
+        assert!(predict_links(&queries, method, &past, 2).is_err());
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -269,10 +462,18 @@ mod tests {
             max_concurrent_requests: 1,
             ..ServeConfig::default()
         });
-        let _held = service.permits.clone().try_acquire_owned().unwrap();
-        let result: Result<(), _> = service
-            .run("Test", &tonic::Extensions::default(), |_| Ok(()))
-            .await;
-        assert_eq!(result, Err(ServiceError::Overloaded { limit: 1 }));
+        let _held = service.permits.compute.clone().try_acquire_owned().unwrap();
+        for placement in [Placement::Inline, Placement::Blocking] {
+            let result: Result<(), _> = service
+                .run("Test", &tonic::Extensions::default(), placement, |_| Ok(()))
+                .await;
+            assert_eq!(
+                result,
+                Err(ServiceError::Overloaded {
+                    limit: 1,
+                    queue: service.permits.queue_limit
+                })
+            );
+        }
     }
 }

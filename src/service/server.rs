@@ -132,7 +132,7 @@ where
         .build_v1alpha()?;
     let max_message_bytes = config.limits.max_message_bytes;
     let planner_service = PlannerService::new(&config);
-    let (permits, limit) = planner_service.permits();
+    let permits = planner_service.permits();
     let planner =
         PlannerServiceServer::new(planner_service).max_decoding_message_size(max_message_bytes);
 
@@ -144,8 +144,9 @@ where
         .layer(
             tower::ServiceBuilder::new()
                 .layer(MessageLimitLayer::new(max_message_bytes))
-                .layer(AdmissionLayer::new(permits, limit))
+                // Arrival and grpc-timeout first: the admission queue waits until the deadline.
                 .map_request(deadline::capture_client_timeout)
+                .layer(AdmissionLayer::new(permits))
                 .into_inner(),
         )
         .add_service(health_service)

@@ -146,6 +146,7 @@ pub fn predict_request(
         series_degree: 0,
         monte_carlo_samples: 0,
         seed: 7,
+        link_columns: None,
     }
 }
 

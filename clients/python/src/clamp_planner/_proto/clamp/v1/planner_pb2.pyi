@@ -363,6 +363,7 @@ class PredictConnectivityRequest(_message.Message):
     SERIES_DEGREE_FIELD_NUMBER: _builtins.int
     MONTE_CARLO_SAMPLES_FIELD_NUMBER: _builtins.int
     SEED_FIELD_NUMBER: _builtins.int
+    LINK_COLUMNS_FIELD_NUMBER: _builtins.int
     method: Global___PredictionMethod.ValueType
     series_degree: _builtins.int
     """Series degree for PAPER and SERIES; 0 means 150."""
@@ -371,7 +372,16 @@ class PredictConnectivityRequest(_message.Message):
     seed: _builtins.int
     """Seed for MONTE_CARLO; link i uses a stream derived from (seed, i)."""
     @_builtins.property
-    def links(self) -> _containers.RepeatedCompositeFieldContainer[Global___LinkQuery]: ...
+    def links(self) -> _containers.RepeatedCompositeFieldContainer[Global___LinkQuery]:
+        """The links, one message each. A request sends either `links` or `link_columns`."""
+
+    @_builtins.property
+    def link_columns(self) -> Global___LinkColumns:
+        """The links in columnar form, for big batches: packed doubles cost a fraction of
+        `links`' nested messages to encode and decode. When set (and `links` is empty), the
+        answer comes as `prediction_columns`.
+        """
+
     def __init__(
         self,
         *,
@@ -380,14 +390,183 @@ class PredictConnectivityRequest(_message.Message):
         series_degree: _builtins.int = ...,
         monte_carlo_samples: _builtins.int = ...,
         seed: _builtins.int = ...,
+        link_columns: Global___LinkColumns | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["link_columns", b"link_columns"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["links", b"links", "method", b"method", "monte_carlo_samples", b"monte_carlo_samples", "seed", b"seed", "series_degree", b"series_degree"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["link_columns", b"link_columns", "links", b"links", "method", b"method", "monte_carlo_samples", b"monte_carlo_samples", "seed", b"seed", "series_degree", b"series_degree"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
 Global___PredictConnectivityRequest: _TypeAlias = PredictConnectivityRequest  # noqa: Y015
+
+@_typing.final
+class LinkColumns(_message.Message):
+    """A batch of links as columns: entry i of every column belongs to link i. `range` and the
+    four mean columns hold one entry per link. Every other column holds one entry per link or
+    none: an empty covariance, control or motion-noise column means zero for every link; the
+    cross-covariance columns are all empty (independent nodes) or all full.
+    """
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    RANGE_FIELD_NUMBER: _builtins.int
+    A_MEAN_X_FIELD_NUMBER: _builtins.int
+    A_MEAN_Y_FIELD_NUMBER: _builtins.int
+    A_COVARIANCE_XX_FIELD_NUMBER: _builtins.int
+    A_COVARIANCE_XY_FIELD_NUMBER: _builtins.int
+    A_COVARIANCE_YY_FIELD_NUMBER: _builtins.int
+    A_CONTROL_X_FIELD_NUMBER: _builtins.int
+    A_CONTROL_Y_FIELD_NUMBER: _builtins.int
+    A_MOTION_NOISE_XX_FIELD_NUMBER: _builtins.int
+    A_MOTION_NOISE_XY_FIELD_NUMBER: _builtins.int
+    A_MOTION_NOISE_YY_FIELD_NUMBER: _builtins.int
+    B_MEAN_X_FIELD_NUMBER: _builtins.int
+    B_MEAN_Y_FIELD_NUMBER: _builtins.int
+    B_COVARIANCE_XX_FIELD_NUMBER: _builtins.int
+    B_COVARIANCE_XY_FIELD_NUMBER: _builtins.int
+    B_COVARIANCE_YY_FIELD_NUMBER: _builtins.int
+    B_CONTROL_X_FIELD_NUMBER: _builtins.int
+    B_CONTROL_Y_FIELD_NUMBER: _builtins.int
+    B_MOTION_NOISE_XX_FIELD_NUMBER: _builtins.int
+    B_MOTION_NOISE_XY_FIELD_NUMBER: _builtins.int
+    B_MOTION_NOISE_YY_FIELD_NUMBER: _builtins.int
+    CROSS_COVARIANCE_XX_FIELD_NUMBER: _builtins.int
+    CROSS_COVARIANCE_XY_FIELD_NUMBER: _builtins.int
+    CROSS_COVARIANCE_YX_FIELD_NUMBER: _builtins.int
+    CROSS_COVARIANCE_YY_FIELD_NUMBER: _builtins.int
+    @_builtins.property
+    def range(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]:
+        """Range rho per link (m), > 0."""
+
+    @_builtins.property
+    def a_mean_x(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]:
+        """Node a: position mean (m), covariance (m^2), planned move (m), motion noise (m^2)."""
+
+    @_builtins.property
+    def a_mean_y(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def a_covariance_xx(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def a_covariance_xy(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def a_covariance_yy(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def a_control_x(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def a_control_y(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def a_motion_noise_xx(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def a_motion_noise_xy(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def a_motion_noise_yy(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def b_mean_x(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]:
+        """Node b, as node a."""
+
+    @_builtins.property
+    def b_mean_y(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def b_covariance_xx(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def b_covariance_xy(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def b_covariance_yy(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def b_control_x(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def b_control_y(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def b_motion_noise_xx(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def b_motion_noise_xy(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def b_motion_noise_yy(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def cross_covariance_xx(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]:
+        """Cov(a, b) before the move, as LinkQuery.cross_covariance."""
+
+    @_builtins.property
+    def cross_covariance_xy(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def cross_covariance_yx(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    @_builtins.property
+    def cross_covariance_yy(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]: ...
+    def __init__(
+        self,
+        *,
+        range: _abc.Iterable[_builtins.float] | None = ...,
+        a_mean_x: _abc.Iterable[_builtins.float] | None = ...,
+        a_mean_y: _abc.Iterable[_builtins.float] | None = ...,
+        a_covariance_xx: _abc.Iterable[_builtins.float] | None = ...,
+        a_covariance_xy: _abc.Iterable[_builtins.float] | None = ...,
+        a_covariance_yy: _abc.Iterable[_builtins.float] | None = ...,
+        a_control_x: _abc.Iterable[_builtins.float] | None = ...,
+        a_control_y: _abc.Iterable[_builtins.float] | None = ...,
+        a_motion_noise_xx: _abc.Iterable[_builtins.float] | None = ...,
+        a_motion_noise_xy: _abc.Iterable[_builtins.float] | None = ...,
+        a_motion_noise_yy: _abc.Iterable[_builtins.float] | None = ...,
+        b_mean_x: _abc.Iterable[_builtins.float] | None = ...,
+        b_mean_y: _abc.Iterable[_builtins.float] | None = ...,
+        b_covariance_xx: _abc.Iterable[_builtins.float] | None = ...,
+        b_covariance_xy: _abc.Iterable[_builtins.float] | None = ...,
+        b_covariance_yy: _abc.Iterable[_builtins.float] | None = ...,
+        b_control_x: _abc.Iterable[_builtins.float] | None = ...,
+        b_control_y: _abc.Iterable[_builtins.float] | None = ...,
+        b_motion_noise_xx: _abc.Iterable[_builtins.float] | None = ...,
+        b_motion_noise_xy: _abc.Iterable[_builtins.float] | None = ...,
+        b_motion_noise_yy: _abc.Iterable[_builtins.float] | None = ...,
+        cross_covariance_xx: _abc.Iterable[_builtins.float] | None = ...,
+        cross_covariance_xy: _abc.Iterable[_builtins.float] | None = ...,
+        cross_covariance_yx: _abc.Iterable[_builtins.float] | None = ...,
+        cross_covariance_yy: _abc.Iterable[_builtins.float] | None = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["a_control_x", b"a_control_x", "a_control_y", b"a_control_y", "a_covariance_xx", b"a_covariance_xx", "a_covariance_xy", b"a_covariance_xy", "a_covariance_yy", b"a_covariance_yy", "a_mean_x", b"a_mean_x", "a_mean_y", b"a_mean_y", "a_motion_noise_xx", b"a_motion_noise_xx", "a_motion_noise_xy", b"a_motion_noise_xy", "a_motion_noise_yy", b"a_motion_noise_yy", "b_control_x", b"b_control_x", "b_control_y", b"b_control_y", "b_covariance_xx", b"b_covariance_xx", "b_covariance_xy", b"b_covariance_xy", "b_covariance_yy", b"b_covariance_yy", "b_mean_x", b"b_mean_x", "b_mean_y", b"b_mean_y", "b_motion_noise_xx", b"b_motion_noise_xx", "b_motion_noise_xy", b"b_motion_noise_xy", "b_motion_noise_yy", b"b_motion_noise_yy", "cross_covariance_xx", b"cross_covariance_xx", "cross_covariance_xy", b"cross_covariance_xy", "cross_covariance_yx", b"cross_covariance_yx", "cross_covariance_yy", b"cross_covariance_yy", "range", b"range"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___LinkColumns: _TypeAlias = LinkColumns  # noqa: Y015
+
+@_typing.final
+class PredictionColumns(_message.Message):
+    """Predictions as columns (the answer to `link_columns`), one entry per link in request
+    order. The series values before clamping are only in the nested form.
+    """
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    PROBABILITY_FIELD_NUMBER: _builtins.int
+    MEAN_DISTANCE_FIELD_NUMBER: _builtins.int
+    REGULATION_FIELD_NUMBER: _builtins.int
+    @_builtins.property
+    def probability(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]:
+        """P(connected) in [0, 1]."""
+
+    @_builtins.property
+    def mean_distance(self) -> _containers.RepeatedScalarFieldContainer[_builtins.float]:
+        """Distance between the predicted means (m)."""
+
+    @_builtins.property
+    def regulation(self) -> _containers.RepeatedScalarFieldContainer[Global___Regulation.ValueType]:
+        """For PAPER: which regulation decided the value; otherwise empty."""
+
+    def __init__(
+        self,
+        *,
+        probability: _abc.Iterable[_builtins.float] | None = ...,
+        mean_distance: _abc.Iterable[_builtins.float] | None = ...,
+        regulation: _abc.Iterable[Global___Regulation.ValueType] | None = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["mean_distance", b"mean_distance", "probability", b"probability", "regulation", b"regulation"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___PredictionColumns: _TypeAlias = PredictionColumns  # noqa: Y015
 
 @_typing.final
 class LinkPrediction(_message.Message):
@@ -430,18 +609,24 @@ class PredictConnectivityResponse(_message.Message):
     DESCRIPTOR: _descriptor.Descriptor
 
     LINKS_FIELD_NUMBER: _builtins.int
+    PREDICTION_COLUMNS_FIELD_NUMBER: _builtins.int
     @_builtins.property
     def links(self) -> _containers.RepeatedCompositeFieldContainer[Global___LinkPrediction]:
-        """One per query, in request order."""
+        """One per query, in request order (requests that sent `links`)."""
+
+    @_builtins.property
+    def prediction_columns(self) -> Global___PredictionColumns:
+        """The same in columnar form (requests that sent `link_columns`)."""
 
     def __init__(
         self,
         *,
         links: _abc.Iterable[Global___LinkPrediction] | None = ...,
+        prediction_columns: Global___PredictionColumns | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["prediction_columns", b"prediction_columns"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["links", b"links"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["links", b"links", "prediction_columns", b"prediction_columns"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
