@@ -184,11 +184,9 @@ fn finish<T>(
 /// tens of microseconds, an exact link one to ten.
 const MIN_LINKS_PER_THREAD: usize = 256;
 
-/// Requests at most this small run inline (see [`Placement::Inline`]): an exact or
-/// mean-distance link costs at most ~10 µs, a plan of this size some hundred microseconds.
+/// PredictConnectivity requests at most this small run inline (see [`Placement::Inline`]):
+/// an exact or mean-distance link costs at most ~10 µs.
 const INLINE_MAX_LINKS: usize = 16;
-const INLINE_MAX_NODES: usize = 4;
-const INLINE_MAX_ACTIONS: usize = 5;
 
 fn cheap_method(method: i32) -> bool {
     matches!(
@@ -216,15 +214,12 @@ fn predict_placement(request: &pb::PredictConnectivityRequest) -> Placement {
     }
 }
 
-fn plan_placement(request: &pb::PlanFollowersRequest) -> Placement {
-    if request.robots.len() + request.anchors.len() <= INLINE_MAX_NODES
-        && request.follower_actions.len() <= INLINE_MAX_ACTIONS
-        && cheap_method(request.prediction_method)
-    {
-        Placement::Inline
-    } else {
-        Placement::Blocking
-    }
+fn plan_placement(_request: &pb::PlanFollowersRequest) -> Placement {
+    // Measured (docs/benchmarks.md, "Inline or blocking pool"): computing the paper team's plan
+    // inline gave no throughput over the blocking pool within this machine's noise, and a
+    // three times worse p99 (a few hundred microseconds of planning stall the reactor and
+    // every connection on it), so plans always go to the pool.
+    Placement::Blocking
 }
 
 /// Links claimed at a time by a thread of a split batch: link costs vary by an order of
