@@ -111,6 +111,37 @@ def test_every_method_answers_in_unit_interval_with_its_details(client):
     np.testing.assert_array_equal(mc1.probabilities, mc2.probabilities)
 
 
+def test_columnar_form_answers_like_the_nested_form(client):
+    rng = np.random.default_rng(4)
+    k = 300
+    kwargs = dict(
+        mean_a=rng.uniform(-5, 5, size=(k, 2)), covariance_a=0.2 * np.eye(2), control_a=(0.5, -0.5),
+        motion_noise_a=0.04 * np.eye(2), mean_b=rng.uniform(-5, 5, size=(k, 2)),
+        covariance_b=np.array([[0.3, 0.1], [0.1, 0.2]]), cross_covariance=0.01 * np.eye(2),
+        range=rng.uniform(2, 8, size=k),
+    )
+    for method in ("exact", "paper", "monte-carlo", "mean-distance"):
+        nested = client.predict_connectivity(method=method, samples=300, seed=5, **kwargs)
+        columns = client.predict_connectivity(method=method, samples=300, seed=5, columnar=True, **kwargs)
+        np.testing.assert_array_equal(columns.probabilities, nested.probabilities)
+        np.testing.assert_array_equal(columns.mean_distances, nested.mean_distances)
+        assert columns.regulations == nested.regulations, method
+        assert all(r is None for r in columns.raw_series)
+
+
+def test_bad_columnar_input_is_invalid_argument_naming_the_column(client):
+    with pytest.raises(PlannerError) as caught:
+        client.predict_connectivity(
+            mean_a=(0.0, 0.0), mean_b=[(1.0, 0.0), (2.0, 0.0)], covariance_b=[[0.1, 0.5], [0.5, 0.1]],
+            range=2.0, columnar=True,
+        )
+    assert caught.value.code is grpc.StatusCode.INVALID_ARGUMENT
+    assert "link_columns.b_covariance[0]" in caught.value.details
+    with pytest.raises(PlannerError) as caught:
+        client.predict_connectivity(mean_a=(0.0, math.nan), mean_b=(1.0, 0.0), range=2.0, columnar=True)
+    assert "link_columns.a_mean_y[0]" in caught.value.details
+
+
 def test_nan_mean_is_invalid_argument_with_the_field_path(client):
     with pytest.raises(PlannerError) as caught:
         client.predict_connectivity(mean_a=(math.nan, 0.0), mean_b=(1.0, 0.0), range=2.0)

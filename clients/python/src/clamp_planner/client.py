@@ -104,6 +104,7 @@ class PlannerClient:
         degree: int = 0,
         samples: int = 0,
         seed: int = 0,
+        columnar: bool = False,
         timeout: float | None = None,
     ) -> Connectivity:
         """P(|p_a - p_b| <= range) after the move, for one link or k links at once.
@@ -113,6 +114,9 @@ class PlannerClient:
         and motion noises are zero (an anchor that does not move). `cross_covariance` is
         Cov(a, b) before the move; None means independent. `degree` (PAPER, SERIES; 0 means
         150), `samples` (MONTE_CARLO; 0 means 1000) and `seed` are passed through.
+        `columnar` sends the links as packed columns (`LinkColumns`), several times cheaper
+        to encode and decode for big batches; the answer is the same except that it carries
+        no raw series values (`raw_series` is all None).
         """
         request = convert.connectivity_request(
             mean_a=mean_a,
@@ -129,6 +133,7 @@ class PlannerClient:
             degree=degree,
             samples=samples,
             seed=seed,
+            columnar=columnar,
         )
         response = self._call("PredictConnectivity", self._stub.PredictConnectivity, request, timeout)
         return convert.connectivity_from_proto(response)

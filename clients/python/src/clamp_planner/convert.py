@@ -74,8 +74,10 @@ def connectivity_request(
     degree: int,
     samples: int,
     seed: int,
+    columnar: bool = False,
 ) -> pb.PredictConnectivityRequest:
-    """One LinkQuery per link; every argument is one value for all links or one per link."""
+    """One LinkQuery per link, or (`columnar`) the links as packed `LinkColumns`; every
+    argument is one value for all links or one per link."""
     per_link = {
         "mean_a": _per_link(mean_a, _ZERO2, None, "mean_a"),
         "mean_b": _per_link(mean_b, _ZERO2, None, "mean_b"),
@@ -96,6 +98,12 @@ def connectivity_request(
     if ranges.shape[0] not in (1, count):
         raise ValueError(f"range has {ranges.shape[0]} entries for {count} links")
     cross = None if cross_covariance is None else _per_link(cross_covariance, _ZERO22, count, "cross_covariance")
+    request = pb.PredictConnectivityRequest(
+        method=Method(method).to_proto(), series_degree=degree, monte_carlo_samples=samples, seed=seed
+    )
+    if columnar:
+        request.link_columns.CopyFrom(_link_columns(per_link, ranges, cross, count))
+        return request
 
     def node(side: str, i: int) -> pb.NodeState:
         def at(name: str) -> np.ndarray:
@@ -115,16 +123,54 @@ def connectivity_request(
         if cross is not None:
             query.cross_covariance.CopyFrom(mat2(cross[i if len(cross) > 1 else 0], f"cross_covariance[{i}]"))
         links.append(query)
-    return pb.PredictConnectivityRequest(
-        links=links,
-        method=Method(method).to_proto(),
-        series_degree=degree,
-        monte_carlo_samples=samples,
-        seed=seed,
-    )
+    request.links.extend(links)
+    return request
+
+
+def _link_columns(
+    per_link: dict[str, np.ndarray], ranges: np.ndarray, cross: np.ndarray | None, count: int
+) -> pb.LinkColumns:
+    """The links as columns (vectorised: no message per link)."""
+
+    def full(values: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(values, (count, *values.shape[1:]))
+
+    columns: dict[str, np.ndarray] = {"range": full(ranges.reshape(-1, 1))[:, 0]}
+    for side in ("a", "b"):
+        for name in ("mean", "control"):
+            v = full(per_link[f"{name}_{side}"])
+            columns[f"{side}_{name}_x"], columns[f"{side}_{name}_y"] = v[:, 0], v[:, 1]
+        for name in ("covariance", "motion_noise"):
+            m = full(per_link[f"{name}_{side}"])
+            # As cov2(): one off-diagonal value per matrix, so an asymmetric one is refused
+            # rather than dropped (NaN goes through for the server to reject).
+            xy, yx = m[:, 0, 1], m[:, 1, 0]
+            bad = ~((xy == yx) | np.isnan(xy) | np.isnan(yx))
+            if bad.any():
+                i = int(np.argmax(bad))
+                raise ValueError(f"{name}_{side}[{i}] must be symmetric, got off-diagonals {xy[i]} and {yx[i]}")
+            columns[f"{side}_{name}_xx"], columns[f"{side}_{name}_xy"], columns[f"{side}_{name}_yy"] = (
+                m[:, 0, 0], xy, m[:, 1, 1],
+            )
+    if cross is not None:
+        c = full(cross)
+        for (i, j), suffix in zip(((0, 0), (0, 1), (1, 0), (1, 1)), ("xx", "xy", "yx", "yy")):
+            columns[f"cross_covariance_{suffix}"] = c[:, i, j]
+    return pb.LinkColumns(**{name: np.asarray(v, dtype=float).tolist() for name, v in columns.items()})
 
 
 def connectivity_from_proto(response: pb.PredictConnectivityResponse) -> Connectivity:
+    if response.HasField("prediction_columns"):
+        c = response.prediction_columns
+        count = len(c.probability)
+        regulations = tuple(Regulation.from_proto(r) for r in c.regulation) if len(c.regulation) else (None,) * count
+        return Connectivity(
+            probabilities=np.array(c.probability, dtype=float),
+            mean_distances=np.array(c.mean_distance, dtype=float),
+            regulations=regulations,
+            # The columnar answer carries no series values.
+            raw_series=(None,) * count,
+        )
     links = response.links
     return Connectivity(
         probabilities=np.array([link.probability for link in links], dtype=float),
