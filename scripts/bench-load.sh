@@ -26,24 +26,27 @@ rss() { awk '/VmRSS/ {print $2}' "/proc/$server/status"; }
 echo "server pid $server on $target (serve ${CLAMP_BENCH_SERVE_ARGS:-with defaults}); $(nproc) cores;"
 echo "$duration per cell; RSS at start $(rss) kB; load at start: $(uptime | sed 's/.*load/load/')"
 echo
-echo "| RPC | concurrency | requests/s (all) | OK/s | p50 ms | p99 ms | shed % | links/s | health Check req/s (same run) |"
-echo "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+echo "| RPC | concurrency | requests/s (all) | OK/s | p50 ms | p99 ms | not OK % | links/s | health Check req/s (same run) | OK/s ÷ health |"
+echo "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
 for c in 1 4 16 64; do
   "$bin" load --target "$target" --rpc health --concurrency "$c" --duration "$duration" \
     --format json >"$out/health-c$c.json"
-  for rpc in plan-followers predict-connectivity; do
-    "$bin" load --target "$target" --rpc "$rpc" --links 1000 --team paper --concurrency "$c" \
-      --duration "$duration" --format json >"$out/$rpc-c$c.json"
-    python3 - "$out/$rpc-c$c.json" "$out/health-c$c.json" <<'PY'
+  # PredictConnectivity twice: the same links as nested messages and as packed columns.
+  for cell in plan-followers:nested predict-connectivity:nested predict-connectivity:columnar; do
+    rpc="${cell%%:*}"; wire="${cell##*:}"
+    "$bin" load --target "$target" --rpc "$rpc" --links 1000 --team paper --wire "$wire" \
+      --concurrency "$c" --duration "$duration" --format json >"$out/$rpc-$wire-c$c.json"
+    python3 - "$out/$rpc-$wire-c$c.json" "$out/health-c$c.json" "$rpc" "$wire" <<'PY'
 import json, sys
 s = json.load(open(sys.argv[1])); h = json.load(open(sys.argv[2]))
+label = sys.argv[3] + (" (columnar)" if sys.argv[3] == "predict-connectivity" and sys.argv[4] == "columnar" else "")
 ok = s["status_codes"].get("OK", 0)
 secs = s["total_ms"] / 1e3
 shed = 100.0 * (s["count"] - ok) / max(s["count"], 1)
 links = f'{s["items"]["per_second"]:,.0f}' if s.get("items") else "–"
-print(f'| {s["rpc"]} | {s["concurrency"]} | {s["requests_per_second"]:,.0f} | {ok / secs:,.0f} | '
+print(f'| {label} | {s["concurrency"]} | {s["requests_per_second"]:,.0f} | {ok / secs:,.0f} | '
       f'{s["latency_ms"]["p50"]:.3f} | {s["latency_ms"]["p99"]:.3f} | {shed:.1f} | {links} | '
-      f'{h["requests_per_second"]:,.0f} |')
+      f'{h["requests_per_second"]:,.0f} | {ok / secs / h["requests_per_second"]:.2f} |')
 PY
   done
 done
@@ -51,8 +54,8 @@ echo
 echo "RSS after the table: $(rss) kB; load: $(uptime | sed 's/.*load/load/')"
 
 echo
-echo "Overload: 64 PredictConnectivity workers (10000 links each) past the concurrency limit,"
-echo "with a health-Check client alongside"
+echo "Overload: 64 PredictConnectivity workers (10000 links each) past the concurrency limit and"
+echo "the wait queue, with a health-Check client alongside"
 "$bin" load --target "$target" --rpc predict-connectivity --links 10000 --concurrency 64 \
   --duration "$duration" --format json >"$out/overload.json" &
 flood=$!

@@ -385,3 +385,48 @@ fn empty_recording_summarizes_to_zeros() {
     assert!(s.histogram.is_empty());
     assert!(s.to_text().contains("Count:\t0"));
 }
+
+/// The load generator's own flood against the real server with one permit and a queue of
+/// eight, all workers on one connection: shed requests and queued ones (bodies unread) share
+/// the connection with the admitted one, which must keep arriving (see
+/// `service::server::flow_control_windows`); every call is OK or shed, none runs into its
+/// deadline. With hyper's default windows the release build stalled exactly like this
+/// (docs/benchmarks.md); this debug-build test did not reproduce that stall, so it guards the
+/// behaviour rather than proving the fix.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flood_on_one_connection_is_served_or_shed_never_stalled() {
+    let server = common::TestServer::start_with(clamp_planner::service::ServeConfig {
+        max_concurrent_requests: 1,
+        max_queued_requests: 8,
+        ..Default::default()
+    })
+    .await;
+    let workload = Workload::build(
+        Rpc::PredictConnectivity,
+        1000,
+        PredictionMethod::MeanDistance,
+        Team::Paper,
+        3,
+    );
+    let summary = run(LoadConfig {
+        connections: 1,
+        timeout: Duration::from_secs(5),
+        ..config(
+            format!("http://{}", server.addr),
+            workload,
+            12,
+            Bound::Duration(Duration::from_secs(2)),
+        )
+    })
+    .await
+    .unwrap();
+    let codes = &summary.status_codes;
+    assert!(
+        codes
+            .keys()
+            .all(|code| code == "OK" || code == "RESOURCE_EXHAUSTED"),
+        "{codes:?}"
+    );
+    assert!(codes.get("OK").copied().unwrap_or(0) >= 12, "{codes:?}");
+    server.stop().await;
+}

@@ -136,7 +136,12 @@ where
     let planner =
         PlannerServiceServer::new(planner_service).max_decoding_message_size(max_message_bytes);
 
-    let mut builder = Server::builder().tcp_nodelay(true);
+    let (stream_window, connection_window) =
+        flow_control_windows(config.max_concurrent_requests, config.max_queued_requests);
+    let mut builder = Server::builder()
+        .tcp_nodelay(true)
+        .initial_stream_window_size(stream_window)
+        .initial_connection_window_size(connection_window);
     if let Some(tls) = tls {
         builder = builder.tls_config(tls)?;
     }
@@ -187,6 +192,30 @@ where
         Ok(())
     });
     Ok(RunningServer { local_addr, task })
+}
+
+/// HTTP/2 receive window of one stream (bytes): what a queued request may have buffered
+/// unread while it waits for a permit.
+const STREAM_WINDOW: u32 = 64 * 1024;
+/// Connection window left for the streams being read, beyond what queued ones may hold.
+const CONNECTION_HEADROOM: u32 = 1024 * 1024;
+
+/// Flow-control windows (stream, connection). A queued request's body stays unread, so it
+/// holds up to one stream window of the connection window it shares with every other stream
+/// of its connection. With hyper's defaults (1 MB each) a few queued 300 kB requests took the
+/// whole connection window and the admitted request on the same connection could never
+/// finish arriving: every call on it stalled until its deadline (measured: 4 of 12,000 calls
+/// answered OK at 64 workers). Small stream windows and a connection window that covers every
+/// queued stream plus headroom keep the admitted streams flowing, and bound the unread bytes
+/// of queued requests to `max_queued_requests` × 64 kB.
+pub fn flow_control_windows(max_concurrent: usize, max_queued: usize) -> (u32, u32) {
+    let streams = u32::try_from(max_concurrent.saturating_add(max_queued)).unwrap_or(u32::MAX);
+    let connection = streams
+        .saturating_mul(STREAM_WINDOW)
+        .saturating_add(CONNECTION_HEADROOM)
+        // The HTTP/2 maximum window size.
+        .min((1 << 31) - 1);
+    (STREAM_WINDOW, connection)
 }
 
 async fn drained(mut rx: watch::Receiver<bool>) {
