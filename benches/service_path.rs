@@ -41,6 +41,26 @@ fn predict_connectivity(c: &mut Criterion) {
     group.bench_function("convert_request", |b| {
         b.iter(|| convert::predict_input(black_box(&request), &limits).unwrap())
     });
+    let columnar = pb::PredictConnectivityRequest {
+        link_columns: Some(clamp_planner::load::workload::link_columns(&request.links)),
+        links: Vec::new(),
+        ..request.clone()
+    };
+    let columnar_bytes = columnar.encode_to_vec();
+    group.bench_function("client_encode_request_columnar", |b| {
+        b.iter(|| black_box(&columnar).encode_to_vec())
+    });
+    group.bench_function("decode_request_columnar", |b| {
+        b.iter(|| pb::PredictConnectivityRequest::decode(black_box(&columnar_bytes[..])).unwrap())
+    });
+    group.bench_function("convert_request_columnar", |b| {
+        b.iter(|| convert::predict_input(black_box(&columnar), &limits).unwrap())
+    });
+    group.bench_function("convert_and_encode_response_columnar", |b| {
+        b.iter(|| {
+            convert::predict_response(black_box(&predictions), true, input.method).encode_to_vec()
+        })
+    });
     group.bench_function("compute_exact", |b| {
         b.iter(|| link::predict_batch(black_box(&input.queries), input.method, &mut predictions))
     });
