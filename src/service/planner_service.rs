@@ -406,6 +406,58 @@ mod tests {
         assert_eq!(ok, Ok(42));
     }
 
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_inline_panic_is_internal_and_frees_the_permit() {
+        let service = PlannerService::new(&ServeConfig {
+            max_concurrent_requests: 1,
+            ..ServeConfig::default()
+        });
+        let extensions = tonic::Extensions::default();
+        let result: Result<(), _> = service
+            .run("Test", &extensions, Placement::Inline, |_| {
+                panic!("inline boom")
+            })
+            .await;
+        let status = Status::from(result.unwrap_err());
+        assert_eq!(status.code(), tonic::Code::Internal);
+        assert!(
+            status.message().contains("inline boom"),
+            "{}",
+            status.message()
+        );
+        let ok = service
+            .run("Test", &extensions, Placement::Inline, |_| Ok(7))
+            .await;
+        assert_eq!(ok, Ok(7));
+    }
+
+    #[test]
+    fn only_tiny_cheap_link_batches_run_inline() {
+        let queries = |n: usize, method: pb::PredictionMethod| {
+            let crate::load::Workload::PredictConnectivity(pool) = crate::load::Workload::build(
+                crate::load::Rpc::PredictConnectivity,
+                n,
+                method,
+                crate::load::Team::Paper,
+                1,
+            ) else {
+                unreachable!("asked for PredictConnectivity");
+            };
+            pool[0].clone()
+        };
+        let exact = pb::PredictionMethod::Exact;
+        assert_eq!(predict_placement(&queries(16, exact)), Placement::Inline);
+        assert_eq!(predict_placement(&queries(17, exact)), Placement::Blocking);
+        let columnar =
+            crate::load::Workload::PredictConnectivity(vec![queries(16, exact)]).columnar();
+        let crate::load::Workload::PredictConnectivity(columnar) = columnar else {
+            unreachable!("columnar keeps the workload kind");
+        };
+        assert_eq!(predict_placement(&columnar[0]), Placement::Inline);
+        let monte_carlo = queries(2, pb::PredictionMethod::MonteCarlo);
+        assert_eq!(predict_placement(&monte_carlo), Placement::Blocking);
+    }
+
     fn load_mix_queries(links: usize) -> Vec<link::LinkQuery> {
         let crate::load::Workload::PredictConnectivity(pool) = crate::load::Workload::build(
             crate::load::Rpc::PredictConnectivity,
