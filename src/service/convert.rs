@@ -30,6 +30,8 @@ pub const DEFAULT_RANGE_NOISE_VARIANCE: f64 = 0.01;
 pub struct PredictInput {
     pub queries: Vec<link::LinkQuery>,
     pub method: Method,
+    /// The request sent `link_columns`: answer with `prediction_columns`.
+    pub columnar: bool,
 }
 
 /// A validated PlanFollowers request.
@@ -39,81 +41,127 @@ pub struct PlanInput {
     pub options: PlanOptions,
 }
 
-// ---------------------------------------------------------------- scalars, vectors, matrices
+// ---------------------------------------------------------------- field paths
 
-fn finite(path: &str, value: f64) -> Result<f64> {
-    if value.is_finite() {
-        Ok(value)
-    } else {
-        Err(ServiceError::invalid(
-            path,
-            format!("must be finite (got {value})"),
-        ))
+/// A field path such as `links[3].a.covariance`, built on the stack as the checks descend and
+/// formatted only when one of them fails: a valid 1000-link request used to format some
+/// twenty path strings per link (≈ 2 µs per link, more than decoding it).
+#[derive(Debug, Clone, Copy)]
+enum Path<'a> {
+    Root(&'static str),
+    Field(&'a Path<'a>, &'static str),
+    Index(&'a Path<'a>, usize),
+}
+
+impl<'a> Path<'a> {
+    fn field(&'a self, name: &'static str) -> Path<'a> {
+        Path::Field(self, name)
+    }
+
+    fn index(&'a self, index: usize) -> Path<'a> {
+        Path::Index(self, index)
     }
 }
 
-fn positive_range(path: &str, value: f64) -> Result<f64> {
+impl std::fmt::Display for Path<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Path::Root(name) => f.write_str(name),
+            Path::Field(parent, name) => write!(f, "{parent}.{name}"),
+            Path::Index(parent, index) => write!(f, "{parent}[{index}]"),
+        }
+    }
+}
+
+fn invalid(path: Path<'_>, reason: impl Into<String>) -> ServiceError {
+    ServiceError::invalid(path.to_string(), reason)
+}
+
+// ---------------------------------------------------------------- scalars, vectors, matrices
+
+fn finite(path: Path<'_>, value: f64) -> Result<f64> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(invalid(path, format!("must be finite (got {value})")))
+    }
+}
+
+fn positive_range(path: Path<'_>, value: f64) -> Result<f64> {
     if value.is_finite() && value > 0.0 {
         Ok(value)
     } else {
-        Err(ServiceError::invalid(
+        Err(invalid(
             path,
             format!("must be finite and > 0 (got {value})"),
         ))
     }
 }
 
-fn vec2(path: &str, v: &pb::Vec2) -> Result<Vector2<f64>> {
+fn vec2(path: Path<'_>, v: &pb::Vec2) -> Result<Vector2<f64>> {
     Ok(Vector2::new(
-        finite(&format!("{path}.x"), v.x)?,
-        finite(&format!("{path}.y"), v.y)?,
+        finite(path.field("x"), v.x)?,
+        finite(path.field("y"), v.y)?,
     ))
 }
 
-fn required_vec2(path: &str, v: Option<&pb::Vec2>) -> Result<Vector2<f64>> {
+fn required_vec2(path: Path<'_>, v: Option<&pb::Vec2>) -> Result<Vector2<f64>> {
     match v {
         Some(v) => vec2(path, v),
-        None => Err(ServiceError::invalid(path, "required")),
+        None => Err(invalid(path, "required")),
     }
 }
 
 /// Absent means zero (a control that does not move, a noise-free node).
-fn optional_vec2(path: &str, v: Option<&pb::Vec2>) -> Result<Vector2<f64>> {
+fn optional_vec2(path: Path<'_>, v: Option<&pb::Vec2>) -> Result<Vector2<f64>> {
     v.map_or(Ok(Vector2::zeros()), |v| vec2(path, v))
 }
 
 /// A symmetric positive semi-definite 2×2; absent means zero.
-fn cov2(path: &str, c: Option<&pb::Cov2>) -> Result<Matrix2<f64>> {
+fn cov2(path: Path<'_>, c: Option<&pb::Cov2>) -> Result<Matrix2<f64>> {
     let Some(c) = c else {
         return Ok(Matrix2::zeros());
     };
     let m = Matrix2::new(
-        finite(&format!("{path}.xx"), c.xx)?,
-        finite(&format!("{path}.xy"), c.xy)?,
+        finite(path.field("xx"), c.xx)?,
+        finite(path.field("xy"), c.xy)?,
         c.xy,
-        finite(&format!("{path}.yy"), c.yy)?,
+        finite(path.field("yy"), c.yy)?,
     );
     psd2(path, &m)?;
     Ok(m)
 }
 
-fn psd2(path: &str, m: &Matrix2<f64>) -> Result<()> {
-    link::check_covariance(m).map_err(|e| ServiceError::invalid(path, e.to_string()))
+fn psd2(path: Path<'_>, m: &Matrix2<f64>) -> Result<()> {
+    // A finite symmetric 2×2 with non-negative diagonal and determinant is positive
+    // semi-definite; rounding in the determinant is far inside the eigenvalue tolerance of
+    // `check_covariance`, which decides (and explains) every other case. Skipping its
+    // eigen-decomposition for the common valid matrix saves ~0.1 µs per matrix, four per link.
+    let (xx, xy, yx, yy) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
+    if xy == yx
+        && xx >= 0.0
+        && yy >= 0.0
+        && xx * yy - xy * xy >= 0.0
+        && m.iter().all(|v| v.is_finite())
+    {
+        return Ok(());
+    }
+    link::check_covariance(m).map_err(|e| invalid(path, e.to_string()))
 }
 
-fn mat2(path: &str, m: &pb::Mat2) -> Result<Matrix2<f64>> {
+fn mat2(path: Path<'_>, m: &pb::Mat2) -> Result<Matrix2<f64>> {
     Ok(Matrix2::new(
-        finite(&format!("{path}.xx"), m.xx)?,
-        finite(&format!("{path}.xy"), m.xy)?,
-        finite(&format!("{path}.yx"), m.yx)?,
-        finite(&format!("{path}.yy"), m.yy)?,
+        finite(path.field("xx"), m.xx)?,
+        finite(path.field("xy"), m.xy)?,
+        finite(path.field("yx"), m.yx)?,
+        finite(path.field("yy"), m.yy)?,
     ))
 }
 
-fn limit(path: &str, name: &'static str, max: usize, got: usize) -> Result<()> {
+fn limit(path: Path<'_>, name: &'static str, max: usize, got: usize) -> Result<()> {
     if got > max {
         Err(ServiceError::LimitExceeded {
-            path: path.to_owned(),
+            path: path.to_string(),
             limit: name,
             max: max as u64,
             got: got as u64,
@@ -124,22 +172,21 @@ fn limit(path: &str, name: &'static str, max: usize, got: usize) -> Result<()> {
 }
 
 /// prost keeps unknown enum numbers as plain `i32`: they are rejected, not defaulted.
-fn enumeration<E: TryFrom<i32>>(path: &str, value: i32) -> Result<E> {
-    E::try_from(value)
-        .map_err(|_| ServiceError::invalid(path, format!("unknown enum value {value}")))
+fn enumeration<E: TryFrom<i32>>(path: Path<'_>, value: i32) -> Result<E> {
+    E::try_from(value).map_err(|_| invalid(path, format!("unknown enum value {value}")))
 }
 
 // ---------------------------------------------------------------- prediction method
 
 fn method(
-    prefix: &str,
+    method_field: &'static str,
     method: i32,
     series_degree: u32,
     monte_carlo_samples: u32,
     seed: u64,
     limits: &Limits,
 ) -> Result<Method> {
-    let method: pb::PredictionMethod = enumeration(&format!("{prefix}method"), method)?;
+    let method: pb::PredictionMethod = enumeration(Path::Root(method_field), method)?;
     let degree = if series_degree == 0 {
         DEFAULT_SERIES_DEGREE
     } else {
@@ -151,13 +198,13 @@ fn method(
         monte_carlo_samples
     };
     limit(
-        "series_degree",
+        Path::Root("series_degree"),
         "max_series_degree",
         limits.max_series_degree as usize,
         degree as usize,
     )?;
     limit(
-        "monte_carlo_samples",
+        Path::Root("monte_carlo_samples"),
         "max_monte_carlo_samples",
         limits.max_monte_carlo_samples as usize,
         samples as usize,
@@ -173,28 +220,29 @@ fn method(
 
 // ---------------------------------------------------------------- PredictConnectivity
 
-fn node(path: &str, node: Option<&pb::NodeState>) -> Result<NodeBelief> {
+fn node(path: Path<'_>, node: Option<&pb::NodeState>) -> Result<NodeBelief> {
     let Some(node) = node else {
-        return Err(ServiceError::invalid(path, "required"));
+        return Err(invalid(path, "required"));
     };
     Ok(NodeBelief {
-        mean: required_vec2(&format!("{path}.mean"), node.mean.as_ref())?,
-        covariance: cov2(&format!("{path}.covariance"), node.covariance.as_ref())?,
-        control: optional_vec2(&format!("{path}.control"), node.control.as_ref())?,
-        motion_noise: cov2(&format!("{path}.motion_noise"), node.motion_noise.as_ref())?,
+        mean: required_vec2(path.field("mean"), node.mean.as_ref())?,
+        covariance: cov2(path.field("covariance"), node.covariance.as_ref())?,
+        control: optional_vec2(path.field("control"), node.control.as_ref())?,
+        motion_noise: cov2(path.field("motion_noise"), node.motion_noise.as_ref())?,
     })
 }
 
 fn link_query(index: usize, query: &pb::LinkQuery) -> Result<link::LinkQuery> {
-    let path = format!("links[{index}]");
-    let a = node(&format!("{path}.a"), query.a.as_ref())?;
-    let b = node(&format!("{path}.b"), query.b.as_ref())?;
-    let range = positive_range(&format!("{path}.range"), query.range)?;
-    let cross_path = format!("{path}.cross_covariance");
+    let links = Path::Root("links");
+    let path = links.index(index);
+    let a = node(path.field("a"), query.a.as_ref())?;
+    let b = node(path.field("b"), query.b.as_ref())?;
+    let range = positive_range(path.field("range"), query.range)?;
+    let cross_path = path.field("cross_covariance");
     let cross_covariance = query
         .cross_covariance
         .as_ref()
-        .map(|m| mat2(&cross_path, m))
+        .map(|m| mat2(cross_path, m))
         .transpose()?;
     let query = link::LinkQuery {
         a,
@@ -203,32 +251,42 @@ fn link_query(index: usize, query: &pb::LinkQuery) -> Result<link::LinkQuery> {
         range,
     };
     if cross_covariance.is_some() {
-        // Cov(a − b) = Σa⁺ + Σb⁺ − C − Cᵀ must itself be a covariance; otherwise the cross term
-        // is inconsistent with the nodes' own covariances.
-        let delta = query.relative().covariance;
-        link::check_covariance(&delta).map_err(|e| {
-            ServiceError::invalid(
-                &cross_path,
-                format!("inconsistent with a and b: the covariance of a - b is {e}"),
-            )
-        })?;
+        consistent_cross(&query, || cross_path.to_string())?;
     }
     Ok(query)
 }
 
-/// Validates a PredictConnectivity request.
+/// Validates a PredictConnectivity request (either form).
 pub fn predict_input(
     request: &pb::PredictConnectivityRequest,
     limits: &Limits,
 ) -> Result<PredictInput> {
-    limit("links", "max_links", limits.max_links, request.links.len())?;
     let method = method(
-        "",
+        "method",
         request.method,
         request.series_degree,
         request.monte_carlo_samples,
         request.seed,
         limits,
+    )?;
+    if let Some(columns) = &request.link_columns {
+        if !request.links.is_empty() {
+            return Err(ServiceError::invalid(
+                "link_columns",
+                "send either links or link_columns, not both",
+            ));
+        }
+        return Ok(PredictInput {
+            queries: column_queries(columns, limits)?,
+            method,
+            columnar: true,
+        });
+    }
+    limit(
+        Path::Root("links"),
+        "max_links",
+        limits.max_links,
+        request.links.len(),
     )?;
     let queries = request
         .links
@@ -236,7 +294,198 @@ pub fn predict_input(
         .enumerate()
         .map(|(i, q)| link_query(i, q))
         .collect::<Result<Vec<_>>>()?;
-    Ok(PredictInput { queries, method })
+    Ok(PredictInput {
+        queries,
+        method,
+        columnar: false,
+    })
+}
+
+/// One column of `LinkColumns`: its field name and values.
+struct Column<'a> {
+    name: &'static str,
+    values: &'a [f64],
+}
+
+impl<'a> Column<'a> {
+    /// A column that must hold one value per link.
+    fn required(name: &'static str, values: &'a [f64], links: usize) -> Result<Self> {
+        if values.len() != links {
+            return Err(ServiceError::invalid(
+                format!("link_columns.{name}"),
+                format!(
+                    "has {} values for {links} links (link_columns.range has one per link)",
+                    values.len()
+                ),
+            ));
+        }
+        Ok(Self { name, values })
+    }
+
+    /// A column that holds one value per link or none (zero for every link).
+    fn optional(name: &'static str, values: &'a [f64], links: usize) -> Result<Option<Self>> {
+        if values.is_empty() {
+            Ok(None)
+        } else {
+            Self::required(name, values, links).map(Some)
+        }
+    }
+
+    /// Value `i`, which must be finite.
+    fn at(&self, i: usize) -> Result<f64> {
+        let parent = Path::Root("link_columns");
+        let field = parent.field(self.name);
+        finite(field.index(i), self.values[i])
+    }
+}
+
+fn value_or_zero(column: &Option<Column<'_>>, i: usize) -> Result<f64> {
+    column.as_ref().map_or(Ok(0.0), |c| c.at(i))
+}
+
+/// The columns of one node (`a_` or `b_` prefixed).
+struct NodeColumns<'a> {
+    mean: [Column<'a>; 2],
+    covariance: [Option<Column<'a>>; 3],
+    control: [Option<Column<'a>>; 2],
+    motion_noise: [Option<Column<'a>>; 3],
+    /// `link_columns.a_covariance`, `link_columns.a_motion_noise` (for PSD errors).
+    covariance_name: &'static str,
+    motion_noise_name: &'static str,
+}
+
+impl NodeColumns<'_> {
+    fn node(&self, i: usize) -> Result<NodeBelief> {
+        let cov = |c: &[Option<Column<'_>>; 3], name: &'static str| -> Result<Matrix2<f64>> {
+            let (xx, xy, yy) = (
+                value_or_zero(&c[0], i)?,
+                value_or_zero(&c[1], i)?,
+                value_or_zero(&c[2], i)?,
+            );
+            let m = Matrix2::new(xx, xy, xy, yy);
+            let parent = Path::Root("link_columns");
+            let field = parent.field(name);
+            psd2(field.index(i), &m)?;
+            Ok(m)
+        };
+        Ok(NodeBelief {
+            mean: Vector2::new(self.mean[0].at(i)?, self.mean[1].at(i)?),
+            covariance: cov(&self.covariance, self.covariance_name)?,
+            control: Vector2::new(
+                value_or_zero(&self.control[0], i)?,
+                value_or_zero(&self.control[1], i)?,
+            ),
+            motion_noise: cov(&self.motion_noise, self.motion_noise_name)?,
+        })
+    }
+}
+
+/// Validates `LinkColumns` into queries; paths name the column and the link, e.g.
+/// `link_columns.a_covariance_xy[3]` or `link_columns.b_motion_noise[7]`.
+fn column_queries(c: &pb::LinkColumns, limits: &Limits) -> Result<Vec<link::LinkQuery>> {
+    let n = c.range.len();
+    limit(
+        Path::Root("link_columns.range"),
+        "max_links",
+        limits.max_links,
+        n,
+    )?;
+    let a = NodeColumns {
+        mean: [
+            Column::required("a_mean_x", &c.a_mean_x, n)?,
+            Column::required("a_mean_y", &c.a_mean_y, n)?,
+        ],
+        covariance: [
+            Column::optional("a_covariance_xx", &c.a_covariance_xx, n)?,
+            Column::optional("a_covariance_xy", &c.a_covariance_xy, n)?,
+            Column::optional("a_covariance_yy", &c.a_covariance_yy, n)?,
+        ],
+        control: [
+            Column::optional("a_control_x", &c.a_control_x, n)?,
+            Column::optional("a_control_y", &c.a_control_y, n)?,
+        ],
+        motion_noise: [
+            Column::optional("a_motion_noise_xx", &c.a_motion_noise_xx, n)?,
+            Column::optional("a_motion_noise_xy", &c.a_motion_noise_xy, n)?,
+            Column::optional("a_motion_noise_yy", &c.a_motion_noise_yy, n)?,
+        ],
+        covariance_name: "a_covariance",
+        motion_noise_name: "a_motion_noise",
+    };
+    let b = NodeColumns {
+        mean: [
+            Column::required("b_mean_x", &c.b_mean_x, n)?,
+            Column::required("b_mean_y", &c.b_mean_y, n)?,
+        ],
+        covariance: [
+            Column::optional("b_covariance_xx", &c.b_covariance_xx, n)?,
+            Column::optional("b_covariance_xy", &c.b_covariance_xy, n)?,
+            Column::optional("b_covariance_yy", &c.b_covariance_yy, n)?,
+        ],
+        control: [
+            Column::optional("b_control_x", &c.b_control_x, n)?,
+            Column::optional("b_control_y", &c.b_control_y, n)?,
+        ],
+        motion_noise: [
+            Column::optional("b_motion_noise_xx", &c.b_motion_noise_xx, n)?,
+            Column::optional("b_motion_noise_xy", &c.b_motion_noise_xy, n)?,
+            Column::optional("b_motion_noise_yy", &c.b_motion_noise_yy, n)?,
+        ],
+        covariance_name: "b_covariance",
+        motion_noise_name: "b_motion_noise",
+    };
+    let cross = [
+        Column::optional("cross_covariance_xx", &c.cross_covariance_xx, n)?,
+        Column::optional("cross_covariance_xy", &c.cross_covariance_xy, n)?,
+        Column::optional("cross_covariance_yx", &c.cross_covariance_yx, n)?,
+        Column::optional("cross_covariance_yy", &c.cross_covariance_yy, n)?,
+    ];
+    let cross = match cross {
+        [Some(xx), Some(xy), Some(yx), Some(yy)] => Some([xx, xy, yx, yy]),
+        [None, None, None, None] => None,
+        _ => {
+            return Err(ServiceError::invalid(
+                "link_columns.cross_covariance",
+                "send all four cross_covariance columns or none",
+            ));
+        }
+    };
+    let range = Column::required("range", &c.range, n)?;
+    (0..n)
+        .map(|i| {
+            let query = link::LinkQuery {
+                a: a.node(i)?,
+                b: b.node(i)?,
+                range: {
+                    let parent = Path::Root("link_columns");
+                    let field = parent.field("range");
+                    positive_range(field.index(i), range.values[i])?
+                },
+                cross_covariance: match &cross {
+                    None => None,
+                    Some([xx, xy, yx, yy]) => {
+                        Some(Matrix2::new(xx.at(i)?, xy.at(i)?, yx.at(i)?, yy.at(i)?))
+                    }
+                },
+            };
+            if query.cross_covariance.is_some() {
+                consistent_cross(&query, || format!("link_columns.cross_covariance[{i}]"))?;
+            }
+            Ok(query)
+        })
+        .collect()
+}
+
+/// Cov(a − b) = Σa⁺ + Σb⁺ − C − Cᵀ must itself be a covariance; otherwise the cross term is
+/// inconsistent with the nodes' own covariances.
+fn consistent_cross(query: &link::LinkQuery, path: impl FnOnce() -> String) -> Result<()> {
+    let delta = query.relative().covariance;
+    link::check_covariance(&delta).map_err(|e| {
+        ServiceError::invalid(
+            path(),
+            format!("inconsistent with a and b: the covariance of a - b is {e}"),
+        )
+    })
 }
 
 fn regulation(regulation: Option<link::Regulation>) -> pb::Regulation {
@@ -250,8 +499,30 @@ fn regulation(regulation: Option<link::Regulation>) -> pb::Regulation {
     }
 }
 
-/// Encodes predictions, one per query in order.
-pub fn predict_response(predictions: &[link::LinkPrediction]) -> pb::PredictConnectivityResponse {
+/// Encodes predictions, one per query in order, in the request's form.
+pub fn predict_response(
+    predictions: &[link::LinkPrediction],
+    columnar: bool,
+    method: Method,
+) -> pb::PredictConnectivityResponse {
+    if columnar {
+        let paper = matches!(method, Method::Paper { .. });
+        return pb::PredictConnectivityResponse {
+            links: Vec::new(),
+            prediction_columns: Some(pb::PredictionColumns {
+                probability: predictions.iter().map(|p| p.probability).collect(),
+                mean_distance: predictions.iter().map(|p| p.mean_distance).collect(),
+                regulation: if paper {
+                    predictions
+                        .iter()
+                        .map(|p| regulation(p.regulation) as i32)
+                        .collect()
+                } else {
+                    Vec::new()
+                },
+            }),
+        };
+    }
     pb::PredictConnectivityResponse {
         links: predictions
             .iter()
@@ -262,28 +533,29 @@ pub fn predict_response(predictions: &[link::LinkPrediction]) -> pb::PredictConn
                 raw_series: p.raw_series,
             })
             .collect(),
+        prediction_columns: None,
     }
 }
 
 // ---------------------------------------------------------------- PlanFollowers
 
-fn role(path: &str, value: i32) -> Result<Role> {
+fn role(path: Path<'_>, value: i32) -> Result<Role> {
     match enumeration::<pb::Role>(path, value)? {
         pb::Role::Leader => Ok(Role::Leader),
         pb::Role::Follower => Ok(Role::Follower),
-        pb::Role::Unspecified => Err(ServiceError::invalid(
+        pb::Role::Unspecified => Err(invalid(
             path,
             "must be ROLE_LEADER or ROLE_FOLLOWER (got ROLE_UNSPECIFIED)",
         )),
     }
 }
 
-fn unique_id<'a>(path: &str, id: &'a str, seen: &mut HashSet<&'a str>) -> Result<()> {
+fn unique_id<'a>(path: Path<'_>, id: &'a str, seen: &mut HashSet<&'a str>) -> Result<()> {
     if id.is_empty() {
-        return Err(ServiceError::invalid(path, "must not be empty"));
+        return Err(invalid(path, "must not be empty"));
     }
     if !seen.insert(id) {
-        return Err(ServiceError::invalid(
+        return Err(invalid(
             path,
             format!("duplicate id {id:?} (ids are unique among robots and anchors)"),
         ));
@@ -305,7 +577,7 @@ fn joint_covariance(values: &[f64], robots: usize) -> Result<DMatrix<f64>> {
         ));
     }
     for (i, &v) in values.iter().enumerate() {
-        finite(&format!("covariance[{i}]"), v)?;
+        finite(Path::Root("covariance").index(i), v)?;
     }
     let m = DMatrix::from_row_slice(dim, dim, values);
     let scale = m.amax().max(1.0);
@@ -336,12 +608,15 @@ fn joint_covariance(values: &[f64], robots: usize) -> Result<DMatrix<f64>> {
 }
 
 fn measurement_model(request: &pb::PlanFollowersRequest) -> Result<MeasurementModel> {
-    match enumeration::<pb::MeasurementModel>("measurement_model", request.measurement_model)? {
+    match enumeration::<pb::MeasurementModel>(
+        Path::Root("measurement_model"),
+        request.measurement_model,
+    )? {
         pb::MeasurementModel::Unspecified | pb::MeasurementModel::RelativePosition => {
             let noise = match &request.relative_position_noise {
                 None => Matrix2::identity() * DEFAULT_RELATIVE_POSITION_NOISE,
                 Some(noise) => {
-                    let m = cov2("relative_position_noise", Some(noise))?;
+                    let m = cov2(Path::Root("relative_position_noise"), Some(noise))?;
                     // The EKF update inverts R (eq. 5): a singular noise is not a sensor.
                     let (l, _) = link::eigen_sorted(&m);
                     if l[0] <= 0.0 {
@@ -360,18 +635,18 @@ fn measurement_model(request: &pb::PlanFollowersRequest) -> Result<MeasurementMo
             let noise_variance = if v == 0.0 {
                 DEFAULT_RANGE_NOISE_VARIANCE
             } else {
-                positive_range("range_noise_variance", v)?
+                positive_range(Path::Root("range_noise_variance"), v)?
             };
             Ok(MeasurementModel::Range { noise_variance })
         }
     }
 }
 
-fn unit_interval(path: &str, value: Option<f64>, default: f64, upper: f64) -> Result<f64> {
+fn unit_interval(path: Path<'_>, value: Option<f64>, default: f64, upper: f64) -> Result<f64> {
     match value {
         None => Ok(default),
         Some(v) if v.is_finite() && (0.0..upper).contains(&v) => Ok(v),
-        Some(v) => Err(ServiceError::invalid(
+        Some(v) => Err(invalid(
             path,
             format!("must be finite and in [0, {upper}) (got {v})"),
         )),
@@ -381,19 +656,19 @@ fn unit_interval(path: &str, value: Option<f64>, default: f64, upper: f64) -> Re
 /// Validates a PlanFollowers request.
 pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result<PlanInput> {
     limit(
-        "robots",
+        Path::Root("robots"),
         "max_robots",
         limits.max_robots,
         request.robots.len(),
     )?;
     limit(
-        "anchors",
+        Path::Root("anchors"),
         "max_anchors",
         limits.max_anchors,
         request.anchors.len(),
     )?;
     limit(
-        "follower_actions",
+        Path::Root("follower_actions"),
         "max_actions",
         limits.max_actions,
         request.follower_actions.len(),
@@ -403,14 +678,15 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
     let mut robots = Vec::with_capacity(request.robots.len());
     let mut mean = DVector::zeros(2 * request.robots.len());
     for (i, robot) in request.robots.iter().enumerate() {
-        let path = format!("robots[{i}]");
-        unique_id(&format!("{path}.id"), &robot.id, &mut seen)?;
-        let role = role(&format!("{path}.role"), robot.role)?;
-        let position = required_vec2(&format!("{path}.mean"), robot.mean.as_ref())?;
+        let robots_path = Path::Root("robots");
+        let path = robots_path.index(i);
+        unique_id(path.field("id"), &robot.id, &mut seen)?;
+        let role = role(path.field("role"), robot.role)?;
+        let position = required_vec2(path.field("mean"), robot.mean.as_ref())?;
         mean[2 * i] = position.x;
         mean[2 * i + 1] = position.y;
-        let motion_noise = cov2(&format!("{path}.motion_noise"), robot.motion_noise.as_ref())?;
-        let control = optional_vec2(&format!("{path}.control"), robot.control.as_ref())?;
+        let motion_noise = cov2(path.field("motion_noise"), robot.motion_noise.as_ref())?;
+        let control = optional_vec2(path.field("control"), robot.control.as_ref())?;
         robots.push(Robot {
             id: robot.id.clone(),
             role,
@@ -438,16 +714,17 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
 
     let mut anchors = Vec::with_capacity(request.anchors.len());
     for (i, anchor) in request.anchors.iter().enumerate() {
-        let path = format!("anchors[{i}]");
-        unique_id(&format!("{path}.id"), &anchor.id, &mut seen)?;
+        let anchors_path = Path::Root("anchors");
+        let path = anchors_path.index(i);
+        unique_id(path.field("id"), &anchor.id, &mut seen)?;
         anchors.push(Anchor {
             id: anchor.id.clone(),
-            position: required_vec2(&format!("{path}.position"), anchor.position.as_ref())?,
+            position: required_vec2(path.field("position"), anchor.position.as_ref())?,
         });
     }
 
     let covariance = joint_covariance(&request.covariance, robots.len())?;
-    let range = positive_range("range", request.range)?;
+    let range = positive_range(Path::Root("range"), request.range)?;
     let model = measurement_model(request)?;
 
     let follower_actions = if request.follower_actions.is_empty() {
@@ -457,23 +734,23 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
             .follower_actions
             .iter()
             .enumerate()
-            .map(|(i, a)| vec2(&format!("follower_actions[{i}]"), a))
+            .map(|(i, a)| vec2(Path::Root("follower_actions").index(i), a))
             .collect::<Result<Vec<_>>>()?
     };
 
     let method = method(
-        "prediction_",
+        "prediction_method",
         request.prediction_method,
         request.series_degree,
         request.monte_carlo_samples,
         request.seed,
         limits,
     )?;
-    let policy = match enumeration::<pb::PlanningPolicy>("policy", request.policy)? {
+    let policy = match enumeration::<pb::PlanningPolicy>(Path::Root("policy"), request.policy)? {
         pb::PlanningPolicy::Unspecified | pb::PlanningPolicy::ExpectedCost => Policy::ExpectedCost,
         pb::PlanningPolicy::MeanDistance => Policy::MeanDistance,
     };
-    let tie_break = match enumeration::<pb::TieBreak>("tie_break", request.tie_break)? {
+    let tie_break = match enumeration::<pb::TieBreak>(Path::Root("tie_break"), request.tie_break)? {
         pb::TieBreak::Unspecified | pb::TieBreak::First => TieBreak::First,
         pb::TieBreak::Random => TieBreak::Random { seed: request.seed },
     };
@@ -482,8 +759,13 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
         policy,
         method,
         assume_independent: request.assume_independent,
-        epsilon: unit_interval("epsilon", request.epsilon, defaults.epsilon, 0.5)?,
-        delta: unit_interval("delta", request.delta, defaults.delta, 1.0)?,
+        epsilon: unit_interval(
+            Path::Root("epsilon"),
+            request.epsilon,
+            defaults.epsilon,
+            0.5,
+        )?,
+        delta: unit_interval(Path::Root("delta"), request.delta, defaults.delta, 1.0)?,
         state_budget: budget(request.state_budget, defaults.state_budget),
         action_budget: budget(request.action_budget, defaults.action_budget),
         tie_break,
@@ -554,5 +836,45 @@ pub fn plan_response(team: &TeamBelief, plan: &Plan) -> pb::PlanFollowersRespons
             })
             .collect(),
         tied_actions: plan.tied_actions,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The fast accept in `psd2` never accepts a matrix `check_covariance` rejects, and the
+    /// two agree on every verdict, including near-singular and indefinite matrices.
+    #[test]
+    fn fast_psd_check_agrees_with_check_covariance() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let path = Path::Root("m");
+        for i in 0..20_000 {
+            let a: f64 = rng.random_range(-0.1..2.0);
+            let c: f64 = rng.random_range(-0.1..2.0);
+            // Correlations around ±1 give determinants around zero.
+            let rho: f64 = rng.random_range(-1.02..1.02);
+            let b = rho * (a.abs() * c.abs()).sqrt();
+            let scale = if i % 3 == 0 { 1e-6 } else { 1.0 };
+            let m = Matrix2::new(a * scale, b * scale, b * scale, c * scale);
+            assert_eq!(
+                psd2(path, &m).is_ok(),
+                link::check_covariance(&m).is_ok(),
+                "{m:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn paths_name_nested_fields() {
+        let links = Path::Root("links");
+        let link = links.index(3);
+        let node = link.field("a");
+        assert_eq!(
+            node.field("covariance").to_string(),
+            "links[3].a.covariance"
+        );
+        assert_eq!(Path::Root("range").to_string(), "range");
     }
 }
