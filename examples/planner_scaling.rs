@@ -1,5 +1,6 @@
 //! Prints what the planner did per team size (the README's scaling table):
-//! `cargo run --release --example planner_scaling`
+//! `cargo run --release --example planner_scaling`; `PLAN_BUDGET=N` overrides the state
+//! budget (tree nodes) to show the time/width trade-off.
 
 #[path = "../benches/planner_teams.rs"]
 mod planner_teams;
@@ -16,7 +17,13 @@ fn main() {
         "| nodes | L/F/A | links | uncertain (chosen) | actions evaluated | exhaustive | states evaluated | exact | interval width (rel.) | ms/plan |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|");
-    let options = bench_options();
+    let mut options = bench_options();
+    if let Some(b) = std::env::var("PLAN_BUDGET")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        options.state_budget = b;
+    }
     let mut rows = vec![("paper".to_string(), paper_team())];
     rows.extend(
         SIZES
