@@ -54,9 +54,14 @@ pub(super) struct TreeLink {
 /// What the tree needs besides its links.
 pub(super) struct TreeProblem<'a> {
     /// Prior information plus the links certainly present (p = 1).
-    pub base: DMatrix<f64>,
-    pub leader_coords: &'a [usize],
-    pub links: Vec<TreeLink>,
+    base: DMatrix<f64>,
+    leader_coords: &'a [usize],
+    links: Vec<TreeLink>,
+    /// The sequential upper bound's order: links with p ≥ 1e-12 by p descending (ties by
+    /// index), the same for every node.
+    sequence: Vec<usize>,
+    /// base⁻¹: a node's Λ_F⁻¹ follows from it by one Kalman update per fixed-present link.
+    base_inverse: DMatrix<f64>,
 }
 
 /// Where refinement stopped.
@@ -226,7 +231,110 @@ pub(super) fn spd_inverse(a: DMatrix<f64>) -> Option<DMatrix<f64>> {
     out.iter().all(|v| v.is_finite()).then_some(out)
 }
 
-impl TreeProblem<'_> {
+/// One link's covariance update E ← E − w·E Hᵀ(H E Hᵀ + R)⁻¹ H E (w = 1: a Kalman update,
+/// w = p: the sequential bound's expected update), with reused row buffers: HE and
+/// w·S⁻¹HE, one vector per measurement row (vectorisable loops).
+struct CovarianceUpdate {
+    d: usize,
+    h0: Vec<f64>,
+    h1: Vec<f64>,
+    g0: Vec<f64>,
+    g1: Vec<f64>,
+}
+
+impl CovarianceUpdate {
+    fn new(d: usize) -> Self {
+        Self {
+            d,
+            h0: vec![0.0; d],
+            h1: vec![0.0; d],
+            g0: vec![0.0; d],
+            g1: vec![0.0; d],
+        }
+    }
+
+    /// `None` if H E Hᵀ + R is not positive definite.
+    fn apply(&mut self, e: &mut DMatrix<f64>, j: &LinkJacobian, weight: f64) -> Option<()> {
+        let d = self.d;
+        let (h0, h1, g0, g1) = (&mut self.h0, &mut self.h1, &mut self.g0, &mut self.g1);
+        // Ē is symmetric: row a of Ē is column a, contiguous in memory.
+        let data = e.as_slice();
+        let column = |c: usize| &data[c * d..(c + 1) * d];
+        let (ax, ay) = (column(2 * j.a), column(2 * j.a + 1));
+        let (c00, c01, c10, c11) = (
+            j.coeff[(0, 0)],
+            j.coeff[(0, 1)],
+            j.coeff[(1, 0)],
+            j.coeff[(1, 1)],
+        );
+        match j.b {
+            Some(b) => {
+                let (bx, by) = (column(2 * b), column(2 * b + 1));
+                for k in 0..d {
+                    let (rx, ry) = (ax[k] - bx[k], ay[k] - by[k]);
+                    h0[k] = c00 * rx + c01 * ry;
+                    h1[k] = c10 * rx + c11 * ry;
+                }
+            }
+            None => {
+                for k in 0..d {
+                    h0[k] = c00 * ax[k] + c01 * ay[k];
+                    h1[k] = c10 * ax[k] + c11 * ay[k];
+                }
+            }
+        }
+        let s = j.coeff * relative_block(e, j) * j.coeff.transpose() + j.noise;
+        let s_inv = if j.rows == 1 {
+            let s00 = s[(0, 0)];
+            if !(s00 > 0.0 && s00.is_finite()) {
+                return None;
+            }
+            Matrix2::new(1.0 / s00, 0.0, 0.0, 0.0)
+        } else {
+            s.cholesky()?.inverse()
+        };
+        let m = s_inv * weight;
+        for k in 0..d {
+            g0[k] = m[(0, 0)] * h0[k] + m[(0, 1)] * h1[k];
+            g1[k] = m[(1, 0)] * h0[k] + m[(1, 1)] * h1[k];
+        }
+        let data = e.as_mut_slice();
+        for (k, column) in data.chunks_exact_mut(d).enumerate() {
+            let (x, y) = (g0[k], g1[k]);
+            for ((value, a), b) in column.iter_mut().zip(h0.iter()).zip(h1.iter()) {
+                *value -= a * x + b * y;
+            }
+        }
+        Some(())
+    }
+}
+
+impl<'a> TreeProblem<'a> {
+    /// `None` if the base information is not positive definite.
+    pub fn new(
+        base: DMatrix<f64>,
+        leader_coords: &'a [usize],
+        links: Vec<TreeLink>,
+    ) -> Option<Self> {
+        let mut sequence: Vec<usize> = (0..links.len())
+            .filter(|&l| links[l].probability >= 1e-12)
+            .collect();
+        sequence.sort_by(|x, y| {
+            links[*y]
+                .probability
+                .total_cmp(&links[*x].probability)
+                .then(x.cmp(y))
+        });
+        let base_inverse = spd_inverse(base.clone())?;
+        Some(Self {
+            base,
+            leader_coords,
+            links,
+            sequence,
+            base_inverse,
+        })
+    }
+
     fn add(&self, lambda: &mut DMatrix<f64>, link: usize, weight: f64) {
         let t = &self.links[link];
         add_block(lambda, &t.jacobian, t.information * weight);
@@ -261,7 +369,14 @@ impl TreeProblem<'_> {
         for &l in &remaining {
             self.add(&mut mean_information, l, self.links[l].probability);
         }
-        let p_fixed = spd_inverse(lambda_fixed)?;
+        // Λ_F⁻¹ from base⁻¹ by Kalman updates (d² per fixed-present link, not d³).
+        let mut p_fixed = self.base_inverse.clone();
+        let mut update = CovarianceUpdate::new(p_fixed.nrows());
+        for &(l, on) in fixed {
+            if on {
+                update.apply(&mut p_fixed, &self.links[l].jacobian, 1.0)?;
+            }
+        }
         let p_mean = spd_inverse(mean_information.clone())?;
         let jensen: f64 = self.leader_coords.iter().map(|&c| p_mean[(c, c)]).sum();
         let (mut low, mut mid) = (0.0, 0.0);
@@ -309,7 +424,7 @@ impl TreeProblem<'_> {
         let decoupled = jensen + low;
         let joint = leader_cost(variational, self.leader_coords).unwrap_or(decoupled);
         let lower = decoupled.max(joint);
-        let upper = self.sequential_upper(p_fixed, &remaining)?.max(lower);
+        let upper = self.sequential_upper(p_fixed, &free)?.max(lower);
         let estimate = (jensen + mid).clamp(lower, upper);
         (lower.is_finite() && upper.is_finite()).then_some(Bounds {
             lower,
@@ -325,74 +440,11 @@ impl TreeProblem<'_> {
     /// independent of the error before it, so the expected error covariance follows exactly
     /// Ē ← Ē − p_l Ē H_lᵀ(H_l Ē H_lᵀ + R_l)⁻¹ H_l Ē; every state's posterior is below it.
     /// Links with p < 1e-12 are left out (an estimator may ignore a measurement).
-    fn sequential_upper(&self, mut e: DMatrix<f64>, remaining: &[usize]) -> Option<f64> {
-        let mut order: Vec<usize> = remaining
-            .iter()
-            .copied()
-            .filter(|&l| self.links[l].probability >= 1e-12)
-            .collect();
-        order.sort_by(|x, y| {
-            self.links[*y]
-                .probability
-                .total_cmp(&self.links[*x].probability)
-                .then(x.cmp(y))
-        });
-
-        let d = e.nrows();
-        // Rows of HĒ and of p·S⁻¹HĒ, one vector per measurement row (vectorisable loops).
-        let (mut h0, mut h1) = (vec![0.0; d], vec![0.0; d]);
-        let (mut g0, mut g1) = (vec![0.0; d], vec![0.0; d]);
-        for &l in &order {
+    fn sequential_upper(&self, mut e: DMatrix<f64>, free: &[bool]) -> Option<f64> {
+        let mut update = CovarianceUpdate::new(e.nrows());
+        for l in self.sequence.iter().copied().filter(|&l| free[l]) {
             let t = &self.links[l];
-            let j = &t.jacobian;
-            // Ē is symmetric: row a of Ē is column a, contiguous in memory.
-            let data = e.as_slice();
-            let column = |c: usize| &data[c * d..(c + 1) * d];
-            let (ax, ay) = (column(2 * j.a), column(2 * j.a + 1));
-            let (c00, c01, c10, c11) = (
-                j.coeff[(0, 0)],
-                j.coeff[(0, 1)],
-                j.coeff[(1, 0)],
-                j.coeff[(1, 1)],
-            );
-            match j.b {
-                Some(b) => {
-                    let (bx, by) = (column(2 * b), column(2 * b + 1));
-                    for k in 0..d {
-                        let (rx, ry) = (ax[k] - bx[k], ay[k] - by[k]);
-                        h0[k] = c00 * rx + c01 * ry;
-                        h1[k] = c10 * rx + c11 * ry;
-                    }
-                }
-                None => {
-                    for k in 0..d {
-                        h0[k] = c00 * ax[k] + c01 * ay[k];
-                        h1[k] = c10 * ax[k] + c11 * ay[k];
-                    }
-                }
-            }
-            let s = j.coeff * relative_block(&e, j) * j.coeff.transpose() + j.noise;
-            let s_inv = if j.rows == 1 {
-                let s00 = s[(0, 0)];
-                if !(s00 > 0.0 && s00.is_finite()) {
-                    return None;
-                }
-                Matrix2::new(1.0 / s00, 0.0, 0.0, 0.0)
-            } else {
-                s.cholesky()?.inverse()
-            };
-            let m = s_inv * t.probability;
-            for k in 0..d {
-                g0[k] = m[(0, 0)] * h0[k] + m[(0, 1)] * h1[k];
-                g1[k] = m[(1, 0)] * h0[k] + m[(1, 1)] * h1[k];
-            }
-            let data = e.as_mut_slice();
-            for (k, column) in data.chunks_exact_mut(d).enumerate() {
-                let (x, y) = (g0[k], g1[k]);
-                for ((value, a), b) in column.iter_mut().zip(&h0).zip(&h1) {
-                    *value -= a * x + b * y;
-                }
-            }
+            update.apply(&mut e, &t.jacobian, t.probability)?;
         }
         let cost: f64 = self.leader_coords.iter().map(|&c| e[(c, c)]).sum();
         cost.is_finite().then_some(cost)

@@ -223,10 +223,8 @@ fn tree_estimate(
             branchable: q >= epsilon,
         });
     }
-    let problem = TreeProblem {
-        base,
-        leader_coords: &prior.leader_coords,
-        links: tree_links,
+    let Some(problem) = TreeProblem::new(base, &prior.leader_coords, tree_links) else {
+        return Ok(None);
     };
     // The target needs C_all (one more factorisation); a screened root has no use for it.
     let target_width = if options.screen {
