@@ -153,19 +153,24 @@ impl LinkJacobian {
         let Some(j) = self.information_block() else {
             return false;
         };
-        let j = j * sign;
+        self.add_block(y, j * sign);
+        true
+    }
+
+    /// Adds `block` (a 2×2 matrix in the link's relative coordinate p_a − p_b) to `y` at the
+    /// (a,a), (b,b), −(a,b), −(b,a) blocks: Tᵀ·block·T for the link's selector T.
+    pub fn add_block(&self, y: &mut DMatrix<f64>, block: Matrix2<f64>) {
         let a = 2 * self.a;
         let mut add = |r: usize, c: usize, m: Matrix2<f64>| {
             let mut view = y.fixed_view_mut::<2, 2>(r, c);
             view += m;
         };
-        add(a, a, j);
+        add(a, a, block);
         if let Some(b) = self.b {
             let b = 2 * b;
-            add(b, b, j);
-            add(a, b, -j);
-            add(b, a, -j);
+            add(b, b, block);
+            add(a, b, -block);
+            add(b, a, -block);
         }
-        true
     }
 }

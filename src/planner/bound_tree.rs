@@ -144,22 +144,6 @@ pub(super) fn leader_cost(lambda: DMatrix<f64>, leader_coords: &[usize]) -> Opti
     total.is_finite().then_some(total)
 }
 
-/// Adds `block` at a link's (a,a), (b,b), −(a,b), −(b,a) 2×2 blocks (robot indices).
-fn add_block(lambda: &mut DMatrix<f64>, j: &LinkJacobian, block: Matrix2<f64>) {
-    let a = 2 * j.a;
-    let mut add = |r: usize, c: usize, m: Matrix2<f64>| {
-        let mut view = lambda.fixed_view_mut::<2, 2>(r, c);
-        view += m;
-    };
-    add(a, a, block);
-    if let Some(b) = j.b {
-        let b = 2 * b;
-        add(b, b, block);
-        add(a, b, -block);
-        add(b, a, -block);
-    }
-}
-
 /// The 2×2 covariance of the link's relative coordinate p_a − p_b (p_a for an anchor link)
 /// under covariance `p`.
 fn relative_block(p: &DMatrix<f64>, j: &LinkJacobian) -> Matrix2<f64> {
@@ -337,7 +321,7 @@ impl<'a> TreeProblem<'a> {
 
     fn add(&self, lambda: &mut DMatrix<f64>, link: usize, weight: f64) {
         let t = &self.links[link];
-        add_block(lambda, &t.jacobian, t.information * weight);
+        t.jacobian.add_block(lambda, t.information * weight);
     }
 
     /// The number of links that may be branched on.
@@ -409,7 +393,7 @@ impl<'a> TreeProblem<'a> {
             let s_low = s_mean * inflate.try_inverse()?;
             let (lo, me) = (term(s_low).min(term(s_mean)), term(s_mean));
             let jsj = t.information * s_low * t.information;
-            add_block(&mut variational, j, -(jsj + jsj.transpose()) * (0.5 * v));
+            j.add_block(&mut variational, -(jsj + jsj.transpose()) * (0.5 * v));
             low += v * lo;
             mid += v * me;
             if t.branchable {
