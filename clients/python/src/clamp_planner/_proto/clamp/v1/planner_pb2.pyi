@@ -743,7 +743,9 @@ class PlanFollowersRequest(_message.Message):
     tree stops once its interval is <= delta * (no-link cost - all-link cost). Absent means 1e-4.
     """
     state_budget: _builtins.int
-    """Most link states (enumeration) or bound-tree nodes per joint action; 0 means 4096."""
+    """Most link states (enumeration) or bound-tree nodes for the chosen joint action (the
+    search compares candidates on the tree's root bounds, one node each); 0 means 4096.
+    """
     action_budget: _builtins.int
     """Most joint actions evaluated exhaustively (beyond: coordinate descent); 0 means 625."""
     assume_independent: _builtins.bool
