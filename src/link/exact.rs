@@ -8,8 +8,11 @@
 //! and the inner probability is a difference of normal CDFs evaluated with `erfc`. The outer
 //! integral runs over the *smaller*-variance coordinate, restricted to m₁ ± 9σ₁: the density
 //! is then fully resolved by the window however near-singular Σ is, and the inner factor
-//! varies on the scale σ₂ ≥ σ₁. Rank 1 and rank 0 have closed forms. See
-//! `docs/exact-method.md` for the choice of method and the error analysis.
+//! varies on the scale σ₂ ≥ σ₁. Rank 1 and rank 0 have closed forms. Before that general
+//! method, a χ² tail exit settles far links, and two checked fast paths over the tangential
+//! coordinate try the well-conditioned near-boundary ones (Gauss–Hermite when narrow,
+//! Gauss–Legendre over the disk when wide). See `docs/exact-method.md` for the choice of
+//! method and the error analysis.
 
 use super::RelativeGaussian;
 use super::eigen2::Eigen2;
@@ -67,9 +70,16 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
     // Well-conditioned links near the boundary (the common hard case of a real team) first try
     // the cheap tangential Gauss–Hermite rule; it falls back when its check fails.
     if eig.major <= FAST_PATH_MAX_CONDITION * eig.minor
-        && let Some(p) = tangential_hermite(&mean, &cov, distance, range)
+        && let Some(tangential) = Tangential::new(&mean, &cov, distance)
     {
-        return p;
+        let p = if 8.0 * tangential.s_a < range {
+            tangential.hermite(range)
+        } else {
+            tangential.legendre(range)
+        };
+        if let Some(p) = p {
+            return p;
+        }
     }
     eigenbasis_quadrature(&eig, m1, m2, range)
 }
@@ -109,56 +119,87 @@ const FAST_PATH_AGREEMENT: f64 = 1e-12;
 const HERMITE_LOW: usize = 16;
 const HERMITE_HIGH: usize = 24;
 
-/// Fast path: split Δ into a tangential coordinate a (perpendicular to μ, so E[a] = 0) and the
-/// radial b. Then P = E_a[P(|b| ≤ √(ρ² − a²) | a)] with b | a Gaussian (regression on a), and the
-/// outer expectation over a ~ N(0, s_a²) is a Gauss–Hermite sum. Near ρ along the radial
-/// direction, which is where links are uncertain, the integrand is smooth across the whole
-/// Gaussian (the circle's ends ±ρ lie many s_a away), so 16–24 nodes reach 1e-13; two rules of
-/// different order must agree to [`FAST_PATH_AGREEMENT`], otherwise `None` sends the link to the
-/// adaptive quadrature. 40 integrand evaluations instead of ~300.
-fn tangential_hermite(
-    mean: &nalgebra::Vector2<f64>,
-    cov: &nalgebra::Matrix2<f64>,
+/// Fast paths: split Δ into a tangential coordinate a (perpendicular to μ, so E[a] = 0) and
+/// the radial b. Then P = E_a[P(|b| ≤ √(ρ² − a²) | a)] with b | a Gaussian (regression on a).
+struct Tangential {
+    s_a: f64,
+    slope: f64,
+    s_b: f64,
     distance: f64,
-    range: f64,
-) -> Option<f64> {
-    let (ux, uy) = if distance > 0.0 {
-        (mean.x / distance, mean.y / distance)
-    } else {
-        (1.0, 0.0)
-    };
-    // Tangent w = (−u_y, u_x).
-    let (sxx, sxy, syy) = (cov[(0, 0)], 0.5 * (cov[(0, 1)] + cov[(1, 0)]), cov[(1, 1)]);
-    let var_a = uy * uy * sxx - 2.0 * ux * uy * sxy + ux * ux * syy;
-    let var_b = ux * ux * sxx + 2.0 * ux * uy * sxy + uy * uy * syy;
-    let cov_ab = -ux * uy * sxx + (ux * ux - uy * uy) * sxy + ux * uy * syy;
-    if !(var_a > 0.0 && var_b > 0.0) {
-        return None;
+}
+
+impl Tangential {
+    /// `None` when the split is degenerate (then the adaptive quadrature decides).
+    fn new(
+        mean: &nalgebra::Vector2<f64>,
+        cov: &nalgebra::Matrix2<f64>,
+        distance: f64,
+    ) -> Option<Self> {
+        let (ux, uy) = if distance > 0.0 {
+            (mean.x / distance, mean.y / distance)
+        } else {
+            (1.0, 0.0)
+        };
+        // Tangent w = (−u_y, u_x).
+        let (sxx, sxy, syy) = (cov[(0, 0)], 0.5 * (cov[(0, 1)] + cov[(1, 0)]), cov[(1, 1)]);
+        let var_a = uy * uy * sxx - 2.0 * ux * uy * sxy + ux * ux * syy;
+        let var_b = ux * ux * sxx + 2.0 * ux * uy * sxy + uy * uy * syy;
+        let cov_ab = -ux * uy * sxx + (ux * ux - uy * uy) * sxy + ux * uy * syy;
+        if !(var_a > 0.0 && var_b > 0.0) {
+            return None;
+        }
+        let slope = cov_ab / var_a;
+        let var_b_given_a = var_b - cov_ab * slope;
+        if var_b_given_a <= var_b * 1e-8 {
+            return None;
+        }
+        Some(Self {
+            s_a: var_a.sqrt(),
+            slope,
+            s_b: var_b_given_a.sqrt(),
+            distance,
+        })
     }
-    let slope = cov_ab / var_a;
-    let var_b_given_a = var_b - cov_ab * slope;
-    if var_b_given_a <= var_b * 1e-8 {
-        return None;
+
+    /// Narrow links (8 s_a < ρ): the outer expectation over a ~ N(0, s_a²) as a Gauss–Hermite
+    /// sum. Near ρ along the radial direction, which is where links are uncertain, the
+    /// integrand is smooth across the whole Gaussian (the circle's ends ±ρ lie beyond 8 s_a,
+    /// Gaussian mass there < 1.3e-15, so the square-root singularity of the chord at ±ρ does
+    /// not reach the integrand where it has weight), so 16–24 nodes reach 1e-13; two rules of
+    /// different order must agree to [`FAST_PATH_AGREEMENT`], otherwise `None` sends the link to
+    /// the adaptive quadrature. 40 integrand evaluations instead of ~300.
+    fn hermite(&self, range: f64) -> Option<f64> {
+        let rules = hermite_rules();
+        let integrand = |t: f64| {
+            let a = self.s_a * t;
+            let half_chord = ((range - a) * (range + a)).max(0.0).sqrt();
+            interval_probability(half_chord, self.distance + self.slope * a, self.s_b)
+        };
+        let low = rules.low.integrate(integrand);
+        let high = rules.high.integrate(integrand);
+        ((low - high).abs() <= FAST_PATH_AGREEMENT).then(|| high.clamp(0.0, 1.0))
     }
-    let s_a = var_a.sqrt();
-    let s_b = var_b_given_a.sqrt();
-    let rules = hermite_rules();
-    // The circle's ends ±ρ must lie beyond 8 s_a (Gaussian mass there < 1.3e-15), so that the
-    // square-root singularity of h at ±ρ does not reach the integrand where it has weight.
-    if 8.0 * s_a >= range {
-        return None;
-    }
-    let integrand = |t: f64| {
-        let a = s_a * t;
-        let half_chord = ((range - a) * (range + a)).max(0.0).sqrt();
-        interval_probability(half_chord, distance + slope * a, s_b)
-    };
-    let low = rules.low.integrate(integrand);
-    let high = rules.high.integrate(integrand);
-    if (low - high).abs() <= FAST_PATH_AGREEMENT {
-        Some(high.clamp(0.0, 1.0))
-    } else {
-        None
+
+    /// Wide links (8 s_a ≥ ρ, where the Gaussian in a reaches the chord's ends): integrate
+    /// over the disk itself with a = ρ sin θ, so the half chord is ρ cos θ and the square root
+    /// is gone: P = ∫_{−π/2}^{π/2} φ(ρ sin θ; s_a) · P(|b| ≤ ρ cos θ | a) · ρ cos θ dθ, smooth
+    /// in θ (the Gaussian in a is at least ρ/8 wide). Two Gauss–Legendre rules must agree to
+    /// [`FAST_PATH_AGREEMENT`], otherwise `None` (the adaptive quadrature decides).
+    fn legendre(&self, range: f64) -> Option<f64> {
+        let rules = legendre_rules();
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        let density = FRAC_1_SQRT_2PI / self.s_a;
+        let inv_two_var = 0.5 / (self.s_a * self.s_a);
+        let integrand = |x: f64| {
+            let (sin, cos) = (half_pi * x).sin_cos();
+            let a = range * sin;
+            let half_chord = range * cos;
+            let weight = density * (-a * a * inv_two_var).exp() * half_chord * half_pi;
+            weight * interval_probability(half_chord, self.distance + self.slope * a, self.s_b)
+        };
+        let low = rules.low.integrate(integrand);
+        let high = rules.high.integrate(integrand);
+        ((low - high).abs() <= FAST_PATH_AGREEMENT).then(|| high.clamp(0.0, 1.0))
     }
 }
 
@@ -243,6 +284,74 @@ fn hermite_rules() -> &'static HermiteRules {
     RULES.get_or_init(|| HermiteRules {
         low: HermiteRule::new(),
         high: HermiteRule::new(),
+    })
+}
+
+/// Orders of the two Gauss–Legendre rules of the wide-link fast path.
+const LEGENDRE_LOW: usize = 64;
+const LEGENDRE_HIGH: usize = 96;
+
+/// A Gauss–Legendre rule for ∫_{−1}^{1} f(x) dx.
+struct LegendreRule<const N: usize> {
+    nodes: [f64; N],
+    weights: [f64; N],
+}
+
+impl<const N: usize> LegendreRule<N> {
+    /// Nodes by Newton's method on the Legendre recurrence from Chebyshev-like starting
+    /// guesses (Numerical Recipes' `gauleg`); weights 2 / ((1 − x²) P'_N(x)²).
+    fn new() -> Self {
+        let mut rule = Self {
+            nodes: [0.0; N],
+            weights: [0.0; N],
+        };
+        let n = N as f64;
+        for i in 0..N.div_ceil(2) {
+            let mut z = (std::f64::consts::PI * (i as f64 + 0.75) / (n + 0.5)).cos();
+            let mut derivative = 1.0;
+            for _ in 0..100 {
+                let (mut p1, mut p2) = (1.0, 0.0);
+                for j in 1..=N {
+                    let p3 = p2;
+                    p2 = p1;
+                    let jf = j as f64;
+                    p1 = ((2.0 * jf - 1.0) * z * p2 - (jf - 1.0) * p3) / jf;
+                }
+                derivative = n * (z * p1 - p2) / (z * z - 1.0);
+                let step = p1 / derivative;
+                z -= step;
+                if step.abs() <= 1e-15 {
+                    break;
+                }
+            }
+            let w = 2.0 / ((1.0 - z * z) * derivative * derivative);
+            rule.nodes[i] = -z;
+            rule.nodes[N - 1 - i] = z;
+            rule.weights[i] = w;
+            rule.weights[N - 1 - i] = w;
+        }
+        rule
+    }
+
+    fn integrate(&self, f: impl Fn(f64) -> f64) -> f64 {
+        self.nodes
+            .iter()
+            .zip(&self.weights)
+            .map(|(&x, &w)| w * f(x))
+            .sum()
+    }
+}
+
+struct LegendreRules {
+    low: LegendreRule<LEGENDRE_LOW>,
+    high: LegendreRule<LEGENDRE_HIGH>,
+}
+
+fn legendre_rules() -> &'static LegendreRules {
+    static RULES: std::sync::OnceLock<LegendreRules> = std::sync::OnceLock::new();
+    RULES.get_or_init(|| LegendreRules {
+        low: LegendreRule::new(),
+        high: LegendreRule::new(),
     })
 }
 
@@ -550,7 +659,10 @@ mod tests {
             let (a, c) = (1.0 + 0.9 * (t * 0.7).sin(), 1.0 + 0.9 * (t * 1.3).cos());
             let b = 0.8 * (a * c).sqrt() * (t * 0.23).sin();
             let cov = Matrix2::new(a, b, b, c) * (scale * scale);
-            let Some(fast) = tangential_hermite(&mean, &cov, distance, range) else {
+            let Some(fast) = Tangential::new(&mean, &cov, distance)
+                .filter(|t| 8.0 * t.s_a < range)
+                .and_then(|t| t.hermite(range))
+            else {
                 continue;
             };
             accepted += 1;
@@ -564,6 +676,68 @@ mod tests {
         }
         // Coverage guard: the eccentric half of these cases legitimately falls back.
         assert!(accepted >= 200, "fast path accepted only {accepted} of 400");
+    }
+
+    /// The wide-link fast path, where it accepts, agrees with the adaptive quadrature far
+    /// inside the 1e-10 budget: the load generator's mix (ranges 3–10 m, distances 0.3–1.7 ρ,
+    /// per-axis σ up to 1 m, correlations up to ±0.8), where 8 s_a ≥ ρ.
+    #[test]
+    fn tangential_legendre_agrees_with_adaptive_quadrature_on_wide_links() {
+        let (mut wide, mut accepted) = (0, 0);
+        for i in 0..600 {
+            let t = f64::from(i);
+            let range = 3.0 + (t * 0.37).rem_euclid(7.0);
+            let angle = t * 0.61;
+            let distance = range * (0.3 + 1.4 * (t * 0.29).sin().abs());
+            let mean = Vector2::new(distance * angle.cos(), distance * angle.sin());
+            let sx = 0.07 + 0.93 * (t * 0.7).sin().abs();
+            let sy = 0.07 + 0.93 * (t * 1.3).cos().abs();
+            let b = 0.8 * (t * 0.23).sin() * sx * sy;
+            let cov = Matrix2::new(sx * sx, b, b, sy * sy);
+            let Some(tangential) = Tangential::new(&mean, &cov, distance) else {
+                continue;
+            };
+            if 8.0 * tangential.s_a < range {
+                continue;
+            }
+            wide += 1;
+            let Some(fast) = tangential.legendre(range) else {
+                continue;
+            };
+            accepted += 1;
+            let eig = Eigen2::of(&cov);
+            let (m1, m2) = eig.coordinates(&mean);
+            let slow = eigenbasis_quadrature(&eig, m1, m2, range);
+            assert!(
+                (fast - slow).abs() <= 1e-12,
+                "case {i}: fast {fast}, adaptive {slow}"
+            );
+        }
+        assert!(wide >= 150, "only {wide} wide cases");
+        // Coverage guard (189 of 222 when written): links whose inner transition is too
+        // sharp for 64 nodes legitimately fall back.
+        assert!(
+            4 * accepted >= 3 * wide,
+            "wide fast path accepted {accepted} of {wide}"
+        );
+    }
+
+    #[test]
+    fn legendre_rules_integrate_polynomials_exactly() {
+        let rules = legendre_rules();
+        for power in 0..64 {
+            let expected = if power % 2 == 1 {
+                0.0
+            } else {
+                2.0 / f64::from(power + 1)
+            };
+            let high = rules.high.integrate(|x| x.powi(power));
+            assert!((high - expected).abs() <= 1e-14, "x^{power}: {high}");
+            if power < 2 * LEGENDRE_LOW as i32 {
+                let low = rules.low.integrate(|x| x.powi(power));
+                assert!((low - expected).abs() <= 1e-14, "low x^{power}: {low}");
+            }
+        }
     }
 
     #[test]
