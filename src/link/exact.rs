@@ -175,9 +175,7 @@ impl Tangential {
             let half_chord = ((range - a) * (range + a)).max(0.0).sqrt();
             interval_probability(half_chord, self.distance + self.slope * a, self.s_b)
         };
-        let low = rules.low.integrate(integrand);
-        let high = rules.high.integrate(integrand);
-        ((low - high).abs() <= FAST_PATH_AGREEMENT).then(|| high.clamp(0.0, 1.0))
+        rules.checked(integrand)
     }
 
     /// Wide links (8 s_a ≥ ρ, where the Gaussian in a reaches the chord's ends): integrate
@@ -197,24 +195,23 @@ impl Tangential {
             let weight = density * (-a * a * inv_two_var).exp() * half_chord * half_pi;
             weight * interval_probability(half_chord, self.distance + self.slope * a, self.s_b)
         };
-        let low = rules.low.integrate(integrand);
-        let high = rules.high.integrate(integrand);
-        ((low - high).abs() <= FAST_PATH_AGREEMENT).then(|| high.clamp(0.0, 1.0))
+        rules.checked(integrand)
     }
 }
 
-/// A Gauss–Hermite rule for E[f(Z)], Z ~ N(0, 1): nodes ascending, weights summing to 1.
-struct HermiteRule<const N: usize> {
+/// An N-point quadrature rule Σ w_k f(x_k).
+struct QuadratureRule<const N: usize> {
     nodes: [f64; N],
     weights: [f64; N],
 }
 
-impl<const N: usize> HermiteRule<N> {
-    /// Nodes by Newton's method on the orthonormal Hermite recurrence, from the classical
+impl<const N: usize> QuadratureRule<N> {
+    /// Gauss–Hermite for E[f(Z)], Z ~ N(0, 1) (nodes ascending, weights summing to 1). Nodes
+    /// by Newton's method on the orthonormal Hermite recurrence, from the classical
     /// asymptotic starting guesses (Numerical Recipes' `gauher`), then mapped from the weight
     /// e^{−x²} to the standard normal (t = √2·x, weights / √π). Allocation-free: it runs once,
     /// lazily, inside `predict_batch` (see [`hermite_rules`]).
-    fn new() -> Self {
+    fn hermite() -> Self {
         const PI_M4: f64 = 0.751_125_544_464_942_5; // π^(−1/4)
         let n = N;
         let mut x = [0.0_f64; N];
@@ -265,42 +262,10 @@ impl<const N: usize> HermiteRule<N> {
         rule
     }
 
-    fn integrate(&self, f: impl Fn(f64) -> f64) -> f64 {
-        self.nodes
-            .iter()
-            .zip(&self.weights)
-            .map(|(&t, &w)| w * f(t))
-            .sum()
-    }
-}
-
-struct HermiteRules {
-    low: HermiteRule<HERMITE_LOW>,
-    high: HermiteRule<HERMITE_HIGH>,
-}
-
-fn hermite_rules() -> &'static HermiteRules {
-    static RULES: std::sync::OnceLock<HermiteRules> = std::sync::OnceLock::new();
-    RULES.get_or_init(|| HermiteRules {
-        low: HermiteRule::new(),
-        high: HermiteRule::new(),
-    })
-}
-
-/// Orders of the two Gauss–Legendre rules of the wide-link fast path.
-const LEGENDRE_LOW: usize = 64;
-const LEGENDRE_HIGH: usize = 96;
-
-/// A Gauss–Legendre rule for ∫_{−1}^{1} f(x) dx.
-struct LegendreRule<const N: usize> {
-    nodes: [f64; N],
-    weights: [f64; N],
-}
-
-impl<const N: usize> LegendreRule<N> {
-    /// Nodes by Newton's method on the Legendre recurrence from Chebyshev-like starting
-    /// guesses (Numerical Recipes' `gauleg`); weights 2 / ((1 − x²) P'_N(x)²).
-    fn new() -> Self {
+    /// Gauss–Legendre for ∫_{−1}^{1} f(x) dx. Nodes by Newton's method on the Legendre
+    /// recurrence from Chebyshev-like starting guesses (Numerical Recipes' `gauleg`); weights
+    /// 2 / ((1 − x²) P'_N(x)²).
+    fn legendre() -> Self {
         let mut rule = Self {
             nodes: [0.0; N],
             weights: [0.0; N],
@@ -342,16 +307,40 @@ impl<const N: usize> LegendreRule<N> {
     }
 }
 
-struct LegendreRules {
-    low: LegendreRule<LEGENDRE_LOW>,
-    high: LegendreRule<LEGENDRE_HIGH>,
+/// Two rules of different order: their agreement is the fast paths' error check.
+struct RulePair<const LOW: usize, const HIGH: usize> {
+    low: QuadratureRule<LOW>,
+    high: QuadratureRule<HIGH>,
 }
 
-fn legendre_rules() -> &'static LegendreRules {
-    static RULES: std::sync::OnceLock<LegendreRules> = std::sync::OnceLock::new();
-    RULES.get_or_init(|| LegendreRules {
-        low: LegendreRule::new(),
-        high: LegendreRule::new(),
+impl<const LOW: usize, const HIGH: usize> RulePair<LOW, HIGH> {
+    /// The higher rule's value when the two agree to [`FAST_PATH_AGREEMENT`], else `None`.
+    fn checked(&self, f: impl Fn(f64) -> f64) -> Option<f64> {
+        let low = self.low.integrate(&f);
+        let high = self.high.integrate(&f);
+        ((low - high).abs() <= FAST_PATH_AGREEMENT).then(|| high.clamp(0.0, 1.0))
+    }
+}
+
+fn hermite_rules() -> &'static RulePair<HERMITE_LOW, HERMITE_HIGH> {
+    static RULES: std::sync::OnceLock<RulePair<HERMITE_LOW, HERMITE_HIGH>> =
+        std::sync::OnceLock::new();
+    RULES.get_or_init(|| RulePair {
+        low: QuadratureRule::hermite(),
+        high: QuadratureRule::hermite(),
+    })
+}
+
+/// Orders of the two Gauss–Legendre rules of the wide-link fast path.
+const LEGENDRE_LOW: usize = 64;
+const LEGENDRE_HIGH: usize = 96;
+
+fn legendre_rules() -> &'static RulePair<LEGENDRE_LOW, LEGENDRE_HIGH> {
+    static RULES: std::sync::OnceLock<RulePair<LEGENDRE_LOW, LEGENDRE_HIGH>> =
+        std::sync::OnceLock::new();
+    RULES.get_or_init(|| RulePair {
+        low: QuadratureRule::legendre(),
+        high: QuadratureRule::legendre(),
     })
 }
 
