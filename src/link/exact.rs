@@ -632,6 +632,24 @@ mod tests {
         }
     }
 
+    /// A fast path's value against the adaptive quadrature (a different algorithm with its own
+    /// error control): within 1e-12, far inside the 1e-10 budget.
+    fn assert_agrees_with_adaptive(
+        case: u32,
+        fast: f64,
+        mean: &Vector2<f64>,
+        cov: &Matrix2<f64>,
+        range: f64,
+    ) {
+        let eig = Eigen2::of(cov);
+        let (m1, m2) = eig.coordinates(mean);
+        let slow = eigenbasis_quadrature(&eig, m1, m2, range);
+        assert!(
+            (fast - slow).abs() <= 1e-12,
+            "case {case}: fast {fast}, adaptive {slow}"
+        );
+    }
+
     /// The fast path, where it accepts, agrees with the adaptive quadrature (a different
     /// algorithm with its own error control) far inside the 1e-10 budget. Cases: means near
     /// the circle in every direction, correlated covariances of several shapes and scales.
@@ -655,13 +673,7 @@ mod tests {
                 continue;
             };
             accepted += 1;
-            let eig = Eigen2::of(&cov);
-            let (m1, m2) = eig.coordinates(&mean);
-            let slow = eigenbasis_quadrature(&eig, m1, m2, range);
-            assert!(
-                (fast - slow).abs() <= 1e-12,
-                "case {i}: fast {fast}, adaptive {slow}"
-            );
+            assert_agrees_with_adaptive(i, fast, &mean, &cov, range);
         }
         // Coverage guard: the eccentric half of these cases legitimately falls back.
         assert!(accepted >= 200, "fast path accepted only {accepted} of 400");
@@ -694,13 +706,7 @@ mod tests {
                 continue;
             };
             accepted += 1;
-            let eig = Eigen2::of(&cov);
-            let (m1, m2) = eig.coordinates(&mean);
-            let slow = eigenbasis_quadrature(&eig, m1, m2, range);
-            assert!(
-                (fast - slow).abs() <= 1e-12,
-                "case {i}: fast {fast}, adaptive {slow}"
-            );
+            assert_agrees_with_adaptive(i, fast, &mean, &cov, range);
         }
         assert!(wide >= 150, "only {wide} wide cases");
         // Coverage guard (189 of 222 when written): links whose inner transition is too
