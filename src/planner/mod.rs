@@ -84,7 +84,8 @@ pub struct PlanOptions {
     /// Largest link-state probability mass left unexplored (enumeration); the bound tree
     /// stops once its interval is ≤ δ·(C_none − C_all), the width that mass could cause.
     pub delta: f64,
-    /// Most link states (enumeration) or bound-tree nodes evaluated per joint action.
+    /// Most link states (enumeration) or bound-tree nodes for the chosen joint action; the
+    /// search compares candidates on the tree's root (one node each).
     pub state_budget: usize,
     /// Most joint actions evaluated exhaustively; beyond, the joint action is searched.
     pub action_budget: usize,
