@@ -8,25 +8,14 @@ mod planner_support;
 use clamp_planner::belief::{Role, TeamBelief};
 use clamp_planner::cancel::Cancel;
 use clamp_planner::ekf::predicted_covariance;
-use clamp_planner::measurement::{LinkJacobian, MeasurementModel};
+use clamp_planner::measurement::MeasurementModel;
 use clamp_planner::planner::{
-    CostEstimate, PredictedPrior, StateOptions, expected_cost, expected_cost_below, possible_links,
+    CostEstimate, PredictedPrior, StateOptions, expected_cost, expected_cost_below,
 };
 use nalgebra::Matrix2;
-use planner_support::{brute_force, correlate, dense_h, team};
+use planner_support::{brute_force_team, correlate, dense_links, link_jacobians, models, team};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-fn models() -> [MeasurementModel; 2] {
-    [
-        MeasurementModel::RelativePosition {
-            noise: Matrix2::new(0.05, 0.01, 0.01, 0.04),
-        },
-        MeasurementModel::Range {
-            noise_variance: 0.03,
-        },
-    ]
-}
 
 /// 3 robots (2 leaders) and 2 anchors at random positions: 9 links, more than the
 /// enumeration limit, so a δ > 0 or a small budget goes through the tree.
@@ -45,38 +34,6 @@ fn random_team(rng: &mut ChaCha8Rng) -> TeamBelief {
     );
     correlate(&mut t, 0.03);
     t
-}
-
-fn jacobians(t: &TeamBelief, model: &MeasurementModel) -> Vec<LinkJacobian> {
-    let n = t.robot_count();
-    possible_links(n, t.anchors.len())
-        .iter()
-        .map(|s| {
-            let (b, pb) = if s.b < n {
-                (Some(s.b), t.position(s.b))
-            } else {
-                (None, t.anchors[s.b - n].position)
-            };
-            model.jacobian(s.a, b, t.position(s.a), pb)
-        })
-        .collect()
-}
-
-fn reference(t: &TeamBelief, model: &MeasurementModel, probs: &[f64]) -> f64 {
-    let n = t.robot_count();
-    let dense: Vec<_> = possible_links(n, t.anchors.len())
-        .iter()
-        .map(|s| {
-            let (b, pb) = if s.b < n {
-                (Some(s.b), t.position(s.b))
-            } else {
-                (None, t.anchors[s.b - n].position)
-            };
-            dense_h(model, 2 * n, s.a, t.position(s.a), b, pb)
-        })
-        .collect();
-    let leaders: Vec<usize> = t.leaders().collect();
-    brute_force(&predicted_covariance(t), &leaders, &dense, probs)
 }
 
 /// Probabilities spread over (0, 1), some near 0 or 1 (as far and near links are).
@@ -99,7 +56,7 @@ fn estimate(
     let prior = PredictedPrior::new(predicted_covariance(t), t.leaders());
     expected_cost(
         &prior,
-        &jacobians(t, model),
+        &link_jacobians(t, model),
         probs,
         options,
         &Cancel::never(),
@@ -115,7 +72,7 @@ fn root_bounds_bracket_the_exact_expectation() {
         let t = random_team(&mut rng);
         let probs = random_probabilities(&mut rng, 9);
         for model in models() {
-            let brute = reference(&t, &model, &probs);
+            let brute = brute_force_team(&t, &model, &probs);
             let est = estimate(
                 &t,
                 &model,
@@ -151,7 +108,7 @@ fn cut_trees_contain_the_exact_expectation() {
         let t = random_team(&mut rng);
         let probs = random_probabilities(&mut rng, 9);
         for model in models() {
-            let brute = reference(&t, &model, &probs);
+            let brute = brute_force_team(&t, &model, &probs);
             let options = StateOptions {
                 epsilon: [0.0, 1e-3, 0.05][case % 3],
                 delta: [0.0, 1e-3, 1e-2][case % 3],
@@ -180,7 +137,7 @@ fn fully_expanded_tree_equals_brute_force() {
         let t = random_team(&mut rng);
         let probs = random_probabilities(&mut rng, 9);
         for model in models() {
-            let brute = reference(&t, &model, &probs);
+            let brute = brute_force_team(&t, &model, &probs);
             let est = estimate(
                 &t,
                 &model,
@@ -210,7 +167,7 @@ fn a_pruned_estimate_is_beyond_its_bar_and_still_rigorous() {
     let t = random_team(&mut rng);
     let probs = random_probabilities(&mut rng, 9);
     let model = models()[0];
-    let brute = reference(&t, &model, &probs);
+    let brute = brute_force_team(&t, &model, &probs);
     let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
     let options = StateOptions {
         epsilon: 0.0,
@@ -218,7 +175,7 @@ fn a_pruned_estimate_is_beyond_its_bar_and_still_rigorous() {
         state_budget: 4096,
         screen: false,
     };
-    let jac = jacobians(&t, &model);
+    let jac = link_jacobians(&t, &model);
     let bar = 0.5 * brute;
     let est =
         expected_cost_below(&prior, &jac, &probs, &options, Some(bar), &Cancel::never()).unwrap();
@@ -279,7 +236,7 @@ fn root_bounds_bracket_brute_force_on_varied_teams_and_beat_jensen() {
         let mut probs = random_probabilities(&mut rng, 14);
         probs[case % 14] = 1.0;
         probs[(case + 5) % 14] = 0.0;
-        let brute = reference(&t, &model, &probs);
+        let brute = brute_force_team(&t, &model, &probs);
         let est = estimate(
             &t,
             &model,
@@ -299,17 +256,10 @@ fn root_bounds_bracket_brute_force_on_varied_teams_and_beat_jensen() {
             est.upper
         );
         // Independent Jensen value and no-link cost from the dense Hᵀ R⁻¹ H.
-        let n = t.robot_count();
         let prior = predicted_covariance(&t);
         let mut mean_information = prior.clone().try_inverse().unwrap();
-        for (s, &p) in possible_links(n, t.anchors.len()).iter().zip(&probs) {
-            let (b, pb) = if s.b < n {
-                (Some(s.b), t.position(s.b))
-            } else {
-                (None, t.anchors[s.b - n].position)
-            };
-            let (h, r) = dense_h(&model, 2 * n, s.a, t.position(s.a), b, pb);
-            mean_information += h.transpose() * r.try_inverse().unwrap() * h * p;
+        for ((h, r), &p) in dense_links(&t, &model).iter().zip(&probs) {
+            mean_information += h.transpose() * r.clone().try_inverse().unwrap() * h * p;
         }
         let leader_trace = |p: &nalgebra::DMatrix<f64>| -> f64 {
             t.leaders()

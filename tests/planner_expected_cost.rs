@@ -5,10 +5,10 @@ mod planner_support;
 use clamp_planner::belief::Role;
 use clamp_planner::cancel::Cancel;
 use clamp_planner::ekf::predicted_covariance;
-use clamp_planner::measurement::{LinkJacobian, MeasurementModel};
-use clamp_planner::planner::{PredictedPrior, StateOptions, expected_cost, possible_links};
+use clamp_planner::measurement::MeasurementModel;
+use clamp_planner::planner::{PredictedPrior, StateOptions, expected_cost};
 use nalgebra::{Matrix2, Vector2};
-use planner_support::{brute_force, correlate, dense_h, team};
+use planner_support::{brute_force_team, correlate, link_jacobians, models, team};
 
 const NO_CUT: StateOptions = StateOptions {
     epsilon: 0.0,
@@ -16,22 +16,6 @@ const NO_CUT: StateOptions = StateOptions {
     state_budget: usize::MAX,
     screen: false,
 };
-
-/// Jacobians of every possible link of `t` at its current means (no move).
-fn jacobians(t: &clamp_planner::belief::TeamBelief, model: &MeasurementModel) -> Vec<LinkJacobian> {
-    let n = t.robot_count();
-    possible_links(n, t.anchors.len())
-        .iter()
-        .map(|s| {
-            let (b, pb) = if s.b < n {
-                (Some(s.b), t.position(s.b))
-            } else {
-                (None, t.anchors[s.b - n].position)
-            };
-            model.jacobian(s.a, b, t.position(s.a), pb)
-        })
-        .collect()
-}
 
 /// 1 leader (robot 0), 1 follower (robot 1), 1 anchor, linear model, independent isotropic
 /// priors: the x and y axes decouple and each is a 2×2 information matrix over
@@ -78,7 +62,7 @@ fn one_leader_one_follower_one_anchor_matches_closed_form_linear() {
     let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
     let est = expected_cost(
         &prior,
-        &jacobians(&t, &model),
+        &link_jacobians(&t, &model),
         &probs,
         &NO_CUT,
         &Cancel::never(),
@@ -114,7 +98,7 @@ fn range_model_leader_anchor_link_matches_closed_form() {
     let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
     let est = expected_cost(
         &prior,
-        &jacobians(&t, &model),
+        &link_jacobians(&t, &model),
         &[0.0, p, 0.0],
         &NO_CUT,
         &Cancel::never(),
@@ -145,47 +129,15 @@ fn correlated_case(model: &MeasurementModel) -> (clamp_planner::belief::TeamBeli
     (t, probs)
 }
 
-fn reference(
-    t: &clamp_planner::belief::TeamBelief,
-    model: &MeasurementModel,
-    probs: &[f64],
-) -> f64 {
-    let n = t.robot_count();
-    let dense: Vec<_> = possible_links(n, t.anchors.len())
-        .iter()
-        .map(|s| {
-            let (b, pb) = if s.b < n {
-                (Some(s.b), t.position(s.b))
-            } else {
-                (None, t.anchors[s.b - n].position)
-            };
-            dense_h(model, 2 * n, s.a, t.position(s.a), b, pb)
-        })
-        .collect();
-    let leaders: Vec<usize> = t.leaders().collect();
-    brute_force(&predicted_covariance(t), &leaders, &dense, probs)
-}
-
-fn models() -> [MeasurementModel; 2] {
-    [
-        MeasurementModel::RelativePosition {
-            noise: Matrix2::new(0.05, 0.01, 0.01, 0.04),
-        },
-        MeasurementModel::Range {
-            noise_variance: 0.03,
-        },
-    ]
-}
-
 #[test]
 fn ordered_enumeration_equals_brute_force_when_nothing_is_cut() {
     for model in models() {
         let (t, probs) = correlated_case(&model);
-        let brute = reference(&t, &model, &probs);
+        let brute = brute_force_team(&t, &model, &probs);
         let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
         let est = expected_cost(
             &prior,
-            &jacobians(&t, &model),
+            &link_jacobians(&t, &model),
             &probs,
             &NO_CUT,
             &Cancel::never(),
@@ -206,7 +158,7 @@ fn ordered_enumeration_equals_brute_force_when_nothing_is_cut() {
 fn interval_contains_brute_force_when_states_are_cut() {
     for model in models() {
         let (t, probs) = correlated_case(&model);
-        let brute = reference(&t, &model, &probs);
+        let brute = brute_force_team(&t, &model, &probs);
         let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
         for (epsilon, delta, budget) in [
             (0.0, 0.0, 20),
@@ -222,7 +174,7 @@ fn interval_contains_brute_force_when_states_are_cut() {
             };
             let est = expected_cost(
                 &prior,
-                &jacobians(&t, &model),
+                &link_jacobians(&t, &model),
                 &probs,
                 &options,
                 &Cancel::never(),
@@ -250,7 +202,7 @@ fn epsilon_fixing_keeps_the_neglected_mass_inside_the_interval() {
     let (t, mut probs) = correlated_case(&model);
     probs[2] = 1.0 - 1e-6;
     probs[3] = 1e-6;
-    let brute = reference(&t, &model, &probs);
+    let brute = brute_force_team(&t, &model, &probs);
     let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
     let options = StateOptions {
         epsilon: 1e-3,
@@ -260,7 +212,7 @@ fn epsilon_fixing_keeps_the_neglected_mass_inside_the_interval() {
     };
     let est = expected_cost(
         &prior,
-        &jacobians(&t, &model),
+        &link_jacobians(&t, &model),
         &probs,
         &options,
         &Cancel::never(),
@@ -277,7 +229,7 @@ fn more_links_never_increase_a_states_cost() {
     for model in models() {
         let (t, _) = correlated_case(&model);
         let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
-        let jac = jacobians(&t, &model);
+        let jac = link_jacobians(&t, &model);
         let mut previous = f64::INFINITY;
         for k in 0..=jac.len() {
             let cost = prior.cost(jac.iter().take(k)).unwrap();

@@ -2,7 +2,9 @@
 #![allow(dead_code)]
 
 use clamp_planner::belief::{Anchor, Robot, Role, TeamBelief};
-use clamp_planner::measurement::MeasurementModel;
+use clamp_planner::ekf::predicted_covariance;
+use clamp_planner::measurement::{LinkJacobian, MeasurementModel};
+use clamp_planner::planner::possible_links;
 use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
 
 pub fn team(
@@ -115,4 +117,62 @@ pub fn brute_force(
         total += mass * cost;
     }
     total
+}
+
+/// The two measurement models the planner tests run: correlated relative-position noise and
+/// range.
+pub fn models() -> [MeasurementModel; 2] {
+    [
+        MeasurementModel::RelativePosition {
+            noise: Matrix2::new(0.05, 0.01, 0.01, 0.04),
+        },
+        MeasurementModel::Range {
+            noise_variance: 0.03,
+        },
+    ]
+}
+
+/// Robot `a`'s partner of a possible link: (robot index or `None` for an anchor, position).
+fn partner(t: &TeamBelief, b: usize) -> (Option<usize>, Vector2<f64>) {
+    let n = t.robot_count();
+    if b < n {
+        (Some(b), t.position(b))
+    } else {
+        (None, t.anchors[b - n].position)
+    }
+}
+
+/// The crate's Jacobians of every possible link of `t` at its current means (no move).
+pub fn link_jacobians(t: &TeamBelief, model: &MeasurementModel) -> Vec<LinkJacobian> {
+    possible_links(t.robot_count(), t.anchors.len())
+        .iter()
+        .map(|s| {
+            let (b, pb) = partner(t, s.b);
+            model.jacobian(s.a, b, t.position(s.a), pb)
+        })
+        .collect()
+}
+
+/// (H, R) of every possible link of `t`, written out by [`dense_h`] (independent of the crate).
+pub fn dense_links(t: &TeamBelief, model: &MeasurementModel) -> Vec<(DMatrix<f64>, DMatrix<f64>)> {
+    let n = t.robot_count();
+    possible_links(n, t.anchors.len())
+        .iter()
+        .map(|s| {
+            let (b, pb) = partner(t, s.b);
+            dense_h(model, 2 * n, s.a, t.position(s.a), b, pb)
+        })
+        .collect()
+}
+
+/// Brute-force expected cost of `t` with these per-link probabilities (links in
+/// `possible_links` order), from the predicted prior.
+pub fn brute_force_team(t: &TeamBelief, model: &MeasurementModel, probs: &[f64]) -> f64 {
+    let leaders: Vec<usize> = t.leaders().collect();
+    brute_force(
+        &predicted_covariance(t),
+        &leaders,
+        &dense_links(t, model),
+        probs,
+    )
 }
