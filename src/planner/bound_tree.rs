@@ -391,6 +391,10 @@ impl<'a> TreeProblem<'a> {
             let c = 1.0 - 2.0 * t.probability;
             let inflate = Matrix2::identity() + t.information * s_mean * c;
             let s_low = s_mean * inflate.try_inverse()?;
+            // The decoupled term is valid with S_c alone; taking the smaller of it and the
+            // Taylor term only weakens that fallback (the joint bound below dominates) but
+            // keeps the split proxy from favouring p > ½ links (measured: the range-model
+            // 20-node row ends at 0.97 % instead of 1.02 % within the budget).
             let (lo, me) = (term(s_low).min(term(s_mean)), term(s_mean));
             let jsj = t.information * s_low * t.information;
             j.add_block(&mut variational, -(jsj + jsj.transpose()) * (0.5 * v));
