@@ -130,7 +130,7 @@ fn correlated_case(model: &MeasurementModel) -> (clamp_planner::belief::TeamBeli
 }
 
 #[test]
-fn ordered_enumeration_equals_brute_force_when_nothing_is_cut() {
+fn full_enumeration_equals_brute_force_when_nothing_is_cut() {
     for model in models() {
         let (t, probs) = correlated_case(&model);
         let brute = brute_force_team(&t, &model, &probs);

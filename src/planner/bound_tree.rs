@@ -218,7 +218,7 @@ pub(super) fn spd_inverse(a: DMatrix<f64>) -> Option<DMatrix<f64>> {
 /// One link's covariance update E ← E − w·E Hᵀ(H E Hᵀ + R)⁻¹ H E (w = 1: a Kalman update,
 /// w = p: the sequential bound's expected update), with reused row buffers: HE and
 /// w·S⁻¹HE, one vector per measurement row (vectorisable loops).
-struct CovarianceUpdate {
+pub(super) struct CovarianceUpdate {
     d: usize,
     h0: Vec<f64>,
     h1: Vec<f64>,
@@ -227,7 +227,7 @@ struct CovarianceUpdate {
 }
 
 impl CovarianceUpdate {
-    fn new(d: usize) -> Self {
+    pub(super) fn new(d: usize) -> Self {
         Self {
             d,
             h0: vec![0.0; d],
@@ -238,7 +238,12 @@ impl CovarianceUpdate {
     }
 
     /// `None` if H E Hᵀ + R is not positive definite.
-    fn apply(&mut self, e: &mut DMatrix<f64>, j: &LinkJacobian, weight: f64) -> Option<()> {
+    pub(super) fn apply(
+        &mut self,
+        e: &mut DMatrix<f64>,
+        j: &LinkJacobian,
+        weight: f64,
+    ) -> Option<()> {
         let d = self.d;
         let (h0, h1, g0, g1) = (&mut self.h0, &mut self.h1, &mut self.g0, &mut self.g1);
         // Ē is symmetric: row a of Ē is column a, contiguous in memory.

@@ -2,7 +2,9 @@
 //!
 //! The state distribution is the product of the per-link marginals (eq. 18). Links with
 //! min(p, 1 − p) < ε are fixed at their likelier value; the remaining k uncertain links are
-//! enumerated as "flips" away from the most likely state (the mode), in non-increasing
+//! enumerated. When all 2^k states fit the budget they are walked depth first, one Kalman
+//! update per present link ([`enumerate_depth_first`]); otherwise they are enumerated as
+//! "flips" away from the most likely state (the mode), in non-increasing
 //! order of probability. A state's cost comes from the mode's posterior by a Woodbury
 //! correction of size Σ rows over the flipped links: adding an absent link adds HᵀR⁻¹H,
 //! removing a present one subtracts it, so P_F = P − P Hᵀ (D + H P Hᵀ)⁻¹ H P with
@@ -19,7 +21,7 @@ use std::collections::BinaryHeap;
 use nalgebra::DMatrix;
 
 use super::PlanError;
-use super::bound_tree::{Refinement, TreeLink, TreeProblem, leader_cost};
+use super::bound_tree::{CovarianceUpdate, Refinement, TreeLink, TreeProblem, leader_cost};
 use super::cost::PredictedPrior;
 use crate::cancel::Cancel;
 use crate::measurement::LinkJacobian;
@@ -177,6 +179,9 @@ pub fn expected_cost_below(
         return Ok(estimate);
     }
     // Few uncertain links: all 2^k states (no δ cut), within the budget.
+    if fits && let Some(estimate) = enumerate_depth_first(prior, links, probabilities, epsilon)? {
+        return Ok(estimate);
+    }
     let options = if branchable <= ENUMERATE_MAX_LINKS {
         StateOptions {
             delta: 0.0,
@@ -257,6 +262,107 @@ fn tree_estimate(
         unexplored_mass: result.unexplored_mass,
         uncertain_links: problem.branchable(),
         pruned: result.pruned,
+    }))
+}
+
+/// Every state of the k uncertain links, depth first: a state's posterior follows from its
+/// parent's by one Kalman update of the covariance (the link made present), so the 2^k
+/// states cost 2^k − 1 updates of d² work and no solve. The Woodbury form of
+/// [`enumerate_states`] needs a solve and a gather per state, which dominates for the few
+/// links of a small team. ε-fixed links sit at their likelier value, as there.
+/// `None` when an update is not positive definite (the Woodbury enumeration decides).
+fn enumerate_depth_first(
+    prior: &PredictedPrior,
+    links: &[LinkJacobian],
+    probabilities: &[f64],
+    epsilon: f64,
+) -> Result<Option<CostEstimate>, PlanError> {
+    let numerical = |e: crate::ekf::EkfError| PlanError::InvalidProblem(e.to_string());
+    let mut fixed_log_mode = 0.0; // Σ ln(1 − q) over ε-fixed links
+    let mut fixed_present = Vec::new();
+    let mut uncertain: Vec<(&LinkJacobian, f64)> = Vec::new();
+    for (jac, &p) in links.iter().zip(probabilities) {
+        let p = crate::link::clamp_probability(p);
+        if jac.rows == 0 {
+            continue;
+        }
+        let q = p.min(1.0 - p);
+        if q < epsilon || q == 0.0 {
+            fixed_log_mode += (-q).ln_1p();
+            if p >= 0.5 {
+                fixed_present.push(jac);
+            }
+        } else {
+            uncertain.push((jac, p));
+        }
+    }
+    let cost_none = prior.leader_trace(&prior.covariance);
+    let cost_all = prior
+        .cost(links.iter().filter(|j| j.rows > 0))
+        .map_err(numerical)?;
+    let start = prior.posterior(fixed_present).map_err(numerical)?;
+
+    struct Walk<'a> {
+        uncertain: &'a [(&'a LinkJacobian, f64)],
+        /// levels[i]: the covariance of a state whose deepest present link is at depth i − 1.
+        levels: Vec<nalgebra::DMatrix<f64>>,
+        update: CovarianceUpdate,
+        prior: &'a PredictedPrior,
+        range: (f64, f64),
+        weighted: f64,
+        explored: f64,
+    }
+    impl Walk<'_> {
+        /// Visits the states below `depth` from the covariance in `levels[source]`; `None`
+        /// on a failed update.
+        fn visit(&mut self, depth: usize, source: usize, mass: f64) -> Option<()> {
+            let Some(&(jac, p)) = self.uncertain.get(depth) else {
+                let cost = self.prior.leader_trace(&self.levels[source]);
+                self.weighted += mass * cost.clamp(self.range.0, self.range.1);
+                self.explored += mass;
+                return Some(());
+            };
+            // Present: the slot below is free (deeper writes go further down).
+            let (above, below) = self.levels.split_at_mut(depth + 1);
+            below[0].copy_from(&above[source]);
+            self.update.apply(&mut below[0], jac, 1.0)?;
+            self.visit(depth + 1, depth + 1, mass * p)?;
+            self.visit(depth + 1, source, mass * (1.0 - p))
+        }
+    }
+    let dim = start.nrows();
+    let mut walk = Walk {
+        uncertain: &uncertain,
+        levels: vec![start; uncertain.len() + 1],
+        update: CovarianceUpdate::new(dim),
+        prior,
+        range: (cost_all, cost_none),
+        weighted: 0.0,
+        explored: 0.0,
+    };
+    if walk.visit(0, 0, 1.0).is_none() || !walk.weighted.is_finite() {
+        return Ok(None);
+    }
+    let fixed_mode_mass = fixed_log_mode.exp();
+    let missing = -fixed_log_mode.exp_m1();
+    let weighted_total = fixed_mode_mass * walk.weighted;
+    let explored_total = fixed_mode_mass * walk.explored;
+    let lower = weighted_total + missing * cost_all;
+    let upper = weighted_total + missing * cost_none;
+    let expected = if explored_total > 0.0 {
+        (weighted_total / explored_total).clamp(lower, upper)
+    } else {
+        0.5 * (lower + upper)
+    };
+    Ok(Some(CostEstimate {
+        expected,
+        lower,
+        upper,
+        exact: true,
+        states_evaluated: 1u64 << uncertain.len(),
+        unexplored_mass: missing,
+        uncertain_links: uncertain.len(),
+        pruned: false,
     }))
 }
 
@@ -543,4 +649,79 @@ fn solve_in_place(m: &mut [f64], b: &mut [f64], r: usize, c: usize, scale: f64) 
         }
     }
     Some(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::measurement::MeasurementModel;
+    use nalgebra::{Matrix2, Vector2};
+
+    /// The two full enumerations — depth-first Kalman updates and the ordered Woodbury
+    /// flips — are different algorithms for the same 2^k-state sum: they agree to rounding,
+    /// with and without ε-fixed links, for both measurement models.
+    #[test]
+    fn depth_first_and_ordered_enumerations_agree() {
+        let positions = [
+            Vector2::new(0.0, 3.0),
+            Vector2::new(3.0, 5.0),
+            Vector2::new(4.0, 2.0),
+        ];
+        let anchors = [Vector2::new(0.0, 0.0), Vector2::new(5.0, 5.0)];
+        let mut covariance = DMatrix::from_fn(6, 6, |i, j| if i == j { 0.14 } else { 0.0 });
+        for (i, j) in [(0, 2), (1, 3), (2, 4), (0, 5)] {
+            covariance[(i, j)] = 0.03;
+            covariance[(j, i)] = 0.03;
+        }
+        let prior = PredictedPrior::new(covariance, [0, 2]);
+        for model in [
+            MeasurementModel::RelativePosition {
+                noise: Matrix2::new(0.02, 0.004, 0.004, 0.03),
+            },
+            MeasurementModel::Range {
+                noise_variance: 0.01,
+            },
+        ] {
+            let mut links = Vec::new();
+            for a in 0..3 {
+                for b in a + 1..3 {
+                    links.push(model.jacobian(a, Some(b), positions[a], positions[b]));
+                }
+                for anchor in anchors {
+                    links.push(model.jacobian(a, None, positions[a], anchor));
+                }
+            }
+            for probabilities in [
+                vec![0.3, 0.55, 0.92, 0.08, 0.5, 0.71, 0.2, 0.97, 0.64],
+                vec![0.3, 1.0 - 1e-6, 0.92, 1e-6, 0.5, 0.0, 0.2, 1.0, 0.64],
+            ] {
+                let options = StateOptions {
+                    epsilon: 1e-3,
+                    delta: 0.0,
+                    state_budget: usize::MAX,
+                    screen: false,
+                };
+                let cancel = Cancel::never();
+                let walk = enumerate_depth_first(&prior, &links, &probabilities, options.epsilon)
+                    .unwrap()
+                    .expect("positive definite updates");
+                let ordered =
+                    enumerate_states(&prior, &links, &probabilities, &options, &cancel).unwrap();
+                assert!(walk.exact && ordered.exact, "{model:?}");
+                assert_eq!(walk.states_evaluated, ordered.states_evaluated);
+                assert_eq!(walk.uncertain_links, ordered.uncertain_links);
+                for (x, y) in [
+                    (walk.expected, ordered.expected),
+                    (walk.lower, ordered.lower),
+                    (walk.upper, ordered.upper),
+                    (walk.unexplored_mass, ordered.unexplored_mass),
+                ] {
+                    assert!(
+                        (x - y).abs() <= 1e-12 * y.abs().max(1.0),
+                        "{model:?}: {x} vs {y}"
+                    );
+                }
+            }
+        }
+    }
 }
