@@ -172,8 +172,10 @@ async fn assert_permit_returns(server: &TestServer) {
 }
 
 /// A leader, seven followers and an anchor (36 possible links), planned with Monte Carlo
-/// links of 2·10⁵ samples: the first joint action alone predicts all 36 links (tens of
-/// seconds in a debug build), the whole search 5⁷ joint actions.
+/// links of 10⁶ samples (the limit): the first joint action alone predicts all 36 links
+/// (minutes in a debug build), and the search's hundreds of distinct links take seconds
+/// even in release (2·10⁵ samples finished inside the 1 s deadline there once the planner
+/// got faster).
 fn heavy_plan_request() -> pb::PlanFollowersRequest {
     let robots: Vec<pb::Robot> = (0..8)
         .map(|i| pb::Robot {
@@ -202,7 +204,7 @@ fn heavy_plan_request() -> pb::PlanFollowersRequest {
         covariance,
         range: RANGE,
         prediction_method: pb::PredictionMethod::MonteCarlo as i32,
-        monte_carlo_samples: 200_000,
+        monte_carlo_samples: 1_000_000,
         ..Default::default()
     }
 }

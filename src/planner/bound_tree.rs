@@ -299,9 +299,11 @@ impl CovarianceUpdate {
 }
 
 impl<'a> TreeProblem<'a> {
-    /// `None` if the base information is not positive definite.
+    /// `None` if the base information is not positive definite. `base_inverse`, when the
+    /// caller already has it (the prior covariance), saves the factorisation.
     pub fn new(
         base: DMatrix<f64>,
+        base_inverse: Option<DMatrix<f64>>,
         leader_coords: &'a [usize],
         links: Vec<TreeLink>,
     ) -> Option<Self> {
@@ -314,7 +316,10 @@ impl<'a> TreeProblem<'a> {
                 .total_cmp(&links[*x].probability)
                 .then(x.cmp(y))
         });
-        let base_inverse = spd_inverse(base.clone())?;
+        let base_inverse = match base_inverse {
+            Some(inverse) => inverse,
+            None => spd_inverse(base.clone())?,
+        };
         Some(Self {
             base,
             leader_coords,

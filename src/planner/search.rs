@@ -67,14 +67,15 @@ where
         Ok(fresh)
     }
 
-    /// Every joint action: first each one's root bounds, then in order of lower bound each
+    /// Every joint action: first each one's cheapest bounds (the evaluator's answer to a bar
+    /// of −∞: Jensen's lower bound in the planner), then in order of lower bound each
     /// one is refined against the best upper bound so far; once a lower bound is beyond it,
     /// no later action (larger lower bound) can beat or tie the best and the rest stay
     /// pruned. Safe for the argmin and for the tie set (overlapping intervals are refined).
     pub fn exhaustive(&mut self, followers: usize, actions: usize) -> Result<(), PlanError> {
         let mut joint = vec![0usize; followers];
         let mut all = Vec::new();
-        // The least root upper bound: the best action costs at most this.
+        // The least first-pass upper bound: the best action costs at most this.
         let mut best_upper = f64::INFINITY;
         'enumerate: loop {
             let root = self.get(&joint, Some(f64::NEG_INFINITY))?;

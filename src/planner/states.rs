@@ -140,6 +140,24 @@ pub fn expected_cost_below(
     let budget = options.state_budget.max(1) as u64;
     let fits = branchable < 63 && (1u64 << branchable) <= budget;
     let enumerate = branchable <= ENUMERATE_MAX_LINKS || (fits && options.delta <= 0.0);
+    if let Some(bar) = bar
+        && let Some(information) = &prior.information
+        && let Some(jensen) = jensen_bound(information, prior, links, probabilities)
+        && super::search::beyond(jensen, bar)
+    {
+        // The cheapest rigorous answer first: one factorisation settles most of the actions
+        // a search compares (all of them on its first pass, where the bar is −∞).
+        return Ok(CostEstimate {
+            expected: jensen,
+            lower: jensen,
+            upper: prior.leader_trace(&prior.covariance).max(jensen),
+            exact: false,
+            states_evaluated: 0,
+            unexplored_mass: 1.0,
+            uncertain_links: branchable,
+            pruned: true,
+        });
+    }
     if enumerate
         && let Some(bar) = bar
         && let Some(information) = &prior.information
@@ -193,6 +211,25 @@ pub fn expected_cost_below(
     enumerate_states(prior, links, probabilities, &options, cancel)
 }
 
+/// Jensen's lower bound f(Λ̄) on the expected cost, Λ̄ = Λ_prior + Σ p_l J_l the mean
+/// information (f(Λ) = tr_L Λ⁻¹ is convex), or `None` on a numerical failure. Looser than
+/// the bound tree's root (docs/planner.md), but one factorisation.
+fn jensen_bound(
+    information: &DMatrix<f64>,
+    prior: &PredictedPrior,
+    links: &[LinkJacobian],
+    probabilities: &[f64],
+) -> Option<f64> {
+    let mut mean = information.clone();
+    for (jac, &p) in links.iter().zip(probabilities) {
+        let p = crate::link::clamp_probability(p);
+        if jac.rows > 0 && p > 0.0 && !jac.add_information(&mut mean, p) {
+            return None;
+        }
+    }
+    leader_cost(mean, &prior.leader_coords)
+}
+
 /// The bound tree's estimate, or `None` on a numerical failure (the caller enumerates).
 fn tree_estimate(
     information: &DMatrix<f64>,
@@ -205,7 +242,7 @@ fn tree_estimate(
 ) -> Result<Option<CostEstimate>, PlanError> {
     let epsilon = options.epsilon.max(0.0);
     let mut base = information.clone();
-    let mut all = information.clone();
+    let mut certain = 0;
     let mut tree_links = Vec::new();
     for (jac, &p) in links.iter().zip(probabilities) {
         let p = crate::link::clamp_probability(p);
@@ -215,9 +252,9 @@ fn tree_estimate(
         let Some(block) = jac.information_block() else {
             return Ok(None);
         };
-        jac.add_information(&mut all, 1.0);
         if p == 1.0 {
             jac.add_information(&mut base, 1.0);
+            certain += 1;
             continue;
         }
         let q = p.min(1.0 - p);
@@ -228,7 +265,11 @@ fn tree_estimate(
             branchable: q >= epsilon,
         });
     }
-    let Some(problem) = TreeProblem::new(base, &prior.leader_coords, tree_links) else {
+    // With no certain link the base is the prior information, whose inverse is the prior
+    // covariance itself: no factorisation (the common case of every root the search screens).
+    let base_inverse = (certain == 0).then(|| prior.covariance.clone());
+    let Some(problem) = TreeProblem::new(base, base_inverse, &prior.leader_coords, tree_links)
+    else {
         return Ok(None);
     };
     // The target needs C_all (one more factorisation); a screened root has no use for it.
@@ -236,6 +277,12 @@ fn tree_estimate(
         0.0
     } else {
         let cost_none = prior.leader_trace(&prior.covariance);
+        let mut all = information.clone();
+        for jac in links.iter().zip(probabilities).filter_map(|(j, &p)| {
+            (j.rows > 0 && crate::link::clamp_probability(p) > 0.0).then_some(j)
+        }) {
+            jac.add_information(&mut all, 1.0);
+        }
         let Some(cost_all) = leader_cost(all, &prior.leader_coords) else {
             return Ok(None);
         };
