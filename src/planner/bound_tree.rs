@@ -272,17 +272,7 @@ impl CovarianceUpdate {
                 }
             }
         }
-        let s = j.coeff * relative_block(e, j) * j.coeff.transpose() + j.noise;
-        let s_inv = if j.rows == 1 {
-            let s00 = s[(0, 0)];
-            if !(s00 > 0.0 && s00.is_finite()) {
-                return None;
-            }
-            Matrix2::new(1.0 / s00, 0.0, 0.0, 0.0)
-        } else {
-            s.cholesky()?.inverse()
-        };
-        let m = s_inv * weight;
+        let m = innovation_inverse(e, j)? * weight;
         for k in 0..d {
             g0[k] = m[(0, 0)] * h0[k] + m[(0, 1)] * h1[k];
             g1[k] = m[(1, 0)] * h0[k] + m[(1, 1)] * h1[k];
@@ -295,6 +285,44 @@ impl CovarianceUpdate {
             }
         }
         Some(())
+    }
+}
+
+/// tr_L(E) minus the leaders' trace after a Kalman update of E with link `j`: the
+/// reduction Σ_{c ∈ L} (HE)_cᵀ S⁻¹ (HE)_c, without forming the updated matrix (a state
+/// whose cost is all that is needed). `None` if S is not positive definite.
+pub(super) fn leader_reduction(
+    e: &DMatrix<f64>,
+    j: &LinkJacobian,
+    leader_coords: &[usize],
+) -> Option<f64> {
+    let s_inv = innovation_inverse(e, j)?;
+    let a = 2 * j.a;
+    let mut total = 0.0;
+    for &c in leader_coords {
+        // E is symmetric: column c of HE is H applied to column c of E.
+        let mut r = Vector2::new(e[(a, c)], e[(a + 1, c)]);
+        if let Some(b) = j.b {
+            r -= Vector2::new(e[(2 * b, c)], e[(2 * b + 1, c)]);
+        }
+        let h = j.coeff * r;
+        total += h.dot(&(s_inv * h));
+    }
+    total.is_finite().then_some(total)
+}
+
+/// S⁻¹ for the innovation covariance S = H E Hᵀ + R of link `j` (its first row only for a
+/// one-row link), or `None` if S is not positive definite.
+fn innovation_inverse(e: &DMatrix<f64>, j: &LinkJacobian) -> Option<Matrix2<f64>> {
+    let s = j.coeff * relative_block(e, j) * j.coeff.transpose() + j.noise;
+    if j.rows == 1 {
+        let s00 = s[(0, 0)];
+        if !(s00 > 0.0 && s00.is_finite()) {
+            return None;
+        }
+        Some(Matrix2::new(1.0 / s00, 0.0, 0.0, 0.0))
+    } else {
+        s.cholesky().map(|c| c.inverse())
     }
 }
 

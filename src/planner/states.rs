@@ -21,7 +21,9 @@ use std::collections::BinaryHeap;
 use nalgebra::DMatrix;
 
 use super::PlanError;
-use super::bound_tree::{CovarianceUpdate, Refinement, TreeLink, TreeProblem, leader_cost};
+use super::bound_tree::{
+    CovarianceUpdate, Refinement, TreeLink, TreeProblem, leader_cost, leader_reduction,
+};
 use super::cost::PredictedPrior;
 use crate::cancel::Cancel;
 use crate::measurement::LinkJacobian;
@@ -369,6 +371,17 @@ fn enumerate_depth_first(
                 self.explored += mass;
                 return Some(());
             };
+            if depth + 1 == self.uncertain.len() {
+                // The last link: both states' costs from the one covariance, no update.
+                let absent = self.prior.leader_trace(&self.levels[source]);
+                let present = absent
+                    - leader_reduction(&self.levels[source], jac, &self.prior.leader_coords)?;
+                for (cost, m) in [(present, mass * p), (absent, mass * (1.0 - p))] {
+                    self.weighted += m * cost.clamp(self.range.0, self.range.1);
+                    self.explored += m;
+                }
+                return Some(());
+            }
             // Present: the slot below is free (deeper writes go further down).
             let (above, below) = self.levels.split_at_mut(depth + 1);
             below[0].copy_from(&above[source]);
