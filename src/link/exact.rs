@@ -10,9 +10,9 @@
 //! is then fully resolved by the window however near-singular Σ is, and the inner factor
 //! varies on the scale σ₂ ≥ σ₁. Rank 1 and rank 0 have closed forms. Before that general
 //! method, a χ² tail exit settles far links, and two checked fast paths over the tangential
-//! coordinate try the well-conditioned near-boundary ones (Gauss–Hermite when narrow,
-//! Gauss–Legendre over the disk when wide). See `docs/exact-method.md` for the choice of
-//! method and the error analysis.
+//! coordinate try the well-conditioned near-boundary ones (Gauss–Hermite when narrow, the
+//! nested trapezoid rule over the disk's angle when wide). See `docs/exact-method.md` for the
+//! choice of method and the error analysis.
 
 use super::RelativeGaussian;
 use super::eigen2::Eigen2;
@@ -75,7 +75,7 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
         let p = if 8.0 * tangential.s_a < range {
             tangential.hermite(range)
         } else {
-            tangential.legendre(range)
+            tangential.trapezoid(range)
         };
         if let Some(p) = p {
             return p;
@@ -181,22 +181,87 @@ impl Tangential {
     /// Wide links (8 s_a ≥ ρ, where the Gaussian in a reaches the chord's ends): integrate
     /// over the disk itself with a = ρ sin θ, so the half chord is ρ cos θ and the square root
     /// is gone: P = ∫_{−π/2}^{π/2} φ(ρ sin θ; s_a) · P(|b| ≤ ρ cos θ | a) · ρ cos θ dθ, smooth
-    /// in θ (the Gaussian in a is at least ρ/8 wide). Two Gauss–Legendre rules must agree to
-    /// [`FAST_PATH_AGREEMENT`], otherwise `None` (the adaptive quadrature decides).
-    fn legendre(&self, range: f64) -> Option<f64> {
-        let rules = legendre_rules();
-        let half_pi = std::f64::consts::FRAC_PI_2;
+    /// in θ (the Gaussian in a is at least ρ/8 wide). The integrand is a smooth function of
+    /// (sin θ, cos θ), even in cos θ (half chord times an interval probability that is odd in
+    /// the half chord), so it extends to a smooth periodic function on the whole circle and
+    /// vanishes at ±π/2: the trapezoid rule converges exponentially (see
+    /// [`nested_trapezoid`]), `None` when it has not converged (the adaptive quadrature decides).
+    fn trapezoid(&self, range: f64) -> Option<f64> {
         let density = FRAC_1_SQRT_2PI / self.s_a;
         let inv_two_var = 0.5 / (self.s_a * self.s_a);
-        let integrand = |x: f64| {
-            let (sin, cos) = (half_pi * x).sin_cos();
+        nested_trapezoid(|sin, cos| {
             let a = range * sin;
+            let exponent = a * a * inv_two_var;
+            if exponent > WEIGHT_EXPONENT_CUTOFF {
+                return 0.0;
+            }
             let half_chord = range * cos;
-            let weight = density * (-a * a * inv_two_var).exp() * half_chord * half_pi;
+            let weight = density * (-exponent).exp() * half_chord;
             weight * interval_probability(half_chord, self.distance + self.slope * a, self.s_b)
-        };
-        rules.checked(integrand)
+        })
+        .map(|p| p.clamp(0.0, 1.0))
     }
+}
+
+/// Finest level of [`nested_trapezoid`]: at most this many intervals over [−π/2, π/2].
+const TRAPEZOID_MAX_INTERVALS: usize = 512;
+/// Coarsest level of [`nested_trapezoid`].
+const TRAPEZOID_FIRST_INTERVALS: usize = 8;
+/// Points whose Gaussian weight exponent exceeds this (weight e^{−40} ≈ 4.2e-18 of the peak)
+/// are skipped without evaluating `erfc`.
+const WEIGHT_EXPONENT_CUTOFF: f64 = 40.0;
+
+/// ∫_{−π/2}^{π/2} f(sin θ, cos θ) dθ for an f that vanishes at θ = ±π/2 and extends to a smooth
+/// periodic function of θ (f(s, −c) = f(s, c) makes g(π − θ) = g(θ)). For such an f the
+/// trapezoid rule h·Σ_{k=1}^{M−1} f(θ_k), θ_k = −π/2 + k h, h = π/M, is the full circle's
+/// trapezoid rule halved and converges exponentially in M (Trefethen & Weideman, SIAM Rev.
+/// 2014), and doubling M reuses every previous point: starting at M = 8, the levels are doubled
+/// until two consecutive ones agree to [`FAST_PATH_AGREEMENT`] (with exponential convergence
+/// the finer level is then far more accurate than the difference), `None` if that has not
+/// happened at [`TRAPEZOID_MAX_INTERVALS`]. The nodes' sines and cosines come from a table.
+fn nested_trapezoid(f: impl Fn(f64, f64) -> f64) -> Option<f64> {
+    let table = circle_table();
+    let g = |j: usize| {
+        let (sin, cos) = table[j];
+        f(sin, cos)
+    };
+    let mut intervals = TRAPEZOID_FIRST_INTERVALS;
+    let mut stride = TRAPEZOID_MAX_INTERVALS / intervals;
+    let mut sum: f64 = (1..intervals).map(|k| g(k * stride)).sum();
+    let mut previous = sum * std::f64::consts::PI / intervals as f64;
+    while intervals < TRAPEZOID_MAX_INTERVALS {
+        // The new points are the midpoints of the current level.
+        let half = stride / 2;
+        sum += (0..intervals).map(|k| g(k * stride + half)).sum::<f64>();
+        intervals *= 2;
+        stride = half;
+        let current = sum * std::f64::consts::PI / intervals as f64;
+        if (current - previous).abs() <= FAST_PATH_AGREEMENT {
+            return Some(current);
+        }
+        previous = current;
+    }
+    None
+}
+
+/// (sin θ_j, cos θ_j) at θ_j = −π/2 + jπ/[`TRAPEZOID_MAX_INTERVALS`], j = 0…M (computed once).
+fn circle_table() -> &'static [(f64, f64); TRAPEZOID_MAX_INTERVALS + 1] {
+    static TABLE: std::sync::OnceLock<[(f64, f64); TRAPEZOID_MAX_INTERVALS + 1]> =
+        std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let mut table = [(0.0, 0.0); TRAPEZOID_MAX_INTERVALS + 1];
+        for (j, entry) in table.iter_mut().enumerate() {
+            // θ_j + π/2 = jπ/M: sin θ_j = −cos(jπ/M), cos θ_j = sin(jπ/M).
+            let (s, c) =
+                (std::f64::consts::PI * j as f64 / TRAPEZOID_MAX_INTERVALS as f64).sin_cos();
+            *entry = (-c, s);
+        }
+        // Exact ends (cos ±π/2 = 0) and centre (θ = 0).
+        table[0] = (-1.0, 0.0);
+        table[TRAPEZOID_MAX_INTERVALS] = (1.0, 0.0);
+        table[TRAPEZOID_MAX_INTERVALS / 2] = (0.0, 1.0);
+        table
+    })
 }
 
 /// An N-point quadrature rule Σ w_k f(x_k).
@@ -262,42 +327,6 @@ impl<const N: usize> QuadratureRule<N> {
         rule
     }
 
-    /// Gauss–Legendre for ∫_{−1}^{1} f(x) dx. Nodes by Newton's method on the Legendre
-    /// recurrence from Chebyshev-like starting guesses (Numerical Recipes' `gauleg`); weights
-    /// 2 / ((1 − x²) P'_N(x)²).
-    fn legendre() -> Self {
-        let mut rule = Self {
-            nodes: [0.0; N],
-            weights: [0.0; N],
-        };
-        let n = N as f64;
-        for i in 0..N.div_ceil(2) {
-            let mut z = (std::f64::consts::PI * (i as f64 + 0.75) / (n + 0.5)).cos();
-            let mut derivative = 1.0;
-            for _ in 0..100 {
-                let (mut p1, mut p2) = (1.0, 0.0);
-                for j in 1..=N {
-                    let p3 = p2;
-                    p2 = p1;
-                    let jf = j as f64;
-                    p1 = ((2.0 * jf - 1.0) * z * p2 - (jf - 1.0) * p3) / jf;
-                }
-                derivative = n * (z * p1 - p2) / (z * z - 1.0);
-                let step = p1 / derivative;
-                z -= step;
-                if step.abs() <= 1e-15 {
-                    break;
-                }
-            }
-            let w = 2.0 / ((1.0 - z * z) * derivative * derivative);
-            rule.nodes[i] = -z;
-            rule.nodes[N - 1 - i] = z;
-            rule.weights[i] = w;
-            rule.weights[N - 1 - i] = w;
-        }
-        rule
-    }
-
     fn integrate(&self, f: impl Fn(f64) -> f64) -> f64 {
         self.nodes
             .iter()
@@ -328,19 +357,6 @@ fn hermite_rules() -> &'static RulePair<HERMITE_LOW, HERMITE_HIGH> {
     RULES.get_or_init(|| RulePair {
         low: QuadratureRule::hermite(),
         high: QuadratureRule::hermite(),
-    })
-}
-
-/// Orders of the two Gauss–Legendre rules of the wide-link fast path.
-const LEGENDRE_LOW: usize = 64;
-const LEGENDRE_HIGH: usize = 96;
-
-fn legendre_rules() -> &'static RulePair<LEGENDRE_LOW, LEGENDRE_HIGH> {
-    static RULES: std::sync::OnceLock<RulePair<LEGENDRE_LOW, LEGENDRE_HIGH>> =
-        std::sync::OnceLock::new();
-    RULES.get_or_init(|| RulePair {
-        low: QuadratureRule::legendre(),
-        high: QuadratureRule::legendre(),
     })
 }
 
@@ -683,7 +699,7 @@ mod tests {
     /// inside the 1e-10 budget: the load generator's mix (ranges 3–10 m, distances 0.3–1.7 ρ,
     /// per-axis σ up to 1 m, correlations up to ±0.8), where 8 s_a ≥ ρ.
     #[test]
-    fn tangential_legendre_agrees_with_adaptive_quadrature_on_wide_links() {
+    fn tangential_trapezoid_agrees_with_adaptive_quadrature_on_wide_links() {
         let (mut wide, mut accepted) = (0, 0);
         for i in 0..600 {
             let t = f64::from(i);
@@ -702,36 +718,40 @@ mod tests {
                 continue;
             }
             wide += 1;
-            let Some(fast) = tangential.legendre(range) else {
+            let Some(fast) = tangential.trapezoid(range) else {
                 continue;
             };
             accepted += 1;
             assert_agrees_with_adaptive(i, fast, &mean, &cov, range);
         }
         assert!(wide >= 150, "only {wide} wide cases");
-        // Coverage guard (189 of 222 when written): links whose inner transition is too
-        // sharp for 64 nodes legitimately fall back.
+        // Coverage guard: links whose inner transition is too sharp for 512 intervals
+        // legitimately fall back.
         assert!(
             4 * accepted >= 3 * wide,
             "wide fast path accepted {accepted} of {wide}"
         );
     }
 
+    /// ∫_{−π/2}^{π/2} cos²θ · e^{c sin θ} dθ = π I₁(c)/c: a smooth periodic integrand that
+    /// vanishes at ±π/2, like the wide path's; the nested trapezoid converges and is accurate.
     #[test]
-    fn legendre_rules_integrate_polynomials_exactly() {
-        let rules = legendre_rules();
-        for power in 0..64 {
-            let expected = if power % 2 == 1 {
-                0.0
-            } else {
-                2.0 / f64::from(power + 1)
-            };
-            let high = rules.high.integrate(|x| x.powi(power));
-            assert!((high - expected).abs() <= 1e-14, "x^{power}: {high}");
-            if power < 2 * LEGENDRE_LOW as i32 {
-                let low = rules.low.integrate(|x| x.powi(power));
-                assert!((low - expected).abs() <= 1e-14, "low x^{power}: {low}");
+    fn nested_trapezoid_integrates_a_periodic_function() {
+        for c in [0.5_f64, 2.0, 5.0, -8.0] {
+            // I₁(c) = Σ (c/2)^{2k+1} / (k! (k+1)!).
+            let (mut term, mut bessel) = (c / 2.0, 0.0);
+            for k in 0..80 {
+                bessel += term;
+                let k = f64::from(k);
+                term *= (c / 2.0) * (c / 2.0) / ((k + 1.0) * (k + 2.0));
             }
+            let expected = std::f64::consts::PI * bessel / c;
+            let value =
+                nested_trapezoid(|sin, cos| cos * cos * (c * sin).exp()).expect("converges");
+            assert!(
+                (value - expected).abs() <= 1e-13 * expected,
+                "c = {c}: {value} vs {expected}"
+            );
         }
     }
 
