@@ -72,12 +72,14 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
     if eig.major <= FAST_PATH_MAX_CONDITION * eig.minor
         && let Some(tangential) = Tangential::new(&mean, &cov, distance)
     {
-        let p = if 8.0 * tangential.s_a < range {
+        // Narrow links whose Hermite check fails (mostly nearly wide ones, 8–12 s_a < ρ, whose
+        // chord ends come within reach) take the trapezoid before the adaptive quadrature.
+        let hermite = if 8.0 * tangential.s_a < range {
             tangential.hermite(range)
         } else {
-            tangential.trapezoid(range)
+            None
         };
-        if let Some(p) = p {
+        if let Some(p) = hermite.or_else(|| tangential.trapezoid(range)) {
             return p;
         }
     }
@@ -178,18 +180,22 @@ impl Tangential {
         rules.checked(integrand)
     }
 
-    /// Wide links (8 s_a ≥ ρ, where the Gaussian in a reaches the chord's ends): integrate
-    /// over the disk itself with a = ρ sin θ, so the half chord is ρ cos θ and the square root
-    /// is gone: P = ∫_{−π/2}^{π/2} φ(ρ sin θ; s_a) · P(|b| ≤ ρ cos θ | a) · ρ cos θ dθ, smooth
-    /// in θ (the Gaussian in a is at least ρ/8 wide). The integrand is a smooth function of
-    /// (sin θ, cos θ), even in cos θ (half chord times an interval probability that is odd in
-    /// the half chord), so it extends to a smooth periodic function on the whole circle and
-    /// vanishes at ±π/2: the trapezoid rule converges exponentially (see
-    /// [`nested_trapezoid`]), `None` when it has not converged (the adaptive quadrature decides).
+    /// Wide links (8 s_a ≥ ρ, where the Gaussian in a reaches the chord's ends), and narrow
+    /// ones whose Hermite check failed: integrate over the disk itself with a = ρ sin θ, so
+    /// the half chord is ρ cos θ and the square root is gone: P = ∫_{−π/2}^{π/2} φ(ρ sin θ; s_a)
+    /// · P(|b| ≤ ρ cos θ | a) · ρ cos θ dθ. The integrand is a smooth function of (sin θ, cos θ),
+    /// even in cos θ (half chord times an interval probability that is odd in the half chord),
+    /// so it extends to a smooth periodic function on the whole circle and vanishes at ±π/2:
+    /// the trapezoid rule converges exponentially (see [`nested_trapezoid`]). Levels are only
+    /// compared once the node spacing is at most 2 s_a/ρ, twice the Gaussian's width in θ near
+    /// θ = 0: coarser levels can miss the Gaussian between their nodes and agree falsely (seen
+    /// on narrow links: 1.5e-11 errors without this). `None` when it has not converged (the
+    /// adaptive quadrature decides).
     fn trapezoid(&self, range: f64) -> Option<f64> {
         let density = FRAC_1_SQRT_2PI / self.s_a;
         let inv_two_var = 0.5 / (self.s_a * self.s_a);
-        nested_trapezoid(|sin, cos| {
+        let max_spacing = 2.0 * self.s_a / range;
+        nested_trapezoid(max_spacing, |sin, cos| {
             let a = range * sin;
             let exponent = a * a * inv_two_var;
             if exponent > WEIGHT_EXPONENT_CUTOFF {
@@ -217,9 +223,10 @@ const WEIGHT_EXPONENT_CUTOFF: f64 = 40.0;
 /// trapezoid rule halved and converges exponentially in M (Trefethen & Weideman, SIAM Rev.
 /// 2014), and doubling M reuses every previous point: starting at M = 8, the levels are doubled
 /// until two consecutive ones agree to [`FAST_PATH_AGREEMENT`] (with exponential convergence
-/// the finer level is then far more accurate than the difference), `None` if that has not
-/// happened at [`TRAPEZOID_MAX_INTERVALS`]. The nodes' sines and cosines come from a table.
-fn nested_trapezoid(f: impl Fn(f64, f64) -> f64) -> Option<f64> {
+/// the finer level is then far more accurate than the difference), the coarser of the two
+/// having a spacing h ≤ `max_spacing`; `None` if that has not happened at
+/// [`TRAPEZOID_MAX_INTERVALS`]. The nodes' sines and cosines come from a table.
+fn nested_trapezoid(max_spacing: f64, f: impl Fn(f64, f64) -> f64) -> Option<f64> {
     let table = circle_table();
     let g = |j: usize| {
         let (sin, cos) = table[j];
@@ -230,13 +237,14 @@ fn nested_trapezoid(f: impl Fn(f64, f64) -> f64) -> Option<f64> {
     let mut sum: f64 = (1..intervals).map(|k| g(k * stride)).sum();
     let mut previous = sum * std::f64::consts::PI / intervals as f64;
     while intervals < TRAPEZOID_MAX_INTERVALS {
+        let resolved = std::f64::consts::PI / intervals as f64 <= max_spacing;
         // The new points are the midpoints of the current level.
         let half = stride / 2;
         sum += (0..intervals).map(|k| g(k * stride + half)).sum::<f64>();
         intervals *= 2;
         stride = half;
         let current = sum * std::f64::consts::PI / intervals as f64;
-        if (current - previous).abs() <= FAST_PATH_AGREEMENT {
+        if resolved && (current - previous).abs() <= FAST_PATH_AGREEMENT {
             return Some(current);
         }
         previous = current;
@@ -666,12 +674,13 @@ mod tests {
         );
     }
 
-    /// The fast path, where it accepts, agrees with the adaptive quadrature (a different
+    /// The narrow-link fast paths (Hermite, and the trapezoid that is tried when Hermite's
+    /// check fails), where they accept, agree with the adaptive quadrature (a different
     /// algorithm with its own error control) far inside the 1e-10 budget. Cases: means near
     /// the circle in every direction, correlated covariances of several shapes and scales.
     #[test]
     fn tangential_hermite_agrees_with_adaptive_quadrature() {
-        let mut accepted = 0;
+        let (mut accepted, mut trapezoid_accepted) = (0, 0);
         for i in 0..400 {
             let t = f64::from(i);
             let range = 0.5 + (t * 0.37).rem_euclid(20.0);
@@ -682,10 +691,16 @@ mod tests {
             let (a, c) = (1.0 + 0.9 * (t * 0.7).sin(), 1.0 + 0.9 * (t * 1.3).cos());
             let b = 0.8 * (a * c).sqrt() * (t * 0.23).sin();
             let cov = Matrix2::new(a, b, b, c) * (scale * scale);
-            let Some(fast) = Tangential::new(&mean, &cov, distance)
-                .filter(|t| 8.0 * t.s_a < range)
-                .and_then(|t| t.hermite(range))
+            let Some(tangential) =
+                Tangential::new(&mean, &cov, distance).filter(|t| 8.0 * t.s_a < range)
             else {
+                continue;
+            };
+            if let Some(fast) = tangential.trapezoid(range) {
+                trapezoid_accepted += 1;
+                assert_agrees_with_adaptive(i, fast, &mean, &cov, range);
+            }
+            let Some(fast) = tangential.hermite(range) else {
                 continue;
             };
             accepted += 1;
@@ -693,6 +708,12 @@ mod tests {
         }
         // Coverage guard: the eccentric half of these cases legitimately falls back.
         assert!(accepted >= 200, "fast path accepted only {accepted} of 400");
+        // The trapezoid (tried when Hermite fails) gives up on the narrowest links, whose
+        // Gaussian in θ needs more than 512 intervals (337 of 400 accepted when written).
+        assert!(
+            trapezoid_accepted >= 300,
+            "trapezoid accepted only {trapezoid_accepted} of 400"
+        );
     }
 
     /// The wide-link fast path, where it accepts, agrees with the adaptive quadrature far
@@ -725,10 +746,10 @@ mod tests {
             assert_agrees_with_adaptive(i, fast, &mean, &cov, range);
         }
         assert!(wide >= 150, "only {wide} wide cases");
-        // Coverage guard: links whose inner transition is too sharp for 512 intervals
-        // legitimately fall back.
+        // Coverage guard (222 of 222 when written; the Gauss–Legendre pair it replaced took
+        // 189): links whose inner transition is too sharp for 512 intervals would fall back.
         assert!(
-            4 * accepted >= 3 * wide,
+            20 * accepted >= 19 * wide,
             "wide fast path accepted {accepted} of {wide}"
         );
     }
@@ -747,7 +768,7 @@ mod tests {
             }
             let expected = std::f64::consts::PI * bessel / c;
             let value =
-                nested_trapezoid(|sin, cos| cos * cos * (c * sin).exp()).expect("converges");
+                nested_trapezoid(1.0, |sin, cos| cos * cos * (c * sin).exp()).expect("converges");
             assert!(
                 (value - expected).abs() <= 1e-13 * expected,
                 "c = {c}: {value} vs {expected}"
