@@ -10,9 +10,9 @@
 //! is then fully resolved by the window however near-singular Σ is, and the inner factor
 //! varies on the scale σ₂ ≥ σ₁. Rank 1 and rank 0 have closed forms. Before that general
 //! method, a χ² tail exit settles far links, and two checked fast paths over the tangential
-//! coordinate try the well-conditioned near-boundary ones (Gauss–Hermite when narrow,
-//! Gauss–Legendre over the disk when wide). See `docs/exact-method.md` for the choice of
-//! method and the error analysis.
+//! coordinate try the well-conditioned near-boundary ones (Gauss–Hermite when narrow, the
+//! nested trapezoid rule over the disk's angle when wide). See `docs/exact-method.md` for the
+//! choice of method and the error analysis.
 
 use super::RelativeGaussian;
 use super::eigen2::Eigen2;
@@ -72,12 +72,14 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
     if eig.major <= FAST_PATH_MAX_CONDITION * eig.minor
         && let Some(tangential) = Tangential::new(&mean, &cov, distance)
     {
-        let p = if 8.0 * tangential.s_a < range {
+        // Narrow links whose Hermite check fails (mostly nearly wide ones, 8–12 s_a < ρ, whose
+        // chord ends come within reach) take the trapezoid before the adaptive quadrature.
+        let hermite = if 8.0 * tangential.s_a < range {
             tangential.hermite(range)
         } else {
-            tangential.legendre(range)
+            None
         };
-        if let Some(p) = p {
+        if let Some(p) = hermite.or_else(|| tangential.trapezoid(range)) {
             return p;
         }
     }
@@ -115,9 +117,11 @@ fn eigenbasis_quadrature(eig: &Eigen2, m1: f64, m2: f64, range: f64) -> f64 {
 const FAST_PATH_MAX_CONDITION: f64 = 1e4;
 /// The fast path accepts when its two rules agree to this (absolute; the budget is 1e-10).
 const FAST_PATH_AGREEMENT: f64 = 1e-12;
-/// Orders of the two Gauss–Hermite rules compared by the fast path.
-const HERMITE_LOW: usize = 16;
-const HERMITE_HIGH: usize = 24;
+/// Orders of the Gauss–Hermite rules of the fast path: 12 against 16 first, and only when those
+/// disagree 16 against 24.
+const HERMITE_FIRST: usize = 12;
+const HERMITE_SECOND: usize = 16;
+const HERMITE_THIRD: usize = 24;
 
 /// Fast paths: split Δ into a tangential coordinate a (perpendicular to μ, so E[a] = 0) and
 /// the radial b. Then P = E_a[P(|b| ≤ √(ρ² − a²) | a)] with b | a Gaussian (regression on a).
@@ -165,9 +169,10 @@ impl Tangential {
     /// sum. Near ρ along the radial direction, which is where links are uncertain, the
     /// integrand is smooth across the whole Gaussian (the circle's ends ±ρ lie beyond 8 s_a,
     /// Gaussian mass there < 1.3e-15, so the square-root singularity of the chord at ±ρ does
-    /// not reach the integrand where it has weight), so 16–24 nodes reach 1e-13; two rules of
-    /// different order must agree to [`FAST_PATH_AGREEMENT`], otherwise `None` sends the link to
-    /// the adaptive quadrature. 40 integrand evaluations instead of ~300.
+    /// not reach the integrand where it has weight), so 12–24 nodes reach 1e-13; two rules of
+    /// different order must agree to [`FAST_PATH_AGREEMENT`] (see [`HermiteRules::checked`]),
+    /// otherwise `None` sends the link on (to the trapezoid, then the adaptive quadrature).
+    /// 28 or 52 integrand evaluations instead of ~300.
     fn hermite(&self, range: f64) -> Option<f64> {
         let rules = hermite_rules();
         let integrand = |t: f64| {
@@ -178,25 +183,107 @@ impl Tangential {
         rules.checked(integrand)
     }
 
-    /// Wide links (8 s_a ≥ ρ, where the Gaussian in a reaches the chord's ends): integrate
-    /// over the disk itself with a = ρ sin θ, so the half chord is ρ cos θ and the square root
-    /// is gone: P = ∫_{−π/2}^{π/2} φ(ρ sin θ; s_a) · P(|b| ≤ ρ cos θ | a) · ρ cos θ dθ, smooth
-    /// in θ (the Gaussian in a is at least ρ/8 wide). Two Gauss–Legendre rules must agree to
-    /// [`FAST_PATH_AGREEMENT`], otherwise `None` (the adaptive quadrature decides).
-    fn legendre(&self, range: f64) -> Option<f64> {
-        let rules = legendre_rules();
-        let half_pi = std::f64::consts::FRAC_PI_2;
+    /// Wide links (8 s_a ≥ ρ, where the Gaussian in a reaches the chord's ends), and narrow
+    /// ones whose Hermite check failed: integrate over the disk itself with a = ρ sin θ, so
+    /// the half chord is ρ cos θ and the square root is gone: P = ∫_{−π/2}^{π/2} φ(ρ sin θ; s_a)
+    /// · P(|b| ≤ ρ cos θ | a) · ρ cos θ dθ. The integrand is a smooth function of (sin θ, cos θ),
+    /// even in cos θ (half chord times an interval probability that is odd in the half chord),
+    /// so it extends to a smooth periodic function on the whole circle and vanishes at ±π/2:
+    /// the trapezoid rule converges exponentially (see [`nested_trapezoid`]). Levels are only
+    /// compared once the node spacing is at most 2 s_a/ρ, twice the Gaussian's width in θ near
+    /// θ = 0: coarser levels can miss the Gaussian between their nodes and agree falsely (seen
+    /// on narrow links: 1.5e-11 errors without this). `None` when it has not converged (the
+    /// adaptive quadrature decides).
+    fn trapezoid(&self, range: f64) -> Option<f64> {
         let density = FRAC_1_SQRT_2PI / self.s_a;
         let inv_two_var = 0.5 / (self.s_a * self.s_a);
-        let integrand = |x: f64| {
-            let (sin, cos) = (half_pi * x).sin_cos();
+        let max_spacing = 2.0 * self.s_a / range;
+        // The nodes ±θ share the half chord and the Gaussian weight.
+        nested_trapezoid(max_spacing, |sin, cos| {
             let a = range * sin;
+            let exponent = a * a * inv_two_var;
+            if exponent > WEIGHT_EXPONENT_CUTOFF {
+                return 0.0;
+            }
             let half_chord = range * cos;
-            let weight = density * (-a * a * inv_two_var).exp() * half_chord * half_pi;
-            weight * interval_probability(half_chord, self.distance + self.slope * a, self.s_b)
-        };
-        rules.checked(integrand)
+            let weight = density * (-exponent).exp() * half_chord;
+            let shift = self.slope * a;
+            weight
+                * (interval_probability(half_chord, self.distance + shift, self.s_b)
+                    + interval_probability(half_chord, self.distance - shift, self.s_b))
+        })
+        .map(|p| p.clamp(0.0, 1.0))
     }
+}
+
+/// Finest level of [`nested_trapezoid`]: at most this many intervals over [−π/2, π/2].
+const TRAPEZOID_MAX_INTERVALS: usize = 512;
+/// Coarsest level of [`nested_trapezoid`].
+const TRAPEZOID_FIRST_INTERVALS: usize = 8;
+/// Points whose Gaussian weight exponent exceeds this (weight e^{−40} ≈ 4.2e-18 of the peak)
+/// are skipped without evaluating `erfc`.
+const WEIGHT_EXPONENT_CUTOFF: f64 = 40.0;
+
+/// ∫_{−π/2}^{π/2} f(sin θ, cos θ) dθ for an f that vanishes at θ = ±π/2 and extends to a smooth
+/// periodic function of θ (f(s, −c) = f(s, c) makes g(π − θ) = g(θ)). For such an f the
+/// trapezoid rule h·Σ_{k=1}^{M−1} f(θ_k), θ_k = −π/2 + k h, h = π/M, is the full circle's
+/// trapezoid rule halved and converges exponentially in M (Trefethen & Weideman, SIAM Rev.
+/// 2014), and doubling M reuses every previous point: starting at M = 8, the levels are doubled
+/// until two consecutive ones agree to [`FAST_PATH_AGREEMENT`] (with exponential convergence
+/// the finer level is then far more accurate than the difference), the coarser of the two
+/// having a spacing h ≤ `max_spacing`; `None` if that has not happened at
+/// [`TRAPEZOID_MAX_INTERVALS`]. The nodes ±θ are taken together: `pair(s, c)` is
+/// f(s, c) + f(−s, c) for s = sin θ ≥ 0 (they share cos θ, and the caller shares more; 8–11 %
+/// faster on the wide links of the load mix). The nodes' sines and cosines come from a table.
+fn nested_trapezoid(max_spacing: f64, pair: impl Fn(f64, f64) -> f64) -> Option<f64> {
+    let table = circle_table();
+    // Finest-level node j < M/2 (θ_j < 0) with its mirror M − j (θ > 0).
+    let g = |j: usize| {
+        let (sin, cos) = table[TRAPEZOID_MAX_INTERVALS - j];
+        pair(sin, cos)
+    };
+    let mut intervals = TRAPEZOID_FIRST_INTERVALS;
+    let mut stride = TRAPEZOID_MAX_INTERVALS / intervals;
+    // The first level: the centre θ = 0 (once) and the pairs k, M − k.
+    let mut sum: f64 =
+        0.5 * pair(0.0, 1.0) + (1..intervals / 2).map(|k| g(k * stride)).sum::<f64>();
+    let mut previous = sum * std::f64::consts::PI / intervals as f64;
+    while intervals < TRAPEZOID_MAX_INTERVALS {
+        let resolved = std::f64::consts::PI / intervals as f64 <= max_spacing;
+        // The new points are the midpoints of the current level, in mirrored pairs.
+        let half = stride / 2;
+        sum += (0..intervals / 2)
+            .map(|k| g(k * stride + half))
+            .sum::<f64>();
+        intervals *= 2;
+        stride = half;
+        let current = sum * std::f64::consts::PI / intervals as f64;
+        if resolved && (current - previous).abs() <= FAST_PATH_AGREEMENT {
+            return Some(current);
+        }
+        previous = current;
+    }
+    None
+}
+
+/// (sin θ_j, cos θ_j) at θ_j = −π/2 + jπ/[`TRAPEZOID_MAX_INTERVALS`], j = 0…M (computed once).
+fn circle_table() -> &'static [(f64, f64); TRAPEZOID_MAX_INTERVALS + 1] {
+    static TABLE: std::sync::OnceLock<[(f64, f64); TRAPEZOID_MAX_INTERVALS + 1]> =
+        std::sync::OnceLock::new();
+    TABLE.get_or_init(|| {
+        let mut table = [(0.0, 0.0); TRAPEZOID_MAX_INTERVALS + 1];
+        for (j, entry) in table.iter_mut().enumerate() {
+            // θ_j + π/2 = jπ/M: sin θ_j = −cos(jπ/M), cos θ_j = sin(jπ/M).
+            let (s, c) =
+                (std::f64::consts::PI * j as f64 / TRAPEZOID_MAX_INTERVALS as f64).sin_cos();
+            *entry = (-c, s);
+        }
+        // Exact ends (cos ±π/2 = 0) and centre (θ = 0).
+        table[0] = (-1.0, 0.0);
+        table[TRAPEZOID_MAX_INTERVALS] = (1.0, 0.0);
+        table[TRAPEZOID_MAX_INTERVALS / 2] = (0.0, 1.0);
+        table
+    })
 }
 
 /// An N-point quadrature rule Σ w_k f(x_k).
@@ -262,42 +349,6 @@ impl<const N: usize> QuadratureRule<N> {
         rule
     }
 
-    /// Gauss–Legendre for ∫_{−1}^{1} f(x) dx. Nodes by Newton's method on the Legendre
-    /// recurrence from Chebyshev-like starting guesses (Numerical Recipes' `gauleg`); weights
-    /// 2 / ((1 − x²) P'_N(x)²).
-    fn legendre() -> Self {
-        let mut rule = Self {
-            nodes: [0.0; N],
-            weights: [0.0; N],
-        };
-        let n = N as f64;
-        for i in 0..N.div_ceil(2) {
-            let mut z = (std::f64::consts::PI * (i as f64 + 0.75) / (n + 0.5)).cos();
-            let mut derivative = 1.0;
-            for _ in 0..100 {
-                let (mut p1, mut p2) = (1.0, 0.0);
-                for j in 1..=N {
-                    let p3 = p2;
-                    p2 = p1;
-                    let jf = j as f64;
-                    p1 = ((2.0 * jf - 1.0) * z * p2 - (jf - 1.0) * p3) / jf;
-                }
-                derivative = n * (z * p1 - p2) / (z * z - 1.0);
-                let step = p1 / derivative;
-                z -= step;
-                if step.abs() <= 1e-15 {
-                    break;
-                }
-            }
-            let w = 2.0 / ((1.0 - z * z) * derivative * derivative);
-            rule.nodes[i] = -z;
-            rule.nodes[N - 1 - i] = z;
-            rule.weights[i] = w;
-            rule.weights[N - 1 - i] = w;
-        }
-        rule
-    }
-
     fn integrate(&self, f: impl Fn(f64) -> f64) -> f64 {
         self.nodes
             .iter()
@@ -307,40 +358,39 @@ impl<const N: usize> QuadratureRule<N> {
     }
 }
 
-/// Two rules of different order: their agreement is the fast paths' error check.
-struct RulePair<const LOW: usize, const HIGH: usize> {
-    low: QuadratureRule<LOW>,
-    high: QuadratureRule<HIGH>,
+/// Three Gauss–Hermite rules of increasing order: the agreement of two is the fast path's error
+/// check.
+struct HermiteRules {
+    first: QuadratureRule<HERMITE_FIRST>,
+    second: QuadratureRule<HERMITE_SECOND>,
+    third: QuadratureRule<HERMITE_THIRD>,
 }
 
-impl<const LOW: usize, const HIGH: usize> RulePair<LOW, HIGH> {
-    /// The higher rule's value when the two agree to [`FAST_PATH_AGREEMENT`], else `None`.
+impl HermiteRules {
+    /// The 16-node value when the 12- and 16-node rules agree to [`FAST_PATH_AGREEMENT`], else
+    /// the 24-node value when it agrees with the 16-node one, else `None`. On the load
+    /// generator's mix the first pair settles 71 % of the narrow links, and the cascade
+    /// accepts the same links as the 16/24 pair alone did (2287 of 2567), as accurately (worst
+    /// 3.5e-13 from the adaptive quadrature either way), with 35 instead of 40 evaluations on
+    /// average. (14/20 or 16/20 first would accept more but came within 9.4e-13 and 1.2e-12 of
+    /// the reference: orders that close make a weak check.)
     fn checked(&self, f: impl Fn(f64) -> f64) -> Option<f64> {
-        let low = self.low.integrate(&f);
-        let high = self.high.integrate(&f);
-        ((low - high).abs() <= FAST_PATH_AGREEMENT).then(|| high.clamp(0.0, 1.0))
+        let first = self.first.integrate(&f);
+        let second = self.second.integrate(&f);
+        if (first - second).abs() <= FAST_PATH_AGREEMENT {
+            return Some(second.clamp(0.0, 1.0));
+        }
+        let third = self.third.integrate(&f);
+        ((second - third).abs() <= FAST_PATH_AGREEMENT).then(|| third.clamp(0.0, 1.0))
     }
 }
 
-fn hermite_rules() -> &'static RulePair<HERMITE_LOW, HERMITE_HIGH> {
-    static RULES: std::sync::OnceLock<RulePair<HERMITE_LOW, HERMITE_HIGH>> =
-        std::sync::OnceLock::new();
-    RULES.get_or_init(|| RulePair {
-        low: QuadratureRule::hermite(),
-        high: QuadratureRule::hermite(),
-    })
-}
-
-/// Orders of the two Gauss–Legendre rules of the wide-link fast path.
-const LEGENDRE_LOW: usize = 64;
-const LEGENDRE_HIGH: usize = 96;
-
-fn legendre_rules() -> &'static RulePair<LEGENDRE_LOW, LEGENDRE_HIGH> {
-    static RULES: std::sync::OnceLock<RulePair<LEGENDRE_LOW, LEGENDRE_HIGH>> =
-        std::sync::OnceLock::new();
-    RULES.get_or_init(|| RulePair {
-        low: QuadratureRule::legendre(),
-        high: QuadratureRule::legendre(),
+fn hermite_rules() -> &'static HermiteRules {
+    static RULES: std::sync::OnceLock<HermiteRules> = std::sync::OnceLock::new();
+    RULES.get_or_init(|| HermiteRules {
+        first: QuadratureRule::hermite(),
+        second: QuadratureRule::hermite(),
+        third: QuadratureRule::hermite(),
     })
 }
 
@@ -615,18 +665,25 @@ mod tests {
             }
             let power = 2 * k;
             let tolerance = 1e-13 * double_factorial.max(1.0);
-            let odd = rules.high.integrate(|t| t.powi(power + 1));
+            let odd = rules.third.integrate(|t| t.powi(power + 1));
             assert!(odd.abs() <= tolerance, "odd moment {}: {odd}", power + 1);
-            let high = rules.high.integrate(|t| t.powi(power));
+            let third = rules.third.integrate(|t| t.powi(power));
             assert!(
-                (high - double_factorial).abs() <= tolerance,
-                "E[Z^{power}] = {high}"
+                (third - double_factorial).abs() <= tolerance,
+                "E[Z^{power}] = {third}"
             );
-            if power < 2 * HERMITE_LOW as i32 {
-                let low = rules.low.integrate(|t| t.powi(power));
+            if power < 2 * HERMITE_SECOND as i32 {
+                let second = rules.second.integrate(|t| t.powi(power));
                 assert!(
-                    (low - double_factorial).abs() <= tolerance,
-                    "low E[Z^{power}] = {low}"
+                    (second - double_factorial).abs() <= tolerance,
+                    "16-node E[Z^{power}] = {second}"
+                );
+            }
+            if power < 2 * HERMITE_FIRST as i32 {
+                let first = rules.first.integrate(|t| t.powi(power));
+                assert!(
+                    (first - double_factorial).abs() <= tolerance,
+                    "12-node E[Z^{power}] = {first}"
                 );
             }
         }
@@ -650,12 +707,13 @@ mod tests {
         );
     }
 
-    /// The fast path, where it accepts, agrees with the adaptive quadrature (a different
+    /// The narrow-link fast paths (Hermite, and the trapezoid that is tried when Hermite's
+    /// check fails), where they accept, agree with the adaptive quadrature (a different
     /// algorithm with its own error control) far inside the 1e-10 budget. Cases: means near
     /// the circle in every direction, correlated covariances of several shapes and scales.
     #[test]
     fn tangential_hermite_agrees_with_adaptive_quadrature() {
-        let mut accepted = 0;
+        let (mut accepted, mut trapezoid_accepted) = (0, 0);
         for i in 0..400 {
             let t = f64::from(i);
             let range = 0.5 + (t * 0.37).rem_euclid(20.0);
@@ -666,10 +724,16 @@ mod tests {
             let (a, c) = (1.0 + 0.9 * (t * 0.7).sin(), 1.0 + 0.9 * (t * 1.3).cos());
             let b = 0.8 * (a * c).sqrt() * (t * 0.23).sin();
             let cov = Matrix2::new(a, b, b, c) * (scale * scale);
-            let Some(fast) = Tangential::new(&mean, &cov, distance)
-                .filter(|t| 8.0 * t.s_a < range)
-                .and_then(|t| t.hermite(range))
+            let Some(tangential) =
+                Tangential::new(&mean, &cov, distance).filter(|t| 8.0 * t.s_a < range)
             else {
+                continue;
+            };
+            if let Some(fast) = tangential.trapezoid(range) {
+                trapezoid_accepted += 1;
+                assert_agrees_with_adaptive(i, fast, &mean, &cov, range);
+            }
+            let Some(fast) = tangential.hermite(range) else {
                 continue;
             };
             accepted += 1;
@@ -677,13 +741,19 @@ mod tests {
         }
         // Coverage guard: the eccentric half of these cases legitimately falls back.
         assert!(accepted >= 200, "fast path accepted only {accepted} of 400");
+        // The trapezoid (tried when Hermite fails) gives up on the narrowest links, whose
+        // Gaussian in θ needs more than 512 intervals (337 of 400 accepted when written).
+        assert!(
+            trapezoid_accepted >= 300,
+            "trapezoid accepted only {trapezoid_accepted} of 400"
+        );
     }
 
     /// The wide-link fast path, where it accepts, agrees with the adaptive quadrature far
     /// inside the 1e-10 budget: the load generator's mix (ranges 3–10 m, distances 0.3–1.7 ρ,
     /// per-axis σ up to 1 m, correlations up to ±0.8), where 8 s_a ≥ ρ.
     #[test]
-    fn tangential_legendre_agrees_with_adaptive_quadrature_on_wide_links() {
+    fn tangential_trapezoid_agrees_with_adaptive_quadrature_on_wide_links() {
         let (mut wide, mut accepted) = (0, 0);
         for i in 0..600 {
             let t = f64::from(i);
@@ -702,36 +772,42 @@ mod tests {
                 continue;
             }
             wide += 1;
-            let Some(fast) = tangential.legendre(range) else {
+            let Some(fast) = tangential.trapezoid(range) else {
                 continue;
             };
             accepted += 1;
             assert_agrees_with_adaptive(i, fast, &mean, &cov, range);
         }
         assert!(wide >= 150, "only {wide} wide cases");
-        // Coverage guard (189 of 222 when written): links whose inner transition is too
-        // sharp for 64 nodes legitimately fall back.
+        // Coverage guard (222 of 222 when written; the Gauss–Legendre pair it replaced took
+        // 189): links whose inner transition is too sharp for 512 intervals would fall back.
         assert!(
-            4 * accepted >= 3 * wide,
+            20 * accepted >= 19 * wide,
             "wide fast path accepted {accepted} of {wide}"
         );
     }
 
+    /// ∫_{−π/2}^{π/2} cos²θ · e^{c sin θ} dθ = π I₁(c)/c: a smooth periodic integrand that
+    /// vanishes at ±π/2, like the wide path's; the nested trapezoid converges and is accurate.
     #[test]
-    fn legendre_rules_integrate_polynomials_exactly() {
-        let rules = legendre_rules();
-        for power in 0..64 {
-            let expected = if power % 2 == 1 {
-                0.0
-            } else {
-                2.0 / f64::from(power + 1)
-            };
-            let high = rules.high.integrate(|x| x.powi(power));
-            assert!((high - expected).abs() <= 1e-14, "x^{power}: {high}");
-            if power < 2 * LEGENDRE_LOW as i32 {
-                let low = rules.low.integrate(|x| x.powi(power));
-                assert!((low - expected).abs() <= 1e-14, "low x^{power}: {low}");
+    fn nested_trapezoid_integrates_a_periodic_function() {
+        for c in [0.5_f64, 2.0, 5.0, -8.0] {
+            // I₁(c) = Σ (c/2)^{2k+1} / (k! (k+1)!).
+            let (mut term, mut bessel) = (c / 2.0, 0.0);
+            for k in 0..80 {
+                bessel += term;
+                let k = f64::from(k);
+                term *= (c / 2.0) * (c / 2.0) / ((k + 1.0) * (k + 2.0));
             }
+            let expected = std::f64::consts::PI * bessel / c;
+            let value = nested_trapezoid(1.0, |sin, cos| {
+                cos * cos * ((c * sin).exp() + (-c * sin).exp())
+            })
+            .expect("converges");
+            assert!(
+                (value - expected).abs() <= 1e-13 * expected,
+                "c = {c}: {value} vs {expected}"
+            );
         }
     }
 
