@@ -36,6 +36,12 @@ enum Placement {
     Inline,
     /// On tokio's blocking pool, so the reactor (health, other connections) never waits.
     Blocking,
+    /// Inline when no other request holds a compute permit, else on the blocking pool: for work
+    /// of ~100 µs, where a lone request's hand-off (two thread wake-ups) is a large part of its
+    /// latency, while under concurrency inline work would stall the reactor's other streams
+    /// (measured, docs/benchmarks.md: inline plans lost 10–25 % throughput at C = 4–16 over one
+    /// connection, the pool is kept there).
+    InlineWhenAlone,
 }
 
 /// The PlannerService implementation; cheap to clone.
@@ -103,7 +109,9 @@ impl PlannerService {
             elapsed_ms: start.elapsed().as_millis(),
             deadline_ms: timeout.as_millis(),
         };
-        if placement == Placement::Inline {
+        // Our permit is the only one out: nothing else is computing or waiting.
+        let alone = self.permits.compute.available_permits() + 1 >= self.permits.limit;
+        if placement == Placement::Inline || (placement == Placement::InlineWhenAlone && alone) {
             let _permit = permit;
             let _in_flight = metrics::InFlight::start(rpc);
             let cancel = Cancel::with_deadline(deadline);
@@ -214,12 +222,36 @@ fn predict_placement(request: &pb::PredictConnectivityRequest) -> Placement {
     }
 }
 
-fn plan_placement(_request: &pb::PlanFollowersRequest) -> Placement {
-    // Measured (docs/benchmarks.md, "Inline or blocking pool"): computing the paper team's plan
-    // inline gave no throughput over the blocking pool within this machine's noise, and a
-    // three times worse p99 (a few hundred microseconds of planning stall the reactor and
-    // every connection on it), so plans always go to the pool.
-    Placement::Blocking
+/// Plans at most this small may run inline when alone: the paper's team (3 robots, an anchor,
+/// 25 joint actions, 6 links) plans exactly in ~70 µs.
+const INLINE_MAX_PLAN_NODES: usize = 4;
+const INLINE_MAX_JOINT_ACTIONS: usize = 25;
+
+fn plan_placement(request: &pb::PlanFollowersRequest) -> Placement {
+    // Measured (docs/benchmarks.md, "Inline or blocking pool"): under concurrency, plans inline
+    // lost throughput to the pool and had a three times worse p99 (planning stalls the reactor
+    // and every stream on it), so plans go to the pool unless small and alone.
+    let followers = request
+        .robots
+        .iter()
+        .filter(|r| r.role == pb::Role::Follower as i32)
+        .count();
+    let actions = if request.follower_actions.is_empty() {
+        crate::planner::default_follower_actions().len()
+    } else {
+        request.follower_actions.len()
+    };
+    let joint_actions = u32::try_from(followers)
+        .ok()
+        .and_then(|f| actions.checked_pow(f));
+    let small = request.robots.len() + request.anchors.len() <= INLINE_MAX_PLAN_NODES
+        && joint_actions.is_some_and(|j| j <= INLINE_MAX_JOINT_ACTIONS)
+        && cheap_method(request.prediction_method);
+    if small {
+        Placement::InlineWhenAlone
+    } else {
+        Placement::Blocking
+    }
 }
 
 /// Links claimed at a time by a thread of a split batch: link costs vary by an order of
@@ -429,6 +461,31 @@ mod tests {
             .run("Test", &extensions, Placement::Inline, |_| Ok(7))
             .await;
         assert_eq!(ok, Ok(7));
+    }
+
+    #[test]
+    fn only_small_cheap_plans_may_run_inline() {
+        let paper = crate::load::workload::paper_team();
+        assert_eq!(plan_placement(&paper), Placement::InlineWhenAlone);
+        let monte_carlo = pb::PlanFollowersRequest {
+            prediction_method: pb::PredictionMethod::MonteCarlo as i32,
+            ..paper.clone()
+        };
+        assert_eq!(plan_placement(&monte_carlo), Placement::Blocking);
+        // Six actions per follower: 36 joint actions.
+        let six = pb::PlanFollowersRequest {
+            follower_actions: (0..6)
+                .map(|i| pb::Vec2 {
+                    x: f64::from(i),
+                    y: 0.0,
+                })
+                .collect(),
+            ..paper.clone()
+        };
+        assert_eq!(plan_placement(&six), Placement::Blocking);
+        let mut bigger = paper.clone();
+        bigger.robots.push(bigger.robots[1].clone());
+        assert_eq!(plan_placement(&bigger), Placement::Blocking);
     }
 
     #[test]

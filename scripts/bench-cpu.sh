@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# CPU time per call of the server and of the load generator, per RPC (docs/benchmarks.md,
+# "CPU per call"). Throughput on this shared 2-core machine swings by ±30 % with whatever else
+# runs; the CPU each process spends per call does not, and it is what bounds throughput when
+# both share the cores: calls/s ≤ cores / (server + client CPU per call).
+# Usage: scripts/bench-cpu.sh [REQUESTS] [CONCURRENCY] [CONNECTIONS]   (default 30000 4 1)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+requests="${1:-30000}"
+concurrency="${2:-4}"
+connections="${3:-1}"
+
+cargo build --quiet --release --locked --bin clamp-planner
+bin=target/release/clamp-planner
+port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
+target="http://127.0.0.1:$port"
+CLAMP_LOG_LEVEL=warn "$bin" serve --listen "127.0.0.1:$port" &
+server=$!
+trap 'kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true' EXIT
+for _ in $(seq 1 50); do "$bin" health --addr "127.0.0.1:$port" >/dev/null 2>&1 && break; sleep 0.2; done
+# utime + stime of the server, in clock ticks (fields 14 and 15 of /proc/PID/stat).
+server_ticks() { awk '{print $14 + $15}' "/proc/$server/stat"; }
+out="$(mktemp -d)"
+
+echo "$requests calls per RPC at concurrency $concurrency over $connections connection(s); $(nproc) cores;"
+echo "load at start: $(uptime | sed 's/.*load/load/')"
+echo
+echo "| RPC | server CPU µs/call | client CPU µs/call | total µs/call | calls/s (this run) | bound 2 cores / total |"
+echo "| --- | ---: | ---: | ---: | ---: | ---: |"
+for rpc in health plan-followers predict-connectivity; do
+  n="$requests"
+  # 1000 exact links per PredictConnectivity call: a tenth of the calls is plenty.
+  [ "$rpc" = predict-connectivity ] && n=$((requests / 10))
+  args=(--target "$target" --rpc "$rpc" --team paper --links 1000 --concurrency "$concurrency"
+    --connections "$connections")
+  "$bin" load "${args[@]}" --requests $((n / 10 + 1)) >/dev/null # warm-up
+  before="$(server_ticks)"
+  /usr/bin/time -f '%U %S' -o "$out/time" "$bin" load "${args[@]}" --requests "$n" \
+    --format json >"$out/summary.json"
+  after="$(server_ticks)"
+  python3 - "$rpc" "$n" "$before" "$after" "$(getconf CLK_TCK)" "$out/time" "$out/summary.json" <<'PY'
+import json, sys
+rpc, n, before, after, tck, time_file, summary = sys.argv[1:]
+n, tck = int(n), int(tck)
+user, system = map(float, open(time_file).read().split()[-2:])
+server = (int(after) - int(before)) / tck / n * 1e6
+client = (user + system) / n * 1e6
+rate = json.load(open(summary))["requests_per_second"]
+print(f"| {rpc} | {server:.1f} | {client:.1f} | {server + client:.1f} | {rate:,.0f} | "
+      f"{2e6 / (server + client):,.0f} |")
+PY
+done
+echo
+echo "load at the end: $(uptime | sed 's/.*load/load/')"
