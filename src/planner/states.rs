@@ -404,26 +404,50 @@ fn enumerate_depth_first(
         return Ok(None);
     }
     let fixed_mode_mass = fixed_log_mode.exp();
-    let missing = -fixed_log_mode.exp_m1();
-    let weighted_total = fixed_mode_mass * walk.weighted;
-    let explored_total = fixed_mode_mass * walk.explored;
-    let lower = weighted_total + missing * cost_all;
-    let upper = weighted_total + missing * cost_none;
-    let expected = if explored_total > 0.0 {
-        (weighted_total / explored_total).clamp(lower, upper)
+    Ok(Some(enumerated_estimate(
+        Enumerated {
+            weighted: fixed_mode_mass * walk.weighted,
+            explored: fixed_mode_mass * walk.explored,
+            missing: -fixed_log_mode.exp_m1(),
+            exact: true,
+            states: 1u64 << uncertain.len(),
+            uncertain_links: uncertain.len(),
+        },
+        cost_all,
+        cost_none,
+    )))
+}
+
+/// What an enumeration summed: Σ mass·cost and Σ mass over the evaluated states, and the mass
+/// left out (ε-links' deviations plus any cut).
+struct Enumerated {
+    weighted: f64,
+    explored: f64,
+    missing: f64,
+    exact: bool,
+    states: u64,
+    uncertain_links: usize,
+}
+
+/// The interval [Σ p·c + m·C_all, Σ p·c + m·C_none] and the explored states' renormalised mean.
+fn enumerated_estimate(sums: Enumerated, cost_all: f64, cost_none: f64) -> CostEstimate {
+    let lower = sums.weighted + sums.missing * cost_all;
+    let upper = sums.weighted + sums.missing * cost_none;
+    let expected = if sums.explored > 0.0 {
+        (sums.weighted / sums.explored).clamp(lower, upper)
     } else {
         0.5 * (lower + upper)
     };
-    Ok(Some(CostEstimate {
+    CostEstimate {
         expected,
         lower,
         upper,
-        exact: true,
-        states_evaluated: 1u64 << uncertain.len(),
-        unexplored_mass: missing,
-        uncertain_links: uncertain.len(),
+        exact: sums.exact,
+        states_evaluated: sums.states,
+        unexplored_mass: sums.missing,
+        uncertain_links: sums.uncertain_links,
         pruned: false,
-    }))
+    }
 }
 
 /// The ordered enumeration of link states (module docs).
@@ -579,30 +603,23 @@ fn enumerate_states(
         }
     }
     let exact = heap.is_empty();
-    let explored_total = fixed_mode_mass * explored;
-    let weighted_total = fixed_mode_mass * weighted;
     let missing = if exact {
         fixed_neglected
     } else {
         unexplored(explored)
     };
-    let lower = weighted_total + missing * cost_all;
-    let upper = weighted_total + missing * cost_none;
-    let expected = if explored_total > 0.0 {
-        (weighted_total / explored_total).clamp(lower, upper)
-    } else {
-        0.5 * (lower + upper)
-    };
-    Ok(CostEstimate {
-        expected,
-        lower,
-        upper,
-        exact,
-        states_evaluated: states,
-        unexplored_mass: missing,
-        uncertain_links: uncertain.len(),
-        pruned: false,
-    })
+    Ok(enumerated_estimate(
+        Enumerated {
+            weighted: fixed_mode_mass * weighted,
+            explored: fixed_mode_mass * explored,
+            missing,
+            exact,
+            states,
+            uncertain_links: uncertain.len(),
+        },
+        cost_all,
+        cost_none,
+    ))
 }
 
 /// Reused buffers for the per-state Woodbury solve (no allocation per state).
