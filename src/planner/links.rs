@@ -8,6 +8,7 @@
 use nalgebra::Vector2;
 
 use crate::belief::{Role, TeamBelief};
+use crate::cancel::{Cancel, Interrupted};
 use crate::link::{self, LinkQuery, Method, NodeBelief};
 use crate::measurement::{LinkJacobian, MeasurementModel};
 
@@ -56,6 +57,15 @@ pub struct LinkPredictor<'a> {
     /// Action pair (i·k + j) → the first pair with the same difference of moves.
     same_difference: Vec<usize>,
     cache: Vec<Option<LinkOutcome>>,
+}
+
+/// A link's cache slot under a joint action, with the action pair it was keyed by.
+#[derive(Clone, Copy)]
+struct Place {
+    slot: usize,
+    /// Index into the k × k action pairs (follower–follower: the pair's representative).
+    pair: usize,
+    followers: bool,
 }
 
 impl<'a> LinkPredictor<'a> {
@@ -125,6 +135,33 @@ impl<'a> LinkPredictor<'a> {
 
     /// Link `index` under `joint`.
     pub fn outcome(&mut self, index: usize, joint: &[usize]) -> LinkOutcome {
+        let place = self.place(index, joint);
+        match self.cache[place.slot] {
+            Some(hit) => hit,
+            None => self.fill(index, joint, place),
+        }
+    }
+
+    /// [`Self::outcome`], checking `cancel` before a prediction that is not cached yet (one
+    /// Monte Carlo link can take seconds; a cached one is a lookup, not worth a clock read).
+    pub fn outcome_checked(
+        &mut self,
+        index: usize,
+        joint: &[usize],
+        cancel: &Cancel,
+    ) -> Result<LinkOutcome, Interrupted> {
+        let place = self.place(index, joint);
+        match self.cache[place.slot] {
+            Some(hit) => Ok(hit),
+            None => {
+                cancel.check()?;
+                Ok(self.fill(index, joint, place))
+            }
+        }
+    }
+
+    /// Where link `index` under `joint` is cached.
+    fn place(&self, index: usize, joint: &[usize]) -> Place {
         let spec = self.links[index];
         let k = self.actions.len();
         let mut pair = self.action_index(spec.a, joint) * k + self.action_index(spec.b, joint);
@@ -132,10 +169,22 @@ impl<'a> LinkPredictor<'a> {
         if followers {
             pair = self.same_difference[pair];
         }
-        let slot = index * k * k + pair;
-        if let Some(hit) = self.cache[slot] {
-            return hit;
+        Place {
+            slot: index * k * k + pair,
+            pair,
+            followers,
         }
+    }
+
+    /// Predicts link `index` under `joint` and caches it at `place`.
+    fn fill(&mut self, index: usize, joint: &[usize], place: Place) -> LinkOutcome {
+        let spec = self.links[index];
+        let k = self.actions.len();
+        let Place {
+            slot,
+            pair,
+            followers,
+        } = place;
         let (control_a, control_b) = if followers {
             (self.actions[pair / k], self.actions[pair % k])
         } else {

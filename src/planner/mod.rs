@@ -312,10 +312,9 @@ pub fn evaluate_joint_below(
     let mut jacobians = Vec::with_capacity(count);
     let mut probabilities = Vec::with_capacity(count);
     for l in 0..count {
-        // Per link, not only per joint action: one uncached Monte Carlo link can take
+        // Per uncached link, not only per joint action: one Monte Carlo link can take
         // seconds, and a joint action may predict every link of the team.
-        cancel.check()?;
-        let outcome = predictor.outcome(l, joint);
+        let outcome = predictor.outcome_checked(l, joint, cancel)?;
         jacobians.push(outcome.jacobian);
         probabilities.push(outcome.probability);
     }

@@ -8,7 +8,7 @@
 //! baseline's ties are exact (identical link sets give bitwise-identical costs); the
 //! tolerance only absorbs rounding in the OS-MDP's sums.
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -39,7 +39,7 @@ pub fn beyond(lower: f64, bar: f64) -> bool {
 /// refining (a `pruned` estimate) once the action's lower bound is [`beyond`] it.
 pub struct Memo<F> {
     pub evaluate: F,
-    pub seen: HashMap<Vec<usize>, CostEstimate>,
+    pub seen: BTreeMap<Vec<usize>, CostEstimate>,
 }
 
 impl<F> Memo<F>
@@ -49,7 +49,7 @@ where
     pub fn new(evaluate: F) -> Self {
         Self {
             evaluate,
-            seen: HashMap::new(),
+            seen: BTreeMap::new(),
         }
     }
 
@@ -145,7 +145,7 @@ where
 
 /// The chosen joint action among the evaluated ones, and how many tied with it. Pruned
 /// estimates are left out: their lower bound is beyond a final estimate's upper bound.
-pub fn choose(seen: &HashMap<Vec<usize>, CostEstimate>, tie_break: TieBreak) -> (Vec<usize>, u32) {
+pub fn choose(seen: &BTreeMap<Vec<usize>, CostEstimate>, tie_break: TieBreak) -> (Vec<usize>, u32) {
     let min = seen
         .values()
         .filter(|e| !e.pruned)
