@@ -57,6 +57,10 @@ pub struct LinkPredictor<'a> {
     /// Action pair (i·k + j) → the first pair with the same difference of moves.
     same_difference: Vec<usize>,
     cache: Vec<Option<LinkOutcome>>,
+    /// Every link's Jacobian and probability under the last joint action asked for
+    /// ([`Self::joint_outcomes`]), reused from call to call.
+    jacobians: Vec<LinkJacobian>,
+    probabilities: Vec<f64>,
 }
 
 /// A link's cache slot under a joint action, with the action pair it was keyed by.
@@ -110,6 +114,8 @@ impl<'a> LinkPredictor<'a> {
             links,
             same_difference,
             cache: vec![None; slots],
+            jacobians: Vec::new(),
+            probabilities: Vec::new(),
         }
     }
 
@@ -140,6 +146,35 @@ impl<'a> LinkPredictor<'a> {
             Some(hit) => hit,
             None => self.fill(index, joint, place),
         }
+    }
+
+    /// Every link's Jacobian and probability under `joint`, in link order (buffers owned by the
+    /// predictor: a search asks for thousands of joint actions).
+    pub fn joint_outcomes(
+        &mut self,
+        joint: &[usize],
+        cancel: &Cancel,
+    ) -> Result<(&[LinkJacobian], &[f64]), Interrupted> {
+        let mut jacobians = std::mem::take(&mut self.jacobians);
+        let mut probabilities = std::mem::take(&mut self.probabilities);
+        jacobians.clear();
+        probabilities.clear();
+        let mut result = Ok(());
+        for l in 0..self.links.len() {
+            match self.outcome_checked(l, joint, cancel) {
+                Ok(outcome) => {
+                    jacobians.push(outcome.jacobian);
+                    probabilities.push(outcome.probability);
+                }
+                Err(interrupted) => {
+                    result = Err(interrupted);
+                    break;
+                }
+            }
+        }
+        self.jacobians = jacobians;
+        self.probabilities = probabilities;
+        result.map(|()| (&self.jacobians[..], &self.probabilities[..]))
     }
 
     /// [`Self::outcome`], checking `cancel` before a prediction that is not cached yet (one

@@ -308,17 +308,10 @@ pub fn evaluate_joint_below(
     bar: Option<f64>,
     cancel: &Cancel,
 ) -> Result<CostEstimate, PlanError> {
-    let count = predictor.links().len();
-    let mut jacobians = Vec::with_capacity(count);
-    let mut probabilities = Vec::with_capacity(count);
-    for l in 0..count {
-        // Per uncached link, not only per joint action: one Monte Carlo link can take
-        // seconds, and a joint action may predict every link of the team.
-        let outcome = predictor.outcome_checked(l, joint, cancel)?;
-        jacobians.push(outcome.jacobian);
-        probabilities.push(outcome.probability);
-    }
-    states::expected_cost_below(prior, &jacobians, &probabilities, options, bar, cancel)
+    // Per uncached link, not only per joint action: one Monte Carlo link can take seconds,
+    // and a joint action may predict every link of the team.
+    let (jacobians, probabilities) = predictor.joint_outcomes(joint, cancel)?;
+    states::expected_cost_below(prior, jacobians, probabilities, options, bar, cancel)
 }
 
 /// The A-optimality baseline's coordinate descent from `start`: the OS-MDP search's seed.
