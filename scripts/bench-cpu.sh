@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # CPU time per call of the server and of the load generator, per RPC (docs/benchmarks.md,
 # "CPU per call"). Throughput on this shared 2-core machine swings by ±30 % with whatever else
-# runs; the CPU each process spends per call does not, and it is what bounds throughput when
+# runs; the CPU each process spends per call swings less, and it is what bounds throughput when
 # both share the cores: calls/s ≤ cores / (server + client CPU per call).
 # Usage: scripts/bench-cpu.sh [REQUESTS] [CONCURRENCY] [CONNECTIONS]   (default 30000 4 1)
 set -euo pipefail
@@ -10,14 +10,8 @@ requests="${1:-30000}"
 concurrency="${2:-4}"
 connections="${3:-1}"
 
-cargo build --quiet --release --locked --bin clamp-planner
-bin=target/release/clamp-planner
-port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
-target="http://127.0.0.1:$port"
-CLAMP_LOG_LEVEL=warn "$bin" serve --listen "127.0.0.1:$port" &
-server=$!
-trap 'kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true' EXIT
-for _ in $(seq 1 50); do "$bin" health --addr "127.0.0.1:$port" >/dev/null 2>&1 && break; sleep 0.2; done
+# shellcheck source=scripts/bench-server.sh
+source scripts/bench-server.sh
 # utime + stime of the server, in clock ticks (fields 14 and 15 of /proc/PID/stat).
 server_ticks() { awk '{print $14 + $15}' "/proc/$server/stat"; }
 out="$(mktemp -d)"

@@ -179,7 +179,7 @@ impl<'a> LinkPredictor<'a> {
 
     /// [`Self::outcome`], checking `cancel` before a prediction that is not cached yet (one
     /// Monte Carlo link can take seconds; a cached one is a lookup, not worth a clock read).
-    pub fn outcome_checked(
+    fn outcome_checked(
         &mut self,
         index: usize,
         joint: &[usize],

@@ -133,11 +133,7 @@ pub fn expected_cost_below(
     let branchable = links
         .iter()
         .zip(probabilities)
-        .filter(|(j, p)| {
-            let p = crate::link::clamp_probability(**p);
-            let q = p.min(1.0 - p);
-            j.rows > 0 && q >= epsilon && q > 0.0
-        })
+        .filter(|(j, p)| is_uncertain(j, **p, epsilon))
         .count();
     let budget = options.state_budget.max(1) as u64;
     let fits = branchable < 63 && (1u64 << branchable) <= budget;
@@ -211,6 +207,23 @@ pub fn expected_cost_below(
         *options
     };
     enumerate_states(prior, links, probabilities, &options, cancel)
+}
+
+/// A link whose state is enumerated or branched on: it carries information and its
+/// min(p, 1 − p) is positive and at least ε (the others are fixed at their likelier value).
+fn is_uncertain(jac: &LinkJacobian, p: f64, epsilon: f64) -> bool {
+    let p = crate::link::clamp_probability(p);
+    let q = p.min(1.0 - p);
+    jac.rows > 0 && q >= epsilon && q > 0.0
+}
+
+/// (C_all, C_none): the costs with every informative link present and with none, between
+/// which every state's cost lies (monotonicity).
+fn cost_range(prior: &PredictedPrior, links: &[LinkJacobian]) -> Result<(f64, f64), PlanError> {
+    let cost_all = prior
+        .cost(links.iter().filter(|j| j.rows > 0))
+        .map_err(|e| PlanError::InvalidProblem(e.to_string()))?;
+    Ok((cost_all, prior.leader_trace(&prior.covariance)))
 }
 
 /// Jensen's lower bound f(Λ̄) on the expected cost, Λ̄ = Λ_prior + Σ p_l J_l the mean
@@ -335,20 +348,16 @@ fn enumerate_depth_first(
         if jac.rows == 0 {
             continue;
         }
-        let q = p.min(1.0 - p);
-        if q < epsilon || q == 0.0 {
-            fixed_log_mode += (-q).ln_1p();
+        if is_uncertain(jac, p, epsilon) {
+            uncertain.push((jac, p));
+        } else {
+            fixed_log_mode += (-p.min(1.0 - p)).ln_1p();
             if p >= 0.5 {
                 fixed_present.push(jac);
             }
-        } else {
-            uncertain.push((jac, p));
         }
     }
-    let cost_none = prior.leader_trace(&prior.covariance);
-    let cost_all = prior
-        .cost(links.iter().filter(|j| j.rows > 0))
-        .map_err(numerical)?;
+    let (cost_all, cost_none) = cost_range(prior, links)?;
     let start = prior.posterior(fixed_present).map_err(numerical)?;
 
     struct Walk<'a> {
@@ -472,7 +481,7 @@ fn enumerate_states(
             continue; // no information: every state costs the same with or without it
         }
         let q = p.min(1.0 - p);
-        if q < epsilon || q == 0.0 {
+        if !is_uncertain(jac, p, epsilon) {
             fixed_log_mode += (-q).ln_1p();
         } else {
             let ratio = q / (1.0 - q);
@@ -496,10 +505,7 @@ fn enumerate_states(
     let fixed_mode_mass = fixed_log_mode.exp();
     let fixed_neglected = -fixed_log_mode.exp_m1();
 
-    let cost_none = prior.leader_trace(&prior.covariance);
-    let cost_all = prior
-        .cost(links.iter().filter(|j| j.rows > 0))
-        .map_err(numerical)?;
+    let (cost_all, cost_none) = cost_range(prior, links)?;
     let p_mode = prior
         .posterior(
             links
