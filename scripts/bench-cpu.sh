@@ -21,18 +21,21 @@ echo "load at start: $(uptime | sed 's/.*load/load/')"
 echo
 echo "| RPC | server CPU µs/call | client CPU µs/call | total µs/call | calls/s (this run) | bound 2 cores / total |"
 echo "| --- | ---: | ---: | ---: | ---: | ---: |"
-for rpc in health plan-followers predict-connectivity; do
+for cell in health:nested plan-followers:nested predict-connectivity:nested \
+  predict-connectivity:columnar; do
+  rpc="${cell%%:*}"; wire="${cell##*:}"
   n="$requests"
   # 1000 exact links per PredictConnectivity call: a tenth of the calls is plenty.
   [ "$rpc" = predict-connectivity ] && n=$((requests / 10))
-  args=(--target "$target" --rpc "$rpc" --team paper --links 1000 --concurrency "$concurrency"
-    --connections "$connections")
+  args=(--target "$target" --rpc "$rpc" --team paper --links 1000 --wire "$wire"
+    --concurrency "$concurrency" --connections "$connections")
   "$bin" load "${args[@]}" --requests $((n / 10 + 1)) >/dev/null # warm-up
   before="$(server_ticks)"
   /usr/bin/time -f '%U %S' -o "$out/time" "$bin" load "${args[@]}" --requests "$n" \
     --format json >"$out/summary.json"
   after="$(server_ticks)"
-  python3 - "$rpc" "$n" "$before" "$after" "$(getconf CLK_TCK)" "$out/time" "$out/summary.json" <<'PY'
+  label="$rpc"; [ "$wire" = columnar ] && label="$rpc (columnar)"
+  python3 - "$label" "$n" "$before" "$after" "$(getconf CLK_TCK)" "$out/time" "$out/summary.json" <<'PY'
 import json, sys
 rpc, n, before, after, tck, time_file, summary = sys.argv[1:]
 n, tck = int(n), int(tck)

@@ -436,9 +436,21 @@ fn interval_probability(h: f64, m: f64, s: f64) -> f64 {
     }
 }
 
-/// Q(t) = P(Z > t) = erfc(t/√2)/2 (libm's erfc: relative error of a few ulp for all t).
+/// Q(t) = P(Z > t) = erfc(t/√2)/2 (the C library's erfc: relative error of a few ulp for all t).
 fn upper_tail(t: f64) -> f64 {
-    0.5 * libm::erfc(t * std::f64::consts::FRAC_1_SQRT_2)
+    0.5 * platform::erfc(t * std::f64::consts::FRAC_1_SQRT_2)
+}
+
+/// The C99 `erfc` of the platform's libm, which Rust's standard library links on every
+/// hosted target (std's own, still unstable, `f64::erfc` calls this same symbol). Not the
+/// `libm` crate's: that is fdlibm's erfc on fdlibm's old `exp` (two `exp` per `erfc`), 16–21 ns
+/// a call here against glibc's 11–14 ns at the same accuracy, and `erfc` was ~45 % of the
+/// server's CPU on PredictConnectivity (comparison in docs/exact-method.md).
+mod platform {
+    unsafe extern "C" {
+        /// Pure: no pointers, no global state besides `errno` on underflow.
+        pub safe fn erfc(x: f64) -> f64;
+    }
 }
 
 /// The outer integral's data: y₁ ~ N(m₁, λ₁), inner y₂ ~ N(m₂, s₂²), range ρ.
