@@ -288,12 +288,7 @@ pub fn predict_input(
         limits.max_links,
         request.links.len(),
     )?;
-    let queries = request
-        .links
-        .iter()
-        .enumerate()
-        .map(|(i, q)| link_query(i, q))
-        .collect::<Result<Vec<_>>>()?;
+    let queries = collect_n(request.links.len(), |i| link_query(i, &request.links[i]))?;
     Ok(PredictInput {
         queries,
         method,
@@ -451,29 +446,37 @@ fn column_queries(c: &pb::LinkColumns, limits: &Limits) -> Result<Vec<link::Link
         }
     };
     let range = Column::required("range", &c.range, n)?;
-    (0..n)
-        .map(|i| {
-            let query = link::LinkQuery {
-                a: a.node(i)?,
-                b: b.node(i)?,
-                range: {
-                    let parent = Path::Root("link_columns");
-                    let field = parent.field("range");
-                    positive_range(field.index(i), range.values[i])?
-                },
-                cross_covariance: match &cross {
-                    None => None,
-                    Some([xx, xy, yx, yy]) => {
-                        Some(Matrix2::new(xx.at(i)?, xy.at(i)?, yx.at(i)?, yy.at(i)?))
-                    }
-                },
-            };
-            if query.cross_covariance.is_some() {
-                consistent_cross(&query, || format!("link_columns.cross_covariance[{i}]"))?;
-            }
-            Ok(query)
-        })
-        .collect()
+    collect_n(n, |i| {
+        let query = link::LinkQuery {
+            a: a.node(i)?,
+            b: b.node(i)?,
+            range: {
+                let parent = Path::Root("link_columns");
+                let field = parent.field("range");
+                positive_range(field.index(i), range.values[i])?
+            },
+            cross_covariance: match &cross {
+                None => None,
+                Some([xx, xy, yx, yy]) => {
+                    Some(Matrix2::new(xx.at(i)?, xy.at(i)?, yx.at(i)?, yy.at(i)?))
+                }
+            },
+        };
+        if query.cross_covariance.is_some() {
+            consistent_cross(&query, || format!("link_columns.cross_covariance[{i}]"))?;
+        }
+        Ok(query)
+    })
+}
+
+/// `(0..n).map(item).collect()` into a vector allocated once: collecting `Result`s cannot
+/// know the length in advance and grew the ~240 KB of a 1000-link batch by doubling.
+fn collect_n<T>(n: usize, mut item: impl FnMut(usize) -> Result<T>) -> Result<Vec<T>> {
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        out.push(item(i)?);
+    }
+    Ok(out)
 }
 
 /// Cov(a − b) = Σa⁺ + Σb⁺ − C − Cᵀ must itself be a covariance; otherwise the cross term is
