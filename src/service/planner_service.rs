@@ -36,12 +36,6 @@ enum Placement {
     Inline,
     /// On tokio's blocking pool, so the reactor (health, other connections) never waits.
     Blocking,
-    /// Inline when no other request holds a compute permit, else on the blocking pool: for work
-    /// of ~100 µs, where a lone request's hand-off (two thread wake-ups) is a large part of its
-    /// latency, while under concurrency inline work would stall the reactor's other streams
-    /// (measured, docs/benchmarks.md: inline plans lost 10–25 % throughput at C = 4–16 over one
-    /// connection, the pool is kept there).
-    InlineWhenAlone,
 }
 
 /// The PlannerService implementation; cheap to clone.
@@ -109,9 +103,7 @@ impl PlannerService {
             elapsed_ms: start.elapsed().as_millis(),
             deadline_ms: timeout.as_millis(),
         };
-        // Our permit is the only one out: nothing else is computing or waiting.
-        let alone = self.permits.compute.available_permits() + 1 >= self.permits.limit;
-        if placement == Placement::Inline || (placement == Placement::InlineWhenAlone && alone) {
+        if placement == Placement::Inline {
             let _permit = permit;
             let _in_flight = metrics::InFlight::start(rpc);
             let cancel = Cancel::with_deadline(deadline);
@@ -222,15 +214,16 @@ fn predict_placement(request: &pb::PredictConnectivityRequest) -> Placement {
     }
 }
 
-/// Plans at most this small may run inline when alone: the paper's team (3 robots, an anchor,
-/// 25 joint actions, 6 links) plans exactly in ~70 µs.
+/// Plans at most this small run inline: the paper's team (3 robots, an anchor, 25 joint
+/// actions, 6 links) plans exactly in ~50 µs.
 const INLINE_MAX_PLAN_NODES: usize = 4;
 const INLINE_MAX_JOINT_ACTIONS: usize = 25;
 
 fn plan_placement(request: &pb::PlanFollowersRequest) -> Placement {
-    // Measured (docs/benchmarks.md, "Inline or blocking pool"): under concurrency, plans inline
-    // lost throughput to the pool and had a three times worse p99 (planning stalls the reactor
-    // and every stream on it), so plans go to the pool unless small and alone.
+    // Measured (docs/benchmarks.md, "Small plans inline"): since a paper-team plan costs ~50 µs,
+    // inline saves 15–20 % of the server's CPU per plan at every concurrency (the pool's two
+    // thread wake-ups), p99 unchanged. When plans cost ~150 µs inline lost under concurrency
+    // (they stalled the reactor's other streams): bigger plans keep the pool.
     let followers = request
         .robots
         .iter()
@@ -248,7 +241,7 @@ fn plan_placement(request: &pb::PlanFollowersRequest) -> Placement {
         && joint_actions.is_some_and(|j| j <= INLINE_MAX_JOINT_ACTIONS)
         && cheap_method(request.prediction_method);
     if small {
-        Placement::InlineWhenAlone
+        Placement::Inline
     } else {
         Placement::Blocking
     }
@@ -466,7 +459,7 @@ mod tests {
     #[test]
     fn only_small_cheap_plans_may_run_inline() {
         let paper = crate::load::workload::paper_team();
-        assert_eq!(plan_placement(&paper), Placement::InlineWhenAlone);
+        assert_eq!(plan_placement(&paper), Placement::Inline);
         let monte_carlo = pb::PlanFollowersRequest {
             prediction_method: pb::PredictionMethod::MonteCarlo as i32,
             ..paper.clone()
