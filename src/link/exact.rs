@@ -180,7 +180,10 @@ impl Tangential {
             let half_chord = ((range - a) * (range + a)).max(0.0).sqrt();
             interval_probability(half_chord, self.distance + self.slope * a, self.s_b)
         };
-        rules.checked(integrand)
+        // Without regression on a (isotropic Σ, or Σ's axes along μ: the paper's teams) the
+        // integrand is even in a, bit for bit: the half chord depends on a² through a
+        // commutative product and the mean is distance + 0·a.
+        rules.checked(integrand, self.slope == 0.0)
     }
 
     /// Wide links (8 s_a ≥ ρ, where the Gaussian in a reaches the chord's ends), and narrow
@@ -379,6 +382,31 @@ impl<const N: usize> QuadratureRule<N> {
             .map(|(&x, &w)| w * f(x))
             .sum()
     }
+
+    /// [`Self::integrate`] for an even f (f(−x) = f(x)): the nodes and weights are exactly
+    /// symmetric (see [`Self::hermite`]), so the non-negative half with doubled weights gives
+    /// the same sum with half the evaluations.
+    fn integrate_even(&self, f: impl Fn(f64) -> f64) -> f64 {
+        (N / 2..N)
+            .map(|k| {
+                let w = if 2 * k + 1 == N {
+                    self.weights[k]
+                } else {
+                    2.0 * self.weights[k]
+                };
+                w * f(self.nodes[k])
+            })
+            .sum()
+    }
+
+    /// [`Self::integrate`], or [`Self::integrate_even`] when the caller knows f is even.
+    fn integrate_with(&self, f: impl Fn(f64) -> f64, even: bool) -> f64 {
+        if even {
+            self.integrate_even(f)
+        } else {
+            self.integrate(f)
+        }
+    }
 }
 
 /// Three Gauss–Hermite rules of increasing order: the agreement of two is the fast path's error
@@ -397,13 +425,14 @@ impl HermiteRules {
     /// 3.5e-13 from the adaptive quadrature either way), with 35 instead of 40 evaluations on
     /// average. (14/20 or 16/20 first would accept more but came within 9.4e-13 and 1.2e-12 of
     /// the reference: orders that close make a weak check.)
-    fn checked(&self, f: impl Fn(f64) -> f64) -> Option<f64> {
-        let first = self.first.integrate(&f);
-        let second = self.second.integrate(&f);
+    /// `even`: f(−x) = f(x) exactly, so each rule needs only its non-negative nodes.
+    fn checked(&self, f: impl Fn(f64) -> f64, even: bool) -> Option<f64> {
+        let first = self.first.integrate_with(&f, even);
+        let second = self.second.integrate_with(&f, even);
         if (first - second).abs() <= FAST_PATH_AGREEMENT {
             return Some(second.clamp(0.0, 1.0));
         }
-        let third = self.third.integrate(&f);
+        let third = self.third.integrate_with(&f, even);
         ((second - third).abs() <= FAST_PATH_AGREEMENT).then(|| third.clamp(0.0, 1.0))
     }
 }
@@ -782,6 +811,43 @@ mod tests {
             trapezoid_accepted >= 300,
             "trapezoid accepted only {trapezoid_accepted} of 400"
         );
+    }
+
+    /// Isotropic links (the paper's teams) have no regression of b on a: Hermite then sums
+    /// half the nodes. The half sums match the full ones to rounding, for every rule, and the
+    /// accepted values match the adaptive quadrature.
+    #[test]
+    fn isotropic_links_take_the_even_hermite_rule() {
+        let rules = hermite_rules();
+        let mut accepted = 0;
+        for i in 0..200 {
+            let t = f64::from(i);
+            let range = 1.0 + (t * 0.37).rem_euclid(9.0);
+            let sigma = range * (0.02 + 0.1 * (t * 0.13).sin().abs());
+            let distance = range + sigma * 4.0 * (t * 0.29).sin();
+            let angle = t * 0.61;
+            let mean = Vector2::new(distance * angle.cos(), distance * angle.sin());
+            let cov = Matrix2::identity() * (sigma * sigma);
+            let tangential = Tangential::new(&mean, &cov, distance).expect("full rank");
+            assert_eq!(tangential.slope, 0.0, "case {i}");
+            let f = |x: f64| {
+                let a = tangential.s_a * x;
+                let half_chord = ((range - a) * (range + a)).max(0.0).sqrt();
+                interval_probability(half_chord, tangential.distance, tangential.s_b)
+            };
+            for (full, even) in [
+                (rules.first.integrate(f), rules.first.integrate_even(f)),
+                (rules.second.integrate(f), rules.second.integrate_even(f)),
+                (rules.third.integrate(f), rules.third.integrate_even(f)),
+            ] {
+                assert!((full - even).abs() <= 1e-15, "case {i}: {full} {even}");
+            }
+            if let Some(fast) = tangential.hermite(range) {
+                accepted += 1;
+                assert_agrees_with_adaptive(i, fast, &mean, &cov, range);
+            }
+        }
+        assert!(accepted >= 150, "even rule accepted only {accepted} of 200");
     }
 
     /// The wide-link fast path, where it accepts, agrees with the adaptive quadrature far
