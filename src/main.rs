@@ -1,8 +1,9 @@
 use clap::Parser;
 
-/// mimalloc instead of glibc's malloc for the server binary: a request allocates a few hundred
-/// small, short-lived blocks (HTTP/2 frames, messages, the planner's matrices), where glibc's
-/// malloc/free were ~15 % of the server's CPU (perf, docs/benchmarks.md).
+/// mimalloc instead of glibc's malloc: a request allocates a few hundred small, short-lived
+/// blocks (HTTP/2 frames, messages, the planner's matrices), and glibc's malloc/free were ~12 %
+/// of the server's CPU on PlanFollowers (perf). Measured: 10–14 % less server CPU per plan,
+/// RSS under a flood higher but flat (docs/benchmarks.md, "mimalloc"; docs/service.md).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
