@@ -456,35 +456,34 @@ fn chord_probability(y1: f64, m2: f64, s2: f64, range: f64) -> f64 {
     interval_probability(half_chord, m2, s2)
 }
 
-/// Beyond this many σ the far end's tail, Q(9) ≈ 1.13e-19, is left out of an interval's
-/// probability: a 1e-19 absolute error against the 1e-10 budget, and one `erfc` less on
-/// most evaluations (near the circle the interval's far end lies ~2ρ/σ away).
-const FAR_TAIL_SIGMAS: f64 = 9.0;
+/// Beyond this many σ a tail, Q(9) ≈ 1.13e-19, is left out of an interval's probability: a
+/// 1e-19 absolute error against the 1e-10 budget, and one `erfc` less on most evaluations
+/// (near the circle the interval's far end lies ~2ρ/σ away; on the trapezoid's outer nodes,
+/// where the half chord is short, often the near end too: 5 % off the load mix's Exact).
+const TAIL_CUTOFF_SIGMAS: f64 = 9.0;
 
 /// P(−h ≤ Y ≤ h) for Y ~ N(m, s²), s ≥ 0, without cancellation: the difference is always
-/// taken between two upper tails (or 1 minus two tails), each from `erfc`. The tail of the
-/// end farther from m is dropped beyond [`FAR_TAIL_SIGMAS`] (absolute error < 1.2e-19).
+/// taken between two upper tails (or 1 minus two tails), each from `erfc`, and a tail beyond
+/// [`TAIL_CUTOFF_SIGMAS`] counts as 0 (absolute error < 2.3e-19).
 fn interval_probability(h: f64, m: f64, s: f64) -> f64 {
     if s == 0.0 {
         return if m.abs() <= h { 1.0 } else { 0.0 };
     }
     let a = (-h - m) / s;
     let b = (h - m) / s;
-    let far_tail = |t: f64| {
-        if t > FAR_TAIL_SIGMAS {
+    let tail = |t: f64| {
+        if t > TAIL_CUTOFF_SIGMAS {
             0.0
         } else {
             upper_tail(t)
         }
     };
     if a >= 0.0 {
-        upper_tail(a) - far_tail(b)
+        tail(a) - tail(b)
     } else if b <= 0.0 {
-        upper_tail(-b) - far_tail(-a)
-    } else if -a >= b {
-        1.0 - far_tail(-a) - upper_tail(b)
+        tail(-b) - tail(-a)
     } else {
-        1.0 - upper_tail(-a) - far_tail(b)
+        1.0 - tail(-a) - tail(b)
     }
 }
 
