@@ -52,6 +52,17 @@ impl TeamBelief {
         Vector2::new(self.mean[2 * i], self.mean[2 * i + 1])
     }
 
+    /// Node `b` of a link (robots first, then anchors): `(Some(b), mean)` for a robot,
+    /// `(None, position)` for anchor `b − n`. Panics past the last anchor.
+    pub fn node(&self, b: usize) -> (Option<usize>, Vector2<f64>) {
+        let n = self.robot_count();
+        if b < n {
+            (Some(b), self.position(b))
+        } else {
+            (None, self.anchors[b - n].position)
+        }
+    }
+
     /// Covariance block of robots `i` and `j` (Cov(p_i, p_j); the marginal when i = j).
     pub fn block(&self, i: usize, j: usize) -> Matrix2<f64> {
         self.covariance

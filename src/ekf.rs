@@ -78,17 +78,8 @@ pub fn link_jacobian(
     if a >= n || a == b {
         return Err(EkfError::BadLink { a, b });
     }
-    let (b_robot, mean_b) = node(belief, b);
+    let (b_robot, mean_b) = belief.node(b);
     Ok(model.jacobian(a, b_robot, belief.position(a), mean_b))
-}
-
-fn node(belief: &TeamBelief, b: usize) -> (Option<usize>, Vector2<f64>) {
-    let n = belief.robot_count();
-    if b < n {
-        (Some(b), belief.position(b))
-    } else {
-        (None, belief.anchors[b - n].position)
-    }
 }
 
 /// Measurement update with actual values for the present links, in one batch: H and h(x)
@@ -111,7 +102,7 @@ pub fn update(
         if jac.rows == 0 {
             continue;
         }
-        let (_, mean_b) = node(belief, m.b);
+        let (_, mean_b) = belief.node(m.b);
         let predicted = model.predict(belief.position(m.a), mean_b);
         for r in 0..jac.rows {
             innovations.push(m.value[r] - predicted[r]);

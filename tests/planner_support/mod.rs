@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use clamp_planner::belief::{Anchor, Robot, Role, TeamBelief};
-use clamp_planner::ekf::predicted_covariance;
+use clamp_planner::ekf::{link_jacobian, predicted_covariance};
 use clamp_planner::measurement::{LinkJacobian, MeasurementModel};
 use clamp_planner::planner::possible_links;
 use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
@@ -132,24 +132,11 @@ pub fn models() -> [MeasurementModel; 2] {
     ]
 }
 
-/// Robot `a`'s partner of a possible link: (robot index or `None` for an anchor, position).
-fn partner(t: &TeamBelief, b: usize) -> (Option<usize>, Vector2<f64>) {
-    let n = t.robot_count();
-    if b < n {
-        (Some(b), t.position(b))
-    } else {
-        (None, t.anchors[b - n].position)
-    }
-}
-
 /// The crate's Jacobians of every possible link of `t` at its current means (no move).
 pub fn link_jacobians(t: &TeamBelief, model: &MeasurementModel) -> Vec<LinkJacobian> {
     possible_links(t.robot_count(), t.anchors.len())
         .iter()
-        .map(|s| {
-            let (b, pb) = partner(t, s.b);
-            model.jacobian(s.a, b, t.position(s.a), pb)
-        })
+        .map(|s| link_jacobian(t, model, s.a, s.b).expect("a possible link"))
         .collect()
 }
 
@@ -159,7 +146,7 @@ pub fn dense_links(t: &TeamBelief, model: &MeasurementModel) -> Vec<(DMatrix<f64
     possible_links(n, t.anchors.len())
         .iter()
         .map(|s| {
-            let (b, pb) = partner(t, s.b);
+            let (b, pb) = t.node(s.b);
             dense_h(model, 2 * n, s.a, t.position(s.a), b, pb)
         })
         .collect()
