@@ -16,6 +16,7 @@
 
 use super::RelativeGaussian;
 use super::eigen2::Eigen2;
+use super::normal_tail::{upper_tail, upper_tails};
 
 /// Outer window half-width in σ₁: the mass outside is 2·Q(9) ≈ 2.3e-19.
 const WINDOW_SIGMAS: f64 = 9.0;
@@ -175,10 +176,14 @@ impl Tangential {
     /// 28 or 52 integrand evaluations instead of ~300.
     fn hermite(&self, range: f64) -> Option<f64> {
         let rules = hermite_rules();
-        let integrand = |t: f64| {
-            let a = self.s_a * t;
-            let half_chord = ((range - a) * (range + a)).max(0.0).sqrt();
-            interval_probability(half_chord, self.distance + self.slope * a, self.s_b)
+        let integrand = |nodes: &[f64], values: &mut [f64]| {
+            let mut intervals = [(0.0, 0.0); HERMITE_THIRD];
+            for (interval, &t) in intervals.iter_mut().zip(nodes) {
+                let a = self.s_a * t;
+                let half_chord = ((range - a) * (range + a)).max(0.0).sqrt();
+                *interval = (half_chord, self.distance + self.slope * a);
+            }
+            interval_probabilities(&intervals[..nodes.len()], self.s_b, values);
         };
         // Without regression on a (isotropic Σ, or Σ's axes along μ: the paper's teams) the
         // integrand is even in a, bit for bit: the half chord depends on a² through a
@@ -201,23 +206,40 @@ impl Tangential {
         let density = FRAC_1_SQRT_2PI / self.s_a;
         let inv_two_var = 0.5 / (self.s_a * self.s_a);
         let max_spacing = 2.0 * self.s_a / range;
-        // The nodes ±θ share the half chord and the Gaussian weight.
-        nested_trapezoid(max_spacing, |sin, cos| {
-            let a = range * sin;
-            let exponent = a * a * inv_two_var;
-            if exponent > WEIGHT_EXPONENT_CUTOFF {
-                return 0.0;
+        // The nodes ±θ share the half chord and the Gaussian weight. Nodes whose weight is
+        // negligible are left out of the batch (value 0).
+        nested_trapezoid(max_spacing, |nodes: &[(f64, f64)], values: &mut [f64]| {
+            let mut intervals = [(0.0, 0.0); 2 * TRAPEZOID_BATCH];
+            let mut weights = [(0, 0.0); TRAPEZOID_BATCH];
+            let mut live = 0;
+            for (k, &(sin, cos)) in nodes.iter().enumerate() {
+                values[k] = 0.0;
+                let a = range * sin;
+                let exponent = a * a * inv_two_var;
+                if exponent > WEIGHT_EXPONENT_CUTOFF {
+                    continue;
+                }
+                let half_chord = range * cos;
+                let shift = self.slope * a;
+                weights[live] = (k, density * (-exponent).exp() * half_chord);
+                intervals[2 * live] = (half_chord, self.distance + shift);
+                intervals[2 * live + 1] = (half_chord, self.distance - shift);
+                live += 1;
             }
-            let half_chord = range * cos;
-            let weight = density * (-exponent).exp() * half_chord;
-            let shift = self.slope * a;
-            weight
-                * (interval_probability(half_chord, self.distance + shift, self.s_b)
-                    + interval_probability(half_chord, self.distance - shift, self.s_b))
+            let mut p = [0.0; 2 * TRAPEZOID_BATCH];
+            interval_probabilities(&intervals[..2 * live], self.s_b, &mut p[..2 * live]);
+            for (&(k, weight), pair) in weights[..live].iter().zip(p.chunks_exact(2)) {
+                values[k] = weight * (pair[0] + pair[1]);
+            }
         })
         .map(|p| p.clamp(0.0, 1.0))
     }
 }
+
+/// Node pairs per batch of [`nested_trapezoid`]: two intervals each, one
+/// [`interval_probabilities`] batch.
+const TRAPEZOID_BATCH: usize = INTERVAL_BATCH / 2;
+const _: () = assert!(HERMITE_THIRD <= INTERVAL_BATCH);
 
 /// Finest level of [`nested_trapezoid`]: at most this many intervals over [−π/2, π/2].
 const TRAPEZOID_MAX_INTERVALS: usize = 512;
@@ -235,21 +257,43 @@ const WEIGHT_EXPONENT_CUTOFF: f64 = 40.0;
 /// until two consecutive ones agree to [`FAST_PATH_AGREEMENT`] (with exponential convergence
 /// the finer level is then far more accurate than the difference), the coarser of the two
 /// having a spacing h ≤ `max_spacing`; `None` if that has not happened at
-/// [`TRAPEZOID_MAX_INTERVALS`]. The nodes ±θ are taken together: `pair(s, c)` is
-/// f(s, c) + f(−s, c) for s = sin θ ≥ 0 (they share cos θ, and the caller shares more; 8–11 %
-/// faster on the wide links of the load mix). The nodes' sines and cosines come from a table.
-fn nested_trapezoid(max_spacing: f64, pair: impl Fn(f64, f64) -> f64) -> Option<f64> {
+/// [`TRAPEZOID_MAX_INTERVALS`]. The nodes ±θ are taken together: `pairs(nodes, values)` sets
+/// `values[k]` to f(s, c) + f(−s, c) for each `nodes[k]` = (s, c) = (sin θ, cos θ), s ≥ 0 (they
+/// share cos θ, and the caller shares more; 8–11 % faster on the wide links of the load mix),
+/// at most [`TRAPEZOID_BATCH`] nodes a call so that the caller can batch its `erfc` calls. The
+/// nodes' sines and cosines come from a table.
+fn nested_trapezoid(max_spacing: f64, pairs: impl Fn(&[(f64, f64)], &mut [f64])) -> Option<f64> {
     let table = circle_table();
-    // Finest-level node j < M/2 (θ_j < 0) with its mirror M − j (θ > 0).
-    let g = |j: usize| {
-        let (sin, cos) = table[TRAPEZOID_MAX_INTERVALS - j];
-        pair(sin, cos)
+    // Σ pair(θ_j) over finest-level node indices j < M/2 (θ_j < 0, mirrored by M − j), the
+    // pairs taken [`TRAPEZOID_BATCH`] at a time, summed in index order.
+    let level_sum = |indices: std::iter::StepBy<std::ops::Range<usize>>| {
+        let mut nodes = [(0.0, 0.0); TRAPEZOID_BATCH];
+        let mut values = [0.0; TRAPEZOID_BATCH];
+        let (mut total, mut n) = (0.0, 0);
+        let mut flush = |n: usize, nodes: &[(f64, f64)], total: &mut f64| {
+            pairs(&nodes[..n], &mut values[..n]);
+            values[..n].iter().for_each(|v| *total += v);
+        };
+        for j in indices {
+            nodes[n] = table[TRAPEZOID_MAX_INTERVALS - j];
+            n += 1;
+            if n == TRAPEZOID_BATCH {
+                flush(n, &nodes, &mut total);
+                n = 0;
+            }
+        }
+        if n > 0 {
+            flush(n, &nodes, &mut total);
+        }
+        total
     };
+    let half_circle = TRAPEZOID_MAX_INTERVALS / 2;
     let mut intervals = TRAPEZOID_FIRST_INTERVALS;
     let mut stride = TRAPEZOID_MAX_INTERVALS / intervals;
     // The first level: the centre θ = 0 (once) and the pairs k, M − k.
-    let mut sum: f64 =
-        0.5 * pair(0.0, 1.0) + (1..intervals / 2).map(|k| g(k * stride)).sum::<f64>();
+    let mut centre = [0.0];
+    pairs(&[(0.0, 1.0)], &mut centre);
+    let mut sum = 0.5 * centre[0] + level_sum((stride..half_circle).step_by(stride));
     let mut previous = sum * std::f64::consts::PI / intervals as f64;
     // |T(M/2) − T(M/4)| of the previous doubling, once levels are resolved.
     let mut previous_difference: Option<f64> = None;
@@ -257,9 +301,7 @@ fn nested_trapezoid(max_spacing: f64, pair: impl Fn(f64, f64) -> f64) -> Option<
         let resolved = std::f64::consts::PI / intervals as f64 <= max_spacing;
         // The new points are the midpoints of the current level, in mirrored pairs.
         let half = stride / 2;
-        sum += (0..intervals / 2)
-            .map(|k| g(k * stride + half))
-            .sum::<f64>();
+        sum += level_sum((half..half_circle).step_by(stride));
         intervals *= 2;
         stride = half;
         let current = sum * std::f64::consts::PI / intervals as f64;
@@ -375,37 +417,25 @@ impl<const N: usize> QuadratureRule<N> {
         rule
     }
 
-    fn integrate(&self, f: impl Fn(f64) -> f64) -> f64 {
-        self.nodes
-            .iter()
-            .zip(&self.weights)
-            .map(|(&x, &w)| w * f(x))
-            .sum()
-    }
-
-    /// [`Self::integrate`] for an even f (f(−x) = f(x)): the nodes and weights are exactly
-    /// symmetric (see [`Self::hermite`]), so the non-negative half with doubled weights gives
-    /// the same sum with half the evaluations.
-    fn integrate_even(&self, f: impl Fn(f64) -> f64) -> f64 {
-        (N / 2..N)
+    /// Σ w_k f(x_k), with f given as `f(nodes, values)` (all nodes in one call, so that it
+    /// can batch its `erfc` calls). For an even f (`even`: f(−x) = f(x)) only the
+    /// non-negative half of the nodes, with doubled weights (the middle node's excepted):
+    /// the nodes and weights are exactly symmetric (see [`Self::hermite`]), so that is the
+    /// same sum with half the evaluations.
+    fn integrate(&self, f: impl Fn(&[f64], &mut [f64]), even: bool) -> f64 {
+        let first = if even { N / 2 } else { 0 };
+        let mut values = [0.0; N];
+        f(&self.nodes[first..], &mut values[first..]);
+        (first..N)
             .map(|k| {
-                let w = if 2 * k + 1 == N {
-                    self.weights[k]
-                } else {
+                let w = if even && 2 * k + 1 != N {
                     2.0 * self.weights[k]
+                } else {
+                    self.weights[k]
                 };
-                w * f(self.nodes[k])
+                w * values[k]
             })
             .sum()
-    }
-
-    /// [`Self::integrate`], or [`Self::integrate_even`] when the caller knows f is even.
-    fn integrate_with(&self, f: impl Fn(f64) -> f64, even: bool) -> f64 {
-        if even {
-            self.integrate_even(f)
-        } else {
-            self.integrate(f)
-        }
     }
 }
 
@@ -426,13 +456,13 @@ impl HermiteRules {
     /// average. (14/20 or 16/20 first would accept more but came within 9.4e-13 and 1.2e-12 of
     /// the reference: orders that close make a weak check.)
     /// `even`: f(−x) = f(x) exactly, so each rule needs only its non-negative nodes.
-    fn checked(&self, f: impl Fn(f64) -> f64, even: bool) -> Option<f64> {
-        let first = self.first.integrate_with(&f, even);
-        let second = self.second.integrate_with(&f, even);
+    fn checked(&self, f: impl Fn(&[f64], &mut [f64]), even: bool) -> Option<f64> {
+        let first = self.first.integrate(&f, even);
+        let second = self.second.integrate(&f, even);
         if (first - second).abs() <= FAST_PATH_AGREEMENT {
             return Some(second.clamp(0.0, 1.0));
         }
-        let third = self.third.integrate_with(&f, even);
+        let third = self.third.integrate(&f, even);
         ((second - third).abs() <= FAST_PATH_AGREEMENT).then(|| third.clamp(0.0, 1.0))
     }
 }
@@ -457,50 +487,93 @@ fn chord_probability(y1: f64, m2: f64, s2: f64, range: f64) -> f64 {
 }
 
 /// Beyond this many σ a tail, Q(9) ≈ 1.13e-19, is left out of an interval's probability: a
-/// 1e-19 absolute error against the 1e-10 budget, and one `erfc` less on most evaluations
-/// (near the circle the interval's far end lies ~2ρ/σ away; on the trapezoid's outer nodes,
-/// where the half chord is short, often the near end too: 5 % off the load mix's Exact).
+/// 1e-19 absolute error against the 1e-10 budget, and one `erfc` less on most scalar
+/// evaluations (near the circle the interval's far end lies ~2ρ/σ away; on the trapezoid's
+/// outer nodes, where the half chord is short, often the near end too). In a batch the tail
+/// is evaluated at +∞ instead, where erfc is exactly 0: the same value.
 const TAIL_CUTOFF_SIGMAS: f64 = 9.0;
 
-/// P(−h ≤ Y ≤ h) for Y ~ N(m, s²), s ≥ 0, without cancellation: the difference is always
-/// taken between two upper tails (or 1 minus two tails), each from `erfc`, and a tail beyond
-/// [`TAIL_CUTOFF_SIGMAS`] counts as 0 (absolute error < 2.3e-19).
+/// How P(−h ≤ Y ≤ h), Y ~ N(m, s²), s > 0, is taken from two upper tails without
+/// cancellation. With a = (−h − m)/s ≤ b = (h − m)/s, t₁ = min(|a|, |b|) and t₂ = max(|a|, |b|):
+/// Q(t₁) − Q(t₂) when the interval lies on one side of the mean (0 ≤ a or b ≤ 0), else
+/// 1 − Q(t₁) − Q(t₂) (`straddles`). A tail beyond [`TAIL_CUTOFF_SIGMAS`] has t = +∞. Written
+/// without branches (min, max, selects), so that a batch's loop has none to mispredict.
+#[derive(Clone, Copy)]
+struct IntervalTails {
+    t1: f64,
+    t2: f64,
+    straddles: bool,
+}
+
+impl IntervalTails {
+    /// For the interval of half-width h around 0 and Y ~ N(m, s²), given as 1/s.
+    fn new(h: f64, m: f64, inv_s: f64) -> Self {
+        let a = (-h - m) * inv_s;
+        let b = (h - m) * inv_s;
+        let cut = |t: f64| {
+            if t > TAIL_CUTOFF_SIGMAS {
+                f64::INFINITY
+            } else {
+                t
+            }
+        };
+        let (a_abs, b_abs) = (a.abs(), b.abs());
+        Self {
+            t1: cut(a_abs.min(b_abs)),
+            t2: cut(a_abs.max(b_abs)),
+            straddles: a < 0.0 && b > 0.0,
+        }
+    }
+
+    /// The probability from the two tails Q(t₁), Q(t₂).
+    fn combine(straddles: bool, q1: f64, q2: f64) -> f64 {
+        if straddles { 1.0 - q1 - q2 } else { q1 - q2 }
+    }
+}
+
+/// Q(t), 0 at t = +∞ without calling `erfc`.
+fn tail(t: f64) -> f64 {
+    if t == f64::INFINITY {
+        0.0
+    } else {
+        upper_tail(t)
+    }
+}
+
+/// P(−h ≤ Y ≤ h) for Y ~ N(m, s²), s ≥ 0, without cancellation (see [`IntervalTails`]); a
+/// tail beyond [`TAIL_CUTOFF_SIGMAS`] counts as 0 (absolute error < 2.3e-19).
 fn interval_probability(h: f64, m: f64, s: f64) -> f64 {
     if s == 0.0 {
         return if m.abs() <= h { 1.0 } else { 0.0 };
     }
-    let a = (-h - m) / s;
-    let b = (h - m) / s;
-    let tail = |t: f64| {
-        if t > TAIL_CUTOFF_SIGMAS {
-            0.0
-        } else {
-            upper_tail(t)
-        }
-    };
-    if a >= 0.0 {
-        tail(a) - tail(b)
-    } else if b <= 0.0 {
-        tail(-b) - tail(-a)
-    } else {
-        1.0 - tail(-a) - tail(b)
+    let tails = IntervalTails::new(h, m, 1.0 / s);
+    IntervalTails::combine(tails.straddles, tail(tails.t1), tail(tails.t2))
+}
+
+/// Most intervals [`interval_probabilities`] takes at once (a Hermite rule's nodes, a
+/// trapezoid level's node pairs in chunks).
+const INTERVAL_BATCH: usize = 32;
+
+/// [`interval_probability`] of each (h, m) in `intervals` (at most [`INTERVAL_BATCH`]) with
+/// the common s > 0, into `out`: the tails of all of them in one [`upper_tails`] batch.
+fn interval_probabilities(intervals: &[(f64, f64)], s: f64, out: &mut [f64]) {
+    debug_assert!(s > 0.0 && intervals.len() <= INTERVAL_BATCH);
+    let n = intervals.len();
+    let inv_s = 1.0 / s;
+    let mut tails = [0.0; 2 * INTERVAL_BATCH];
+    let mut straddles = [false; INTERVAL_BATCH];
+    for ((pair, straddle), &(h, m)) in tails.chunks_exact_mut(2).zip(&mut straddles).zip(intervals)
+    {
+        let plan = IntervalTails::new(h, m, inv_s);
+        (pair[0], pair[1], *straddle) = (plan.t1, plan.t2, plan.straddles);
     }
-}
-
-/// Q(t) = P(Z > t) = erfc(t/√2)/2 (the C library's erfc: relative error of a few ulp for all t).
-fn upper_tail(t: f64) -> f64 {
-    0.5 * platform::erfc(t * std::f64::consts::FRAC_1_SQRT_2)
-}
-
-/// The C99 `erfc` of the platform's libm, which Rust's standard library links on every
-/// hosted target (std's own, still unstable, `f64::erfc` calls this same symbol). Not the
-/// `libm` crate's: that is fdlibm's erfc on fdlibm's old `exp` (two `exp` per `erfc`), 16–21 ns
-/// a call here against glibc's 11–14 ns at the same accuracy, and `erfc` was ~45 % of the
-/// server's CPU on PredictConnectivity (comparison in docs/exact-method.md).
-mod platform {
-    unsafe extern "C" {
-        /// Pure: no pointers, no global state besides `errno` on underflow.
-        pub safe fn erfc(x: f64) -> f64;
+    upper_tails(&mut tails[..2 * n]);
+    for ((p, &straddle), pair) in out
+        .iter_mut()
+        .zip(&straddles[..n])
+        .zip(tails.chunks_exact(2))
+    {
+        *p = IntervalTails::combine(straddle, pair[0], pair[1]);
     }
 }
 
@@ -716,6 +789,15 @@ mod tests {
     use super::*;
     use nalgebra::{Matrix2, Vector2};
 
+    /// A batch integrand (`f(nodes, values)`) from a pointwise one.
+    fn pointwise<T: Copy>(f: impl Fn(T) -> f64) -> impl Fn(&[T], &mut [f64]) {
+        move |nodes, values| {
+            for (value, &node) in values.iter_mut().zip(nodes) {
+                *value = f(node);
+            }
+        }
+    }
+
     /// An N-point Gauss–Hermite rule is exact for polynomials of degree ≤ 2N − 1: the normal
     /// moments E[Z^{2k}] = (2k − 1)!!.
     #[test]
@@ -728,22 +810,30 @@ mod tests {
             }
             let power = 2 * k;
             let tolerance = 1e-13 * double_factorial.max(1.0);
-            let odd = rules.third.integrate(|t| t.powi(power + 1));
+            let odd = rules
+                .third
+                .integrate(pointwise(|t: f64| t.powi(power + 1)), false);
             assert!(odd.abs() <= tolerance, "odd moment {}: {odd}", power + 1);
-            let third = rules.third.integrate(|t| t.powi(power));
+            let third = rules
+                .third
+                .integrate(pointwise(|t: f64| t.powi(power)), false);
             assert!(
                 (third - double_factorial).abs() <= tolerance,
                 "E[Z^{power}] = {third}"
             );
             if power < 2 * HERMITE_SECOND as i32 {
-                let second = rules.second.integrate(|t| t.powi(power));
+                let second = rules
+                    .second
+                    .integrate(pointwise(|t: f64| t.powi(power)), false);
                 assert!(
                     (second - double_factorial).abs() <= tolerance,
                     "16-node E[Z^{power}] = {second}"
                 );
             }
             if power < 2 * HERMITE_FIRST as i32 {
-                let first = rules.first.integrate(|t| t.powi(power));
+                let first = rules
+                    .first
+                    .integrate(pointwise(|t: f64| t.powi(power)), false);
                 assert!(
                     (first - double_factorial).abs() <= tolerance,
                     "12-node E[Z^{power}] = {first}"
@@ -834,10 +924,20 @@ mod tests {
                 let half_chord = ((range - a) * (range + a)).max(0.0).sqrt();
                 interval_probability(half_chord, tangential.distance, tangential.s_b)
             };
+            let f = pointwise(f);
             for (full, even) in [
-                (rules.first.integrate(f), rules.first.integrate_even(f)),
-                (rules.second.integrate(f), rules.second.integrate_even(f)),
-                (rules.third.integrate(f), rules.third.integrate_even(f)),
+                (
+                    rules.first.integrate(&f, false),
+                    rules.first.integrate(&f, true),
+                ),
+                (
+                    rules.second.integrate(&f, false),
+                    rules.second.integrate(&f, true),
+                ),
+                (
+                    rules.third.integrate(&f, false),
+                    rules.third.integrate(&f, true),
+                ),
             ] {
                 assert!((full - even).abs() <= 1e-15, "case {i}: {full} {even}");
             }
@@ -900,9 +1000,12 @@ mod tests {
                 term *= (c / 2.0) * (c / 2.0) / ((k + 1.0) * (k + 2.0));
             }
             let expected = std::f64::consts::PI * bessel / c;
-            let value = nested_trapezoid(1.0, |sin, cos| {
-                cos * cos * ((c * sin).exp() + (-c * sin).exp())
-            })
+            let value = nested_trapezoid(
+                1.0,
+                pointwise(|(sin, cos): (f64, f64)| {
+                    cos * cos * ((c * sin).exp() + (-c * sin).exp())
+                }),
+            )
             .expect("converges");
             assert!(
                 (value - expected).abs() <= 1e-13 * expected,

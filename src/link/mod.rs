@@ -9,6 +9,7 @@
 mod eigen2;
 mod exact;
 mod monte_carlo;
+mod normal_tail;
 mod paper;
 mod series;
 
