@@ -6,12 +6,16 @@ use nalgebra::{Matrix2, Vector2};
 /// accuracy: λ_max from the trace (no cancellation for PSD input), λ_min = det/λ_max with the
 /// determinant from Kahan's fused difference of products (a backward-stable solver would
 /// only give λ_min to ε·λ_max absolute, i.e. 1e-4 relative at condition number 1e12).
+/// The axes are only computed when asked for ([`Self::coordinates`]): the tail exit and the
+/// tangential fast paths, which settle most links, need the eigenvalues alone (an `atan2`
+/// and a `sincos` less per link, ~5 % of Exact on the load mix).
 pub(super) struct Eigen2 {
     pub minor: f64,
     pub major: f64,
-    /// (cos, sin) of the major axis; the minor axis is (−sin, cos).
-    pub cos: f64,
-    pub sin: f64,
+    /// The matrix [[a, b], [b, c]], for the axes.
+    a: f64,
+    b: f64,
+    c: f64,
 }
 
 impl Eigen2 {
@@ -25,12 +29,12 @@ impl Eigen2 {
         } else {
             0.0
         };
-        let angle = 0.5 * (2.0 * b).atan2(a - c);
         Self {
             minor,
             major,
-            cos: angle.cos(),
-            sin: angle.sin(),
+            a,
+            b,
+            c,
         }
     }
 }
@@ -48,12 +52,11 @@ impl Eigen2 {
         Self::new(cov[(0, 0)], 0.5 * (cov[(0, 1)] + cov[(1, 0)]), cov[(1, 1)])
     }
 
-    /// Coordinates of `v` along (minor, major) axes.
+    /// Coordinates of `v` along the (minor, major) axes: the major axis is at angle
+    /// ½·atan2(2b, a − c), (cos, sin), and the minor one is (−sin, cos).
     pub fn coordinates(&self, v: &Vector2<f64>) -> (f64, f64) {
-        (
-            -self.sin * v.x + self.cos * v.y,
-            self.cos * v.x + self.sin * v.y,
-        )
+        let (sin, cos) = (0.5 * (2.0 * self.b).atan2(self.a - self.c)).sin_cos();
+        (-sin * v.x + cos * v.y, cos * v.x + sin * v.y)
     }
 }
 

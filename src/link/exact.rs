@@ -42,8 +42,6 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
         return 0.0;
     }
     let eig = Eigen2::of(&cov);
-    // Coordinates of the mean along the minor (1) and major (2) axes.
-    let (m1, m2) = eig.coordinates(&mean);
     if eig.major <= 0.0 {
         // Rank 0: Δ is the point μ.
         return if mean.x.hypot(mean.y) <= range {
@@ -65,7 +63,9 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
         return 0.0;
     }
     if eig.minor <= 0.0 {
-        // Rank 1: y₁ = m₁ surely, so the probability is that of y₂ on the chord.
+        // Rank 1: y₁ = m₁ surely, so the probability is that of y₂ on the chord. (m₁, m₂):
+        // the mean along the minor and major axes.
+        let (m1, m2) = eig.coordinates(&mean);
         return chord_probability(m1, m2, s2, range);
     }
     // Well-conditioned links near the boundary (the common hard case of a real team) first try
@@ -84,6 +84,7 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
             return p;
         }
     }
+    let (m1, m2) = eig.coordinates(&mean);
     eigenbasis_quadrature(&eig, m1, m2, range)
 }
 
