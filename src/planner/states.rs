@@ -576,7 +576,7 @@ fn enumerate_states(
     let budget = options.state_budget.max(1) as u64;
     while unexplored(explored) > options.delta && states < budget {
         let Some(entry) = heap.pop() else { break };
-        if states % 256 == 0 {
+        if states.is_multiple_of(256) {
             cancel.check()?;
         }
         let mass = uncertain_mode_mass
