@@ -271,11 +271,15 @@ async fn overload_is_shed_with_resource_exhausted_while_health_answers() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_drains_in_flight_requests_and_refuses_new_connections() {
-    let mut server = TestServer::start_with(single_permit()).await;
-    // A request that takes a while but finishes: 6 Monte Carlo links of 10⁵ samples (about
-    // 2 s in a debug build; the drain grace is the default 10 s).
+    let mut server = TestServer::start_with(ServeConfig {
+        limits: HOLDER_LIMITS,
+        ..single_permit()
+    })
+    .await;
+    // A request that takes a while but finishes: about 2 s of Monte Carlo (the drain grace
+    // is the default 10 s).
     let mut client = server.client.clone();
-    let request = monte_carlo_request(6, 100_000);
+    let request = monte_carlo_lasting(6, Duration::from_secs(2));
     let expected_links = request.links.len();
     let in_flight = tokio::spawn(async move { client.predict_connectivity(request).await });
     tokio::time::sleep(Duration::from_millis(300)).await;
@@ -396,13 +400,14 @@ async fn overload_is_decided_before_the_message_is_decoded() {
         max_queued_requests: 0,
         limits: clamp_planner::service::config::Limits {
             max_message_bytes: 1024,
-            ..clamp_planner::service::config::Limits::DEFAULT
+            ..HOLDER_LIMITS
         },
         ..ServeConfig::default()
     })
     .await;
     let mut heavy_client = server.client.clone();
-    let mut heavy = Request::new(monte_carlo_request(1, 1_000_000));
+    // One link (the message must stay under 1024 bytes) computed for about 10 s.
+    let mut heavy = Request::new(monte_carlo_lasting(1, Duration::from_secs(10)));
     heavy.set_timeout(Duration::from_secs(30));
     let heavy = tokio::spawn(async move { heavy_client.predict_connectivity(heavy).await });
     tokio::time::sleep(Duration::from_millis(300)).await;
@@ -441,14 +446,15 @@ async fn a_bounded_queue_waits_for_a_permit_and_sheds_past_it() {
     let server = TestServer::start_with(ServeConfig {
         max_concurrent_requests: 1,
         max_queued_requests: 1,
+        limits: HOLDER_LIMITS,
         ..ServeConfig::default()
     })
     .await;
-    // Holds the permit for about a second (debug build) and then finishes.
+    // Holds the permit for about a second and then finishes.
     let mut first_client = server.client.clone();
     let first = tokio::spawn(async move {
         first_client
-            .predict_connectivity(monte_carlo_request(6, 50_000))
+            .predict_connectivity(monte_carlo_lasting(6, Duration::from_secs(1)))
             .await
     });
     tokio::time::sleep(Duration::from_millis(200)).await;

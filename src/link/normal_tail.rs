@@ -6,7 +6,7 @@
 //! math library (`libmvec`, the 4-lane `erfc` that GCC calls when it vectorises a loop over
 //! `erfc`): 1.7 ns per value against 12 ns for the scalar call on this machine, within
 //! 1.1e-16 absolute and 7e-16 relative of it on [0, 7] (`tests` below check the same). Exact's
-//! fast paths spend most of their time here (docs/exact-method.md, "Which erfc").
+//! fast paths spend most of their time here (docs/exact-method.md, "Batches of tails").
 
 /// Q(t) (the C library's erfc: relative error of a few ulp for all t).
 pub(super) fn upper_tail(t: f64) -> f64 {

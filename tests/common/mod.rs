@@ -196,6 +196,31 @@ pub fn monte_carlo_request(links: usize, samples: u32) -> pb::PredictConnectivit
     request
 }
 
+/// The default limits but any Monte Carlo sample count: for [`monte_carlo_lasting`].
+pub const HOLDER_LIMITS: clamp_planner::service::config::Limits =
+    clamp_planner::service::config::Limits {
+        max_monte_carlo_samples: u32::MAX,
+        ..clamp_planner::service::config::Limits::DEFAULT
+    };
+
+/// A Monte Carlo request of `links` links that takes about `duration` to compute in this
+/// build on this machine: a request that holds a permit for a while and then finishes, in a
+/// debug build (where 10⁶ samples take seconds) as in a release one (milliseconds). The
+/// server runs in the test's own process, so a probe timed here predicts its speed. The
+/// sample count may exceed the default limit: serve with [`HOLDER_LIMITS`].
+pub fn monte_carlo_lasting(links: usize, duration: Duration) -> pb::PredictConnectivityRequest {
+    const PROBE_SAMPLES: u32 = 5_000;
+    let probe = monte_carlo_request(6, PROBE_SAMPLES);
+    let input = clamp_planner::service::convert::predict_input(&probe, &HOLDER_LIMITS)
+        .expect("a valid probe");
+    let mut predictions = Vec::new();
+    let started = std::time::Instant::now();
+    clamp_planner::link::predict_batch(&input.queries, input.method, &mut predictions);
+    let per_sample = started.elapsed().as_secs_f64() / f64::from(6 * PROBE_SAMPLES);
+    let samples = duration.as_secs_f64() / (links as f64 * per_sample.max(1e-12));
+    monte_carlo_request(links, samples.clamp(1000.0, f64::from(u32::MAX)) as u32)
+}
+
 /// Work for minutes even in release: 1000 links × 10⁶ samples.
 pub fn heavy_request() -> pb::PredictConnectivityRequest {
     monte_carlo_request(1000, 1_000_000)
