@@ -8,7 +8,7 @@ use nalgebra::{Matrix2, Vector2};
 /// only give λ_min to ε·λ_max absolute, i.e. 1e-4 relative at condition number 1e12).
 /// The axes are only computed when asked for ([`Self::coordinates`]): the tail exit and the
 /// tangential fast paths, which settle most links, need the eigenvalues alone (an `atan2`
-/// and a `sincos` less per link, ~5 % of Exact on the load mix).
+/// and a `sincos` less per link: 3.6 % of Exact's instructions on the load mix).
 pub(super) struct Eigen2 {
     pub minor: f64,
     pub major: f64,
