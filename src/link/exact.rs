@@ -265,36 +265,30 @@ const WEIGHT_EXPONENT_CUTOFF: f64 = 40.0;
 /// nodes' sines and cosines come from a table.
 fn nested_trapezoid(max_spacing: f64, pairs: impl Fn(&[(f64, f64)], &mut [f64])) -> Option<f64> {
     let table = circle_table();
-    // Σ pair(θ_j) over finest-level node indices j < M/2 (θ_j < 0, mirrored by M − j), the
-    // pairs taken [`TRAPEZOID_BATCH`] at a time, summed in index order.
-    let level_sum = |indices: std::iter::StepBy<std::ops::Range<usize>>| {
-        let mut nodes = [(0.0, 0.0); TRAPEZOID_BATCH];
-        let mut values = [0.0; TRAPEZOID_BATCH];
-        let (mut total, mut n) = (0.0, 0);
-        let mut flush = |n: usize, nodes: &[(f64, f64)], total: &mut f64| {
-            pairs(&nodes[..n], &mut values[..n]);
-            values[..n].iter().for_each(|v| *total += v);
-        };
-        for j in indices {
-            nodes[n] = table[TRAPEZOID_MAX_INTERVALS - j];
-            n += 1;
-            if n == TRAPEZOID_BATCH {
-                flush(n, &nodes, &mut total);
-                n = 0;
+    let half_circle = TRAPEZOID_MAX_INTERVALS / 2;
+    // Σ pair(θ_j) over the finest-level node indices j = first, first + step, … < M/2
+    // (θ_j < 0, mirrored by M − j), [`TRAPEZOID_BATCH`] pairs a call, summed in index order.
+    let level_sum = |first: usize, step: usize| {
+        let (mut total, mut j) = (0.0, first);
+        while j < half_circle {
+            let n = (half_circle - j).div_ceil(step).min(TRAPEZOID_BATCH);
+            let mut nodes = [(0.0, 0.0); TRAPEZOID_BATCH];
+            for (k, node) in nodes[..n].iter_mut().enumerate() {
+                *node = table[TRAPEZOID_MAX_INTERVALS - (j + k * step)];
             }
-        }
-        if n > 0 {
-            flush(n, &nodes, &mut total);
+            let mut values = [0.0; TRAPEZOID_BATCH];
+            pairs(&nodes[..n], &mut values[..n]);
+            values[..n].iter().for_each(|v| total += v);
+            j += n * step;
         }
         total
     };
-    let half_circle = TRAPEZOID_MAX_INTERVALS / 2;
     let mut intervals = TRAPEZOID_FIRST_INTERVALS;
     let mut stride = TRAPEZOID_MAX_INTERVALS / intervals;
     // The first level: the centre θ = 0 (once) and the pairs k, M − k.
     let mut centre = [0.0];
     pairs(&[(0.0, 1.0)], &mut centre);
-    let mut sum = 0.5 * centre[0] + level_sum((stride..half_circle).step_by(stride));
+    let mut sum = 0.5 * centre[0] + level_sum(stride, stride);
     let mut previous = sum * std::f64::consts::PI / intervals as f64;
     // |T(M/2) − T(M/4)| of the previous doubling, once levels are resolved.
     let mut previous_difference: Option<f64> = None;
@@ -302,7 +296,7 @@ fn nested_trapezoid(max_spacing: f64, pairs: impl Fn(&[(f64, f64)], &mut [f64]))
         let resolved = std::f64::consts::PI / intervals as f64 <= max_spacing;
         // The new points are the midpoints of the current level, in mirrored pairs.
         let half = stride / 2;
-        sum += level_sum((half..half_circle).step_by(stride));
+        sum += level_sum(half, stride);
         intervals *= 2;
         stride = half;
         let current = sum * std::f64::consts::PI / intervals as f64;
