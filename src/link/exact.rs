@@ -798,6 +798,7 @@ mod tests {
     #[test]
     fn hermite_rules_integrate_normal_moments_exactly() {
         let rules = hermite_rules();
+        let moment = |power: i32| pointwise(move |t: f64| t.powi(power));
         let mut double_factorial = 1.0;
         for k in 0..20 {
             if k > 0 {
@@ -805,30 +806,22 @@ mod tests {
             }
             let power = 2 * k;
             let tolerance = 1e-13 * double_factorial.max(1.0);
-            let odd = rules
-                .third
-                .integrate(pointwise(|t: f64| t.powi(power + 1)), false);
+            let odd = rules.third.integrate(moment(power + 1), false);
             assert!(odd.abs() <= tolerance, "odd moment {}: {odd}", power + 1);
-            let third = rules
-                .third
-                .integrate(pointwise(|t: f64| t.powi(power)), false);
+            let third = rules.third.integrate(moment(power), false);
             assert!(
                 (third - double_factorial).abs() <= tolerance,
                 "E[Z^{power}] = {third}"
             );
             if power < 2 * HERMITE_SECOND as i32 {
-                let second = rules
-                    .second
-                    .integrate(pointwise(|t: f64| t.powi(power)), false);
+                let second = rules.second.integrate(moment(power), false);
                 assert!(
                     (second - double_factorial).abs() <= tolerance,
                     "16-node E[Z^{power}] = {second}"
                 );
             }
             if power < 2 * HERMITE_FIRST as i32 {
-                let first = rules
-                    .first
-                    .integrate(pointwise(|t: f64| t.powi(power)), false);
+                let first = rules.first.integrate(moment(power), false);
                 assert!(
                     (first - double_factorial).abs() <= tolerance,
                     "12-node E[Z^{power}] = {first}"
