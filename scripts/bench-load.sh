@@ -14,7 +14,7 @@ mkdir -p "$out"
 source scripts/bench-server.sh
 rss() { awk '/VmRSS/ {print $2}' "/proc/$server/status"; }
 
-echo "server pid $server on $target (serve ${CLAMP_BENCH_SERVE_ARGS:-with defaults}); $(nproc) cores;"
+echo "server pid $server on $target (serve ${CLAMP_BENCH_SERVE_ARGS:-with defaults}, log level warn); $(nproc) cores;"
 echo "$duration per cell; RSS at start $(rss) kB; load at start: $(uptime | sed 's/.*load/load/')"
 echo
 echo "| RPC | concurrency | requests/s (all) | OK/s | p50 ms | p99 ms | not OK % | links/s | health Check req/s (same run) | OK/s ÷ health |"

@@ -1,7 +1,9 @@
 # Sourced by the benchmark scripts (bench-load.sh, bench-cpu.sh): builds the release binary and
 # starts `serve` on a free 127.0.0.1 port with its defaults (extra flags through
-# CLAMP_BENCH_SERVE_ARGS), waits until health answers and stops it on exit. Sets `bin`, `port`,
-# `target` and `server` (the PID).
+# CLAMP_BENCH_SERVE_ARGS) except the log level: warn, without the per-call access log line of
+# the default info (its cost is in docs/benchmarks.md, "How the load generator measures"),
+# waits until health answers and stops it on exit. Sets `bin`, `port`, `target` and `server`
+# (the PID).
 
 # The plain release build (the production image's binary is the same code, linked statically).
 cargo build --quiet --release --locked --bin clamp-planner
