@@ -195,8 +195,12 @@ where
 }
 
 /// HTTP/2 receive window of one stream (bytes): what a queued request may have buffered
-/// unread while it waits for a permit.
-const STREAM_WINDOW: u32 = 64 * 1024;
+/// unread while it waits for a permit. Large enough for a whole 1000-link request (168 kB as
+/// columns, 182 kB as messages) to arrive without waiting for a WINDOW_UPDATE: with 64 kB the
+/// client stalled three or four times per such request, and both sides paid for the wake-ups
+/// (server + client CPU per 1000-link call −10 % columnar and −15–20 % nested at 256 kB in
+/// interleaved A/Bs; 512 kB measured no better).
+const STREAM_WINDOW: u32 = 256 * 1024;
 /// Connection window left for the streams being read, beyond what queued ones may hold.
 const CONNECTION_HEADROOM: u32 = 1024 * 1024;
 
@@ -207,7 +211,7 @@ const CONNECTION_HEADROOM: u32 = 1024 * 1024;
 /// finish arriving: every call on it stalled until its deadline (measured: 4 of 12,000 calls
 /// answered OK at 64 workers). Small stream windows and a connection window that covers every
 /// queued stream plus headroom keep the admitted streams flowing, and bound the unread bytes
-/// of queued requests to `max_queued_requests` × 64 kB.
+/// of queued requests to `max_queued_requests` × 256 kB.
 pub fn flow_control_windows(max_concurrent: usize, max_queued: usize) -> (u32, u32) {
     let streams = u32::try_from(max_concurrent.saturating_add(max_queued)).unwrap_or(u32::MAX);
     let connection = streams
