@@ -196,10 +196,10 @@ where
 
 /// HTTP/2 receive window of one stream (bytes): what a queued request may have buffered
 /// unread while it waits for a permit. Large enough for a whole 1000-link request (168 kB as
-/// columns, 182 kB as messages) to arrive without waiting for a WINDOW_UPDATE: with 64 kB the
-/// client stalled three or four times per such request, and both sides paid for the wake-ups
-/// (server + client CPU per 1000-link call −10 % columnar and −15–20 % nested at 256 kB in
-/// interleaved A/Bs; 512 kB measured no better).
+/// columns, 182 kB as messages) to arrive in one window: through 64 kB it needed at least two
+/// window updates on its way in, and both sides paid for the waits and wake-ups (server +
+/// client CPU per 1000-link call −10 % columnar and −15–20 % nested at 256 kB in interleaved
+/// A/Bs; 512 kB measured no better).
 const STREAM_WINDOW: u32 = 256 * 1024;
 /// Connection window left for the streams being read, beyond what queued ones may hold.
 const CONNECTION_HEADROOM: u32 = 1024 * 1024;
