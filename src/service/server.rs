@@ -198,7 +198,7 @@ where
 /// unread while it waits for a permit. Large enough for a whole 1000-link request (168 kB as
 /// columns, 182 kB as messages) to arrive in one window: through 64 kB it needed at least two
 /// window updates on its way in, and both sides paid for the waits and wake-ups (server +
-/// client CPU per 1000-link call −10 % columnar and −15–20 % nested at 256 kB in interleaved
+/// client CPU per 1000-link call −10 % columnar and −7…−22 % nested at 256 kB in interleaved
 /// A/Bs; 512 kB measured no better).
 const STREAM_WINDOW: u32 = 256 * 1024;
 /// Connection window left for the streams being read, beyond what queued ones may hold.
