@@ -83,12 +83,14 @@ spec:
           resources:
             # Planning is CPU-bound and the heap is small: requests sized for the
             # benchmarks' throughput per core (docs/benchmarks.md), limits for bursts.
+            # Memory: RSS after a load run is 65-126 MB and peaks at 171-196 MB under a
+            # flood of 10,000-link calls past the queue; the limit keeps ~2x that peak.
             requests:
               cpu: 500m
-              memory: 64Mi
+              memory: 128Mi
             limits:
               cpu: "2"
-              memory: 256Mi
+              memory: 384Mi
           securityContext:
             allowPrivilegeEscalation: false
             readOnlyRootFilesystem: true

@@ -41,10 +41,10 @@ spec:
           resources:
             requests:
               cpu: 500m
-              memory: 64Mi
+              memory: 128Mi
             limits:
               cpu: "2"
-              memory: 256Mi
+              memory: 384Mi
           securityContext:
             allowPrivilegeEscalation: false
             readOnlyRootFilesystem: true
