@@ -215,12 +215,12 @@ fn predict_placement(request: &pb::PredictConnectivityRequest) -> Placement {
 }
 
 /// Plans at most this small run inline: the paper's team (3 robots, an anchor, 25 joint
-/// actions, 6 links) plans exactly in ~50 µs.
+/// actions, 6 links) plans exactly in ~37 µs (criterion; ~50 µs when inline was measured).
 const INLINE_MAX_PLAN_NODES: usize = 4;
 const INLINE_MAX_JOINT_ACTIONS: usize = 25;
 
 fn plan_placement(request: &pb::PlanFollowersRequest) -> Placement {
-    // Measured (docs/benchmarks.md, "Small plans inline"): since a paper-team plan costs ~50 µs,
+    // Measured (docs/benchmarks.md, "Small plans inline"): since a paper-team plan costs ≤ 50 µs,
     // inline saves 15–20 % of the server's CPU per plan at every concurrency (the pool's two
     // thread wake-ups), p99 unchanged. When plans cost ~150 µs inline lost under concurrency
     // (they stalled the reactor's other streams): bigger plans keep the pool.
