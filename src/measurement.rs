@@ -39,6 +39,12 @@ impl MeasurementModel {
         }
     }
 
+    /// H does not depend on the means (eq. 24), so a link's Jacobian is the same under every
+    /// joint action.
+    pub fn is_linear(&self) -> bool {
+        matches!(self, Self::RelativePosition { .. })
+    }
+
     /// The Jacobian of the link a–b linearised at the means `mean_a`, `mean_b` (eq. 24/25).
     /// For range, coinciding means leave the direction undefined: no information.
     pub fn jacobian(

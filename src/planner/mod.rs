@@ -12,6 +12,7 @@ mod bound_tree;
 pub mod cost;
 pub mod links;
 pub mod search;
+pub mod state_table;
 pub mod states;
 
 use nalgebra::Vector2;
@@ -23,6 +24,7 @@ use crate::measurement::MeasurementModel;
 
 pub use cost::PredictedPrior;
 pub use links::{LinkOutcome, LinkPredictor, LinkSpec, possible_links};
+pub use state_table::StateCostTable;
 pub use states::{CostEstimate, StateOptions, expected_cost, expected_cost_below};
 
 /// What to plan for: the team's belief before the move and the world's parameters.
@@ -208,11 +210,16 @@ pub fn plan(
         .checked_pow(followers.len() as u32)
         .is_some_and(|total| total <= options.action_budget as u128);
 
-    let mut states_evaluated = 0u64;
+    let mut table = shared_state_table(problem, &prior, &predictor, followers.len());
+    let mut states_evaluated = table.as_ref().map_or(0, StateCostTable::states);
     let mut baseline_actions = 0u64;
     let seen = {
         let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
             cancel.check()?;
+            if let Some(table) = &mut table {
+                let (_, probabilities) = predictor.joint_outcomes(joint, cancel)?;
+                return Ok(table.expected(probabilities, &state_options));
+            }
             let estimate =
                 evaluate_joint_below(&mut predictor, &prior, joint, &screen_options, bar, cancel)?;
             states_evaluated += estimate.states_evaluated;
@@ -285,6 +292,40 @@ pub fn plan(
         "planned"
     );
     Ok(plan)
+}
+
+/// The table of every link state's cost, when it is shared by all joint actions (a linear
+/// measurement model, `state_table.rs`) and pays for itself: its 2^L states cost about as
+/// much as screening a few tens of joint actions one by one, so it is built when the
+/// search evaluates at least 2^L / 8 of them (the paper team: 64 states, 25 actions).
+fn shared_state_table(
+    problem: &PlanningProblem,
+    prior: &PredictedPrior,
+    predictor: &LinkPredictor<'_>,
+    followers: usize,
+) -> Option<StateCostTable> {
+    if !problem.model.is_linear() {
+        return None;
+    }
+    let robots = problem.team.robot_count();
+    let jacobians: Vec<_> = predictor
+        .links()
+        .iter()
+        .map(|spec| {
+            let b = (spec.b < robots).then_some(spec.b);
+            problem
+                .model
+                .jacobian(spec.a, b, Vector2::zeros(), Vector2::zeros())
+        })
+        .collect();
+    let informative = jacobians.iter().filter(|j| j.rows > 0).count();
+    // At least one sweep of the search: every follower tries every action.
+    let actions = (followers * problem.follower_actions.len()) as u64;
+    let worth_it =
+        informative <= state_table::TABLE_MAX_LINKS && (1u64 << informative) <= 8 * actions.max(1);
+    worth_it
+        .then(|| StateCostTable::build(prior, &jacobians))
+        .flatten()
 }
 
 /// The expected cost of one joint action: predict every link, then take the expectation.

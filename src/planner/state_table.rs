@@ -1,0 +1,162 @@
+//! Every link state's cost once per plan, shared by all joint actions, when no link's
+//! Jacobian depends on the action.
+//!
+//! A state's cost (eq. 19) depends on the prior P⁺ and on which links are present: under
+//! the relative-position model (eq. 22) H does not depend on the predicted means, and P⁺
+//! does not depend on the followers' moves (docs/planner.md, "Model"). So all 2^L link
+//! states cost the same under every joint action; only their probabilities (eq. 18) change.
+//! The table holds the 2^L costs, built once by a depth-first walk (one Kalman update per
+//! present link, as in `states::enumerate_depth_first`), and a joint action's expected
+//! cost (eq. 20) is the multilinear contraction of the table with its link probabilities:
+//! 2^L − 1 multiply-adds, exact — no ε-fixing, no δ cut, no bounds to refine.
+
+use nalgebra::DMatrix;
+
+use super::bound_tree::{CovarianceUpdate, leader_reduction};
+use super::cost::PredictedPrior;
+use super::states::{CostEstimate, StateOptions};
+use crate::measurement::LinkJacobian;
+
+/// Most informative links for a table (2^8 = 256 states): beyond, the table's 2^L updates
+/// cost more than the search's per-action screening saves.
+pub const TABLE_MAX_LINKS: usize = 8;
+
+/// The costs of all 2^L states of a team's informative links.
+pub struct StateCostTable {
+    /// Indices (into the link list) of the informative links: bit i of a state is link
+    /// `links[i]` present.
+    links: Vec<usize>,
+    /// costs[s] for every state s ∈ 0..2^L.
+    costs: Vec<f64>,
+    /// The contraction's work buffer (no allocation per joint action).
+    scratch: Vec<f64>,
+}
+
+impl StateCostTable {
+    /// The table for `jacobians` (one per link, the same under every joint action), or `None`
+    /// when there are more than [`TABLE_MAX_LINKS`] informative links or a Kalman update is
+    /// not positive definite (the caller then evaluates each action on its own).
+    pub fn build(prior: &PredictedPrior, jacobians: &[LinkJacobian]) -> Option<Self> {
+        let links: Vec<usize> = (0..jacobians.len())
+            .filter(|&l| jacobians[l].rows > 0)
+            .collect();
+        if links.len() > TABLE_MAX_LINKS {
+            return None;
+        }
+        let informative: Vec<&LinkJacobian> = links.iter().map(|&l| &jacobians[l]).collect();
+        let dim = prior.covariance.nrows();
+        let mut walk = Walk {
+            links: &informative,
+            levels: vec![prior.covariance.clone(); informative.len() + 1],
+            update: CovarianceUpdate::new(dim),
+            prior,
+            costs: vec![0.0; 1 << informative.len()],
+        };
+        walk.visit(0, 0, 0)?;
+        let mut costs = walk.costs;
+        // Monotone in the links (each adds information): clamp rounding into
+        // [C_all, C_none] so that every expectation stays inside them too.
+        let (all, none) = (costs[costs.len() - 1], costs[0]);
+        if !(all.is_finite() && none.is_finite() && all <= none) {
+            return None;
+        }
+        for c in &mut costs {
+            if !c.is_finite() {
+                return None;
+            }
+            *c = c.clamp(all, none);
+        }
+        Some(Self {
+            scratch: Vec::with_capacity(costs.len() / 2),
+            links,
+            costs,
+        })
+    }
+
+    /// Number of states (2^L) whose cost the table holds.
+    pub fn states(&self) -> u64 {
+        self.costs.len() as u64
+    }
+
+    /// The exact expected cost (eq. 20) under `probabilities` (one per link, in link order).
+    /// `options.epsilon` only decides which links are reported as uncertain.
+    pub fn expected(&mut self, probabilities: &[f64], options: &StateOptions) -> CostEstimate {
+        let p = |i: usize| crate::link::clamp_probability(probabilities[self.links[i]]);
+        let mut value = self.costs[0];
+        if let Some(top) = self.links.len().checked_sub(1) {
+            // Sum out the highest link first: T'[s] = (1 − p) T[s] + p T[s + half]. Each
+            // entry is a convex combination of costs (no cancellation), and p ∈ {0, 1}
+            // picks one state's cost bit for bit (the baseline's ties stay exact).
+            let half = self.costs.len() / 2;
+            let pt = p(top);
+            self.scratch.clear();
+            self.scratch.extend(
+                self.costs[..half]
+                    .iter()
+                    .zip(&self.costs[half..])
+                    .map(|(absent, present)| (1.0 - pt) * absent + pt * present),
+            );
+            for i in (0..top).rev() {
+                let (pi, half) = (p(i), 1 << i);
+                let (low, high) = self.scratch.split_at_mut(half);
+                for (absent, present) in low.iter_mut().zip(&high[..half]) {
+                    *absent = (1.0 - pi) * *absent + pi * present;
+                }
+            }
+            value = self.scratch[0];
+        }
+        let epsilon = options.epsilon.max(0.0);
+        let uncertain_links = (0..self.links.len())
+            .filter(|&i| {
+                let q = p(i).min(1.0 - p(i));
+                q >= epsilon && q > 0.0
+            })
+            .count();
+        CostEstimate {
+            expected: value,
+            lower: value,
+            upper: value,
+            exact: true,
+            states_evaluated: self.states(),
+            unexplored_mass: 0.0,
+            uncertain_links,
+            pruned: false,
+        }
+    }
+}
+
+/// The depth-first walk over the links' states that fills the table.
+struct Walk<'a> {
+    links: &'a [&'a LinkJacobian],
+    /// levels[i]: the covariance of a state whose deepest present link is at depth i − 1.
+    levels: Vec<DMatrix<f64>>,
+    update: CovarianceUpdate,
+    prior: &'a PredictedPrior,
+    costs: Vec<f64>,
+}
+
+impl Walk<'_> {
+    /// Fills the states below `depth` (bits `depth..` of `state` still clear) from the
+    /// covariance in `levels[source]`; `None` on an update that is not positive definite.
+    fn visit(&mut self, depth: usize, source: usize, state: usize) -> Option<()> {
+        let Some(&jac) = self.links.get(depth) else {
+            // No link at all.
+            self.costs[state] = self.prior.leader_trace(&self.levels[source]);
+            return Some(());
+        };
+        if depth + 1 == self.links.len() {
+            // The last link: both states' costs from the one covariance, no update.
+            let absent = self.prior.leader_trace(&self.levels[source]);
+            let reduction = leader_reduction(&self.levels[source], jac, &self.prior.leader_coords)?;
+            self.costs[state] = absent;
+            self.costs[state | 1 << depth] = absent - reduction;
+            return Some(());
+        }
+        // Present: the slot below is free (deeper writes go further down).
+        let (above, below) = self.levels.split_at_mut(depth + 1);
+        below[0].copy_from(&above[source]);
+        self.update.apply(&mut below[0], jac, 1.0)?;
+        self.visit(depth + 1, depth + 1, state | 1 << depth)?;
+        self.visit(depth + 1, source, state)
+    }
+}

@@ -1,0 +1,203 @@
+//! The shared state-cost table (linear model): every expectation equals brute force, and
+//! plans that use it choose and cost like the per-action evaluation it replaces.
+
+mod planner_support;
+
+use clamp_planner::belief::Role;
+use clamp_planner::cancel::Cancel;
+use clamp_planner::ekf::predicted_covariance;
+use clamp_planner::link::Method;
+use clamp_planner::measurement::MeasurementModel;
+use clamp_planner::planner::{
+    PlanOptions, PlanningProblem, PredictedPrior, StateCostTable, StateOptions,
+    default_follower_actions, plan,
+};
+use nalgebra::{Matrix2, Vector2};
+use planner_support::{brute_force_team, correlate, dense_links, link_jacobians, team};
+
+fn linear() -> MeasurementModel {
+    MeasurementModel::RelativePosition {
+        noise: Matrix2::new(0.05, 0.01, 0.01, 0.04),
+    }
+}
+
+const NO_EPSILON: StateOptions = StateOptions {
+    epsilon: 0.0,
+    delta: 0.0,
+    state_budget: usize::MAX,
+    screen: false,
+};
+
+/// Two leaders, one follower, one anchor, correlated prior: 6 links, 64 states. Against
+/// the dense brute force (a full inverse per state), for probabilities inside (0, 1), at
+/// the ends and within 1e-12 of them.
+#[test]
+fn table_expectation_equals_brute_force() {
+    let mut t = team(
+        &[
+            (0.0, 3.0, Role::Leader),
+            (3.0, 5.0, Role::Follower),
+            (4.0, 2.0, Role::Leader),
+        ],
+        &[(0.0, 0.0)],
+        0.1,
+        0.04,
+    );
+    correlate(&mut t, 0.05);
+    let model = linear();
+    let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
+    let mut table = StateCostTable::build(&prior, &link_jacobians(&t, &model)).expect("6 links");
+    assert_eq!(table.states(), 64);
+    for probs in [
+        vec![0.3, 0.55, 0.92, 0.08, 0.5, 0.71],
+        vec![0.0, 1.0, 0.5, 1.0, 0.0, 0.25],
+        vec![1e-12, 1.0 - 1e-12, 0.6, 0.4, 1e-300, 0.999],
+        vec![1.0; 6],
+        vec![0.0; 6],
+    ] {
+        let brute = brute_force_team(&t, &model, &probs);
+        let est = table.expected(&probs, &NO_EPSILON);
+        assert!(est.exact && !est.pruned && est.unexplored_mass == 0.0);
+        assert_eq!((est.lower, est.upper), (est.expected, est.expected));
+        assert!(
+            (est.expected - brute).abs() <= 1e-12 * brute,
+            "{probs:?}: {} vs {brute}",
+            est.expected
+        );
+        let uncertain = probs.iter().filter(|p| **p > 0.0 && **p < 1.0).count();
+        assert_eq!(est.uncertain_links, uncertain, "{probs:?}");
+    }
+}
+
+/// With every probability 0 or 1 the contraction must return that one state's cost, the
+/// same bits whichever other states surround it: the A-optimality baseline's ties rely on it.
+#[test]
+fn certain_links_pick_one_state_bit_for_bit() {
+    let t = team(
+        &[
+            (0.0, 3.0, Role::Leader),
+            (3.0, 5.0, Role::Follower),
+            (4.0, 2.0, Role::Follower),
+        ],
+        &[(0.0, 0.0)],
+        0.1,
+        0.04,
+    );
+    let model = linear();
+    let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
+    let mut table = StateCostTable::build(&prior, &link_jacobians(&t, &model)).expect("6 links");
+    let links = dense_links(&t, &model).len();
+    let mut costs = Vec::new();
+    for state in 0..1u32 << links {
+        let probs: Vec<f64> = (0..links).map(|l| f64::from(state >> l & 1)).collect();
+        let cost = table.expected(&probs, &NO_EPSILON).expected;
+        let brute = brute_force_team(&t, &model, &probs);
+        assert!((cost - brute).abs() <= 1e-12 * brute, "state {state:b}");
+        costs.push(cost);
+    }
+    // Same link set, same cost bits, also after other expectations ran in between.
+    for state in (0..1u32 << links).rev() {
+        let probs: Vec<f64> = (0..links).map(|l| f64::from(state >> l & 1)).collect();
+        let again = table.expected(&probs, &NO_EPSILON).expected;
+        assert_eq!(again.to_bits(), costs[state as usize].to_bits());
+    }
+    // Monotone: a present link never costs more (up to rounding, where a link tells the
+    // leaders nothing new).
+    for state in 0..1usize << links {
+        for l in 0..links {
+            assert!(costs[state | 1 << l] <= costs[state] * (1.0 + 1e-15));
+        }
+    }
+}
+
+fn paper_problem() -> PlanningProblem {
+    let mut t = team(
+        &[
+            (0.0, 3.0, Role::Leader),
+            (3.0, 5.0, Role::Follower),
+            (4.0, 2.0, Role::Follower),
+        ],
+        &[(0.0, 0.0)],
+        0.1,
+        0.04,
+    );
+    correlate(&mut t, 0.02);
+    t.robots[0].control = Vector2::new(0.7, 0.7);
+    PlanningProblem {
+        team: t,
+        range: 5.0,
+        model: linear(),
+        follower_actions: default_follower_actions(),
+    }
+}
+
+/// The paper team's 25 joint actions go through the table (64 states in all). Each one is
+/// also planned alone — a single action, where the table does not pay (2^6 > 8 × 2) and
+/// the per-action enumeration runs — and costed by brute force from that plan's link
+/// probabilities: the table's plan costs what the per-action path and brute force say, and
+/// picks the least of the 25 brute-force costs.
+#[test]
+fn table_plan_agrees_with_per_action_plans_and_brute_force() {
+    let problem = paper_problem();
+    let options = PlanOptions {
+        epsilon: 0.0,
+        ..PlanOptions::default()
+    };
+    let chosen = plan(&problem, &options, &Cancel::never()).unwrap();
+    assert_eq!(
+        chosen.states_evaluated, 64,
+        "one table, shared by all actions"
+    );
+    assert!(chosen.cost_exact && chosen.actions_exhaustive);
+    assert_eq!(chosen.actions_evaluated, 25);
+    // Its cost is the brute force over the chosen action's link probabilities.
+    let probs: Vec<f64> = chosen.links.iter().map(|l| l.probability).collect();
+    let brute = brute_force_team(&problem.team, &problem.model, &probs);
+    assert!((chosen.expected_cost - brute).abs() <= 1e-12 * brute);
+
+    let actions = default_follower_actions();
+    let mut least = f64::INFINITY;
+    for i in 0..actions.len() {
+        for j in 0..actions.len() {
+            let mut alone = problem.clone();
+            for (robot, action) in [(1, actions[i]), (2, actions[j])] {
+                alone.team.mean[2 * robot] += action.x;
+                alone.team.mean[2 * robot + 1] += action.y;
+            }
+            alone.follower_actions = vec![Vector2::zeros()];
+            let single = plan(&alone, &options, &Cancel::never()).unwrap();
+            let probs: Vec<f64> = single.links.iter().map(|l| l.probability).collect();
+            let brute = brute_force_team(&alone.team, &alone.model, &probs);
+            assert!((single.expected_cost - brute).abs() <= 1e-12 * brute);
+            let moved = [problem.team.robots[0].control, actions[i], actions[j]];
+            if chosen
+                .follower_controls
+                .iter()
+                .all(|&(robot, control)| control == moved[robot])
+            {
+                assert!(
+                    (single.expected_cost - chosen.expected_cost).abs()
+                        <= 1e-12 * chosen.expected_cost
+                );
+            }
+            least = least.min(brute);
+        }
+    }
+    assert!((chosen.expected_cost - least).abs() <= 1e-12 * least);
+}
+
+/// The range model's Jacobians follow the predicted means, so each action is evaluated on
+/// its own (no table): the state count is not the table's single 2^L.
+#[test]
+fn range_model_plans_without_the_table() {
+    let mut problem = paper_problem();
+    problem.model = MeasurementModel::Range {
+        noise_variance: 0.03,
+    };
+    let options = PlanOptions {
+        method: Method::Exact,
+        ..PlanOptions::default()
+    };
+    let p = plan(&problem, &options, &Cancel::never()).unwrap();
+    assert_ne!(p.states_evaluated, 64);
+}
