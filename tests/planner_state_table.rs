@@ -10,7 +10,7 @@ use clamp_planner::link::Method;
 use clamp_planner::measurement::MeasurementModel;
 use clamp_planner::planner::{
     PlanOptions, PlanningProblem, PredictedPrior, StateCostTable, StateOptions,
-    default_follower_actions, plan,
+    default_follower_actions, expected_cost, plan,
 };
 use nalgebra::{Matrix2, Vector2};
 use planner_support::{brute_force_team, correlate, dense_links, link_jacobians, team};
@@ -66,6 +66,56 @@ fn table_expectation_equals_brute_force() {
         );
         let uncertain = probs.iter().filter(|p| **p > 0.0 && **p < 1.0).count();
         assert_eq!(est.uncertain_links, uncertain, "{probs:?}");
+    }
+}
+
+/// With ε-links (min(p, 1 − p) < ε) the table answers like the per-action enumeration:
+/// those links fixed at their likelier state, their deviation mass in the interval.
+#[test]
+fn table_fixes_epsilon_links_like_the_per_action_enumeration() {
+    let mut t = team(
+        &[
+            (0.0, 3.0, Role::Leader),
+            (3.0, 5.0, Role::Follower),
+            (4.0, 2.0, Role::Follower),
+        ],
+        &[(0.0, 0.0)],
+        0.1,
+        0.04,
+    );
+    correlate(&mut t, 0.03);
+    let model = linear();
+    let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
+    let jacobians = link_jacobians(&t, &model);
+    let mut table = StateCostTable::build(&prior, &jacobians).expect("6 links");
+    let options = StateOptions {
+        epsilon: 1e-3,
+        ..NO_EPSILON
+    };
+    for probs in [
+        vec![0.3, 1.0 - 1e-4, 0.92, 2e-4, 0.5, 0.71],
+        vec![1e-5, 1e-6, 0.4, 1.0 - 1e-7, 0.0, 1.0],
+        vec![0.2, 0.4, 0.6, 0.8, 0.5, 0.9],
+    ] {
+        let ours = table.expected(&probs, &options);
+        let theirs = expected_cost(&prior, &jacobians, &probs, &options, &Cancel::never()).unwrap();
+        assert_eq!(ours.uncertain_links, theirs.uncertain_links, "{probs:?}");
+        for (x, y) in [
+            (ours.expected, theirs.expected),
+            (ours.lower, theirs.lower),
+            (ours.upper, theirs.upper),
+            (ours.unexplored_mass, theirs.unexplored_mass),
+        ] {
+            assert!(
+                (x - y).abs() <= 1e-12 * y.abs().max(1.0),
+                "{probs:?}: {x} vs {y}"
+            );
+        }
+        assert!(ours.lower <= ours.expected && ours.expected <= ours.upper);
+        if probs.iter().all(|p| p.min(1.0 - p) >= 1e-3) {
+            assert_eq!(ours.unexplored_mass, 0.0);
+            assert_eq!(ours.lower, ours.upper);
+        }
     }
 }
 

@@ -8,7 +8,8 @@
 //! The table holds the 2^L costs, built once by a depth-first walk (one Kalman update per
 //! present link, as in `states::enumerate_depth_first`), and a joint action's expected
 //! cost (eq. 20) is the multilinear contraction of the table with its link probabilities:
-//! 2^L − 1 multiply-adds, exact — no ε-fixing, no δ cut, no bounds to refine.
+//! 2^L − 1 multiply-adds over every state, no δ cut and no bounds to refine. ε-links are
+//! fixed as in the per-action path, so both paths give the same answer to rounding.
 
 use nalgebra::DMatrix;
 
@@ -28,8 +29,10 @@ pub struct StateCostTable {
     links: Vec<usize>,
     /// costs[s] for every state s ∈ 0..2^L.
     costs: Vec<f64>,
-    /// The contraction's work buffer (no allocation per joint action).
+    /// The contraction's work buffers (no allocation per joint action): the half-size
+    /// partial sums and the probabilities with the ε-links fixed.
     scratch: Vec<f64>,
+    fixed: Vec<f64>,
 }
 
 impl StateCostTable {
@@ -68,6 +71,7 @@ impl StateCostTable {
         }
         Some(Self {
             scratch: Vec::with_capacity(costs.len() / 2),
+            fixed: Vec::with_capacity(links.len()),
             links,
             costs,
         })
@@ -78,51 +82,71 @@ impl StateCostTable {
         self.costs.len() as u64
     }
 
-    /// The exact expected cost (eq. 20) under `probabilities` (one per link, in link order).
-    /// `options.epsilon` only decides which links are reported as uncertain.
+    /// The expected cost (eq. 20) under `probabilities` (one per link, in link order), with
+    /// the per-action path's semantics (`states.rs`): a link with min(p, 1 − p) < ε is fixed
+    /// at its likelier state and its deviation mass m goes into the interval
+    /// [(1 − m)·V + m·C_all, (1 − m)·V + m·C_none]; every other state is summed exactly.
     pub fn expected(&mut self, probabilities: &[f64], options: &StateOptions) -> CostEstimate {
-        let p = |i: usize| crate::link::clamp_probability(probabilities[self.links[i]]);
-        let mut value = self.costs[0];
-        if let Some(top) = self.links.len().checked_sub(1) {
-            // Sum out the highest link first: T'[s] = (1 − p) T[s] + p T[s + half]. Each
-            // entry is a convex combination of costs (no cancellation), and p ∈ {0, 1}
-            // picks one state's cost bit for bit (the baseline's ties stay exact).
-            let half = self.costs.len() / 2;
-            let pt = p(top);
-            self.scratch.clear();
-            self.scratch.extend(
-                self.costs[..half]
-                    .iter()
-                    .zip(&self.costs[half..])
-                    .map(|(absent, present)| (1.0 - pt) * absent + pt * present),
-            );
-            for i in (0..top).rev() {
-                let (pi, half) = (p(i), 1 << i);
-                let (low, high) = self.scratch.split_at_mut(half);
-                for (absent, present) in low.iter_mut().zip(&high[..half]) {
-                    *absent = (1.0 - pi) * *absent + pi * present;
-                }
-            }
-            value = self.scratch[0];
-        }
         let epsilon = options.epsilon.max(0.0);
-        let uncertain_links = (0..self.links.len())
-            .filter(|&i| {
-                let q = p(i).min(1.0 - p(i));
-                q >= epsilon && q > 0.0
-            })
-            .count();
+        let mut fixed_log_mode = 0.0; // Σ ln(1 − q) over the ε-fixed links
+        let mut uncertain_links = 0;
+        let mut p = std::mem::take(&mut self.fixed);
+        p.clear();
+        for &l in &self.links {
+            let pl = crate::link::clamp_probability(probabilities[l]);
+            let q = pl.min(1.0 - pl);
+            if q >= epsilon && q > 0.0 {
+                uncertain_links += 1;
+                p.push(pl);
+            } else {
+                fixed_log_mode += (-q).ln_1p();
+                p.push(if pl >= 0.5 { 1.0 } else { 0.0 });
+            }
+        }
+        let value = contract(&self.costs, &mut self.scratch, &p);
+        self.fixed = p;
+        let missing = -fixed_log_mode.exp_m1();
+        let (all, none) = (self.costs[self.costs.len() - 1], self.costs[0]);
+        let kept = value * (1.0 - missing);
+        let (lower, upper) = (kept + missing * all, kept + missing * none);
         CostEstimate {
-            expected: value,
-            lower: value,
-            upper: value,
+            expected: value.clamp(lower, upper),
+            lower,
+            upper,
             exact: true,
             states_evaluated: self.states(),
-            unexplored_mass: 0.0,
+            unexplored_mass: missing,
             uncertain_links,
             pruned: false,
         }
     }
+}
+
+/// Σ_s P(s) costs[s] for independent links present with probabilities `p` (table bit
+/// order). Sums out the highest link first: T'[s] = (1 − p) T[s] + p T[s + half]. Each
+/// entry is a convex combination of costs (no cancellation), and p ∈ {0, 1} picks one
+/// state's cost bit for bit (the baseline's ties stay exact).
+fn contract(costs: &[f64], scratch: &mut Vec<f64>, p: &[f64]) -> f64 {
+    let Some(top) = p.len().checked_sub(1) else {
+        return costs[0];
+    };
+    let half = costs.len() / 2;
+    let pt = p[top];
+    scratch.clear();
+    scratch.extend(
+        costs[..half]
+            .iter()
+            .zip(&costs[half..])
+            .map(|(absent, present)| (1.0 - pt) * absent + pt * present),
+    );
+    for i in (0..top).rev() {
+        let (pi, half) = (p[i], 1 << i);
+        let (low, high) = scratch.split_at_mut(half);
+        for (absent, present) in low.iter_mut().zip(&high[..half]) {
+            *absent = (1.0 - pi) * *absent + pi * present;
+        }
+    }
+    scratch[0]
 }
 
 /// The depth-first walk over the links' states that fills the table.
