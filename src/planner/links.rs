@@ -56,12 +56,18 @@ pub struct LinkPredictor<'a> {
     links: Vec<LinkSpec>,
     /// Action pair (i·k + j) → the first pair with the same difference of moves.
     same_difference: Vec<usize>,
-    cache: Vec<Option<LinkOutcome>>,
+    /// Slot (link × action pair) → index into `outcomes`, or [`EMPTY`]: 4 bytes per slot to
+    /// initialise instead of a whole outcome (a plan fills a few tens of its slots).
+    cache: Vec<u32>,
+    outcomes: Vec<LinkOutcome>,
     /// Every link's Jacobian and probability under the last joint action asked for
     /// ([`Self::joint_outcomes`]), reused from call to call.
     jacobians: Vec<LinkJacobian>,
     probabilities: Vec<f64>,
 }
+
+/// A cache slot not predicted yet.
+const EMPTY: u32 = u32::MAX;
 
 /// A link's cache slot under a joint action, with the action pair it was keyed by.
 #[derive(Clone, Copy)]
@@ -113,7 +119,8 @@ impl<'a> LinkPredictor<'a> {
             follower_slot,
             links,
             same_difference,
-            cache: vec![None; slots],
+            cache: vec![EMPTY; slots],
+            outcomes: Vec::new(),
             jacobians: Vec::new(),
             probabilities: Vec::new(),
         }
@@ -142,10 +149,15 @@ impl<'a> LinkPredictor<'a> {
     /// Link `index` under `joint`.
     pub fn outcome(&mut self, index: usize, joint: &[usize]) -> LinkOutcome {
         let place = self.place(index, joint);
-        match self.cache[place.slot] {
+        match self.cached(place.slot) {
             Some(hit) => hit,
             None => self.fill(index, joint, place),
         }
+    }
+
+    fn cached(&self, slot: usize) -> Option<LinkOutcome> {
+        let at = self.cache[slot];
+        (at != EMPTY).then(|| self.outcomes[at as usize])
     }
 
     /// Every link's Jacobian and probability under `joint`, in link order (buffers owned by the
@@ -177,8 +189,32 @@ impl<'a> LinkPredictor<'a> {
         result.map(|()| (&self.jacobians[..], &self.probabilities[..]))
     }
 
-    /// [`Self::outcome`], checking `cancel` before a prediction that is not cached yet (one
-    /// Monte Carlo link can take seconds; a cached one is a lookup, not worth a clock read).
+    /// Every link's probability under `joint`, in link order: [`Self::joint_outcomes`]
+    /// without the Jacobians, for a caller whose state costs do not depend on the action.
+    pub fn joint_probabilities(
+        &mut self,
+        joint: &[usize],
+        cancel: &Cancel,
+    ) -> Result<&[f64], Interrupted> {
+        let mut probabilities = std::mem::take(&mut self.probabilities);
+        probabilities.clear();
+        let mut result = Ok(());
+        for l in 0..self.links.len() {
+            match self.outcome_checked(l, joint, cancel) {
+                Ok(outcome) => probabilities.push(outcome.probability),
+                Err(interrupted) => {
+                    result = Err(interrupted);
+                    break;
+                }
+            }
+        }
+        self.probabilities = probabilities;
+        result.map(|()| &self.probabilities[..])
+    }
+
+    /// [`Self::outcome`], checking `cancel` before a Monte Carlo prediction that is not
+    /// cached yet: one can take seconds. The closed-form methods take a microsecond or two
+    /// per link, less than the clock read; the search checks once per joint action anyway.
     fn outcome_checked(
         &mut self,
         index: usize,
@@ -186,10 +222,12 @@ impl<'a> LinkPredictor<'a> {
         cancel: &Cancel,
     ) -> Result<LinkOutcome, Interrupted> {
         let place = self.place(index, joint);
-        match self.cache[place.slot] {
+        match self.cached(place.slot) {
             Some(hit) => Ok(hit),
             None => {
-                cancel.check()?;
+                if matches!(self.method, Method::MonteCarlo { .. }) {
+                    cancel.check()?;
+                }
                 Ok(self.fill(index, joint, place))
             }
         }
@@ -229,7 +267,14 @@ impl<'a> LinkPredictor<'a> {
             )
         };
         let fresh = self.predict(index, spec, control_a, control_b);
-        self.cache[slot] = Some(fresh);
+        // Past u32 indices (links × k² slots of that size could not be allocated anyway)
+        // the outcome is simply not cached.
+        if let Ok(at) = u32::try_from(self.outcomes.len())
+            && at != EMPTY
+        {
+            self.cache[slot] = at;
+            self.outcomes.push(fresh);
+        }
         fresh
     }
 

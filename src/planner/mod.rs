@@ -217,7 +217,7 @@ pub fn plan(
         let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
             cancel.check()?;
             if let Some(table) = &mut table {
-                let (_, probabilities) = predictor.joint_outcomes(joint, cancel)?;
+                let probabilities = predictor.joint_probabilities(joint, cancel)?;
                 return Ok(table.expected(probabilities, &state_options));
             }
             let estimate =
