@@ -215,7 +215,7 @@ fn predict_placement(request: &pb::PredictConnectivityRequest) -> Placement {
 }
 
 /// Plans at most this small run inline: the paper's team (3 robots, an anchor, 25 joint
-/// actions, 6 links) plans exactly in ~37 µs (criterion; ~50 µs when inline was measured).
+/// actions, 6 links) plans exactly in ~20 µs (criterion; ~50 µs when inline was measured).
 const INLINE_MAX_PLAN_NODES: usize = 4;
 const INLINE_MAX_JOINT_ACTIONS: usize = 25;
 
