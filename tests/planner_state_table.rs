@@ -236,6 +236,36 @@ fn table_plan_agrees_with_per_action_plans_and_brute_force() {
     assert!((chosen.expected_cost - least).abs() <= 1e-12 * least);
 }
 
+/// A state budget below the table's 2^L states is honoured: the per-action path runs and
+/// cuts the chosen action's enumeration (no exact cost) where the table would have
+/// evaluated all 64 states.
+#[test]
+fn a_state_budget_below_the_table_keeps_the_per_action_path() {
+    let problem = paper_problem();
+    let options = PlanOptions {
+        epsilon: 0.0,
+        ..PlanOptions::default()
+    };
+    let full = plan(&problem, &options, &Cancel::never()).unwrap();
+    assert!(full.cost_exact && full.states_evaluated == 64);
+    let uncertain = full.uncertain_links;
+    assert!(uncertain >= 2, "the paper team has uncertain links");
+    // Half the chosen action's 2^k states: below the table's 64 as well.
+    let tight = PlanOptions {
+        state_budget: 1 << (uncertain - 1),
+        ..options
+    };
+    let cut = plan(&problem, &tight, &Cancel::never()).unwrap();
+    assert!(
+        !cut.cost_exact,
+        "{} of {} states",
+        tight.state_budget,
+        1 << uncertain
+    );
+    assert!(cut.cost_lower < cut.cost_upper);
+    assert!(cut.cost_lower <= full.expected_cost && full.expected_cost <= cut.cost_upper);
+}
+
 /// The range model's Jacobians follow the predicted means, so each action is evaluated on
 /// its own (no table): the state count is not the table's single 2^L.
 #[test]

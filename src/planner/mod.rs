@@ -210,7 +210,7 @@ pub fn plan(
         .checked_pow(followers.len() as u32)
         .is_some_and(|total| total <= options.action_budget as u128);
 
-    let mut table = shared_state_table(problem, &prior, &predictor, followers.len());
+    let mut table = shared_state_table(problem, options, &prior, &predictor, followers.len());
     let mut states_evaluated = table.as_ref().map_or(0, StateCostTable::states);
     let mut baseline_actions = 0u64;
     let seen = {
@@ -297,9 +297,11 @@ pub fn plan(
 /// The table of every link state's cost, when it is shared by all joint actions (a linear
 /// measurement model, `state_table.rs`) and pays for itself: its 2^L states cost about as
 /// much as screening a few tens of joint actions one by one, so it is built when the
-/// search evaluates at least 2^L / 8 of them (the paper team: 64 states, 25 actions).
+/// search evaluates at least 2^L / 8 of them (the paper team: 64 states, 25 actions), and
+/// only when 2^L is within the caller's state budget.
 fn shared_state_table(
     problem: &PlanningProblem,
+    options: &PlanOptions,
     prior: &PredictedPrior,
     predictor: &LinkPredictor<'_>,
     followers: usize,
@@ -321,8 +323,10 @@ fn shared_state_table(
     let informative = jacobians.iter().filter(|j| j.rows > 0).count();
     // At least one sweep of the search: every follower tries every action.
     let actions = (followers * problem.follower_actions.len()) as u64;
-    let worth_it =
-        informative <= state_table::TABLE_MAX_LINKS && (1u64 << informative) <= 8 * actions.max(1);
+    let states = 1u64 << informative.min(state_table::TABLE_MAX_LINKS + 1);
+    let worth_it = informative <= state_table::TABLE_MAX_LINKS
+        && states <= 8 * actions.max(1)
+        && states <= options.state_budget as u64;
     worth_it
         .then(|| StateCostTable::build(prior, &jacobians))
         .flatten()
