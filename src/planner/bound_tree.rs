@@ -256,30 +256,37 @@ impl CovarianceUpdate {
             j.coeff[(1, 0)],
             j.coeff[(1, 1)],
         );
+        // Zipped slices throughout: no index, no bounds check in the d-long loops.
+        let rows = h0.iter_mut().zip(h1.iter_mut()).zip(ax.iter().zip(ay));
         match j.b {
             Some(b) => {
                 let (bx, by) = (column(2 * b), column(2 * b + 1));
-                for k in 0..d {
-                    let (rx, ry) = (ax[k] - bx[k], ay[k] - by[k]);
-                    h0[k] = c00 * rx + c01 * ry;
-                    h1[k] = c10 * rx + c11 * ry;
+                for (((h0k, h1k), (ak, ayk)), (bk, byk)) in rows.zip(bx.iter().zip(by)) {
+                    let (rx, ry) = (ak - bk, ayk - byk);
+                    *h0k = c00 * rx + c01 * ry;
+                    *h1k = c10 * rx + c11 * ry;
                 }
             }
             None => {
-                for k in 0..d {
-                    h0[k] = c00 * ax[k] + c01 * ay[k];
-                    h1[k] = c10 * ax[k] + c11 * ay[k];
+                for ((h0k, h1k), (ak, ayk)) in rows {
+                    *h0k = c00 * ak + c01 * ayk;
+                    *h1k = c10 * ak + c11 * ayk;
                 }
             }
         }
         let m = innovation_inverse(e, j)? * weight;
-        for k in 0..d {
-            g0[k] = m[(0, 0)] * h0[k] + m[(0, 1)] * h1[k];
-            g1[k] = m[(1, 0)] * h0[k] + m[(1, 1)] * h1[k];
+        let (m00, m01, m10, m11) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
+        for (((g0k, g1k), a), b) in g0
+            .iter_mut()
+            .zip(g1.iter_mut())
+            .zip(h0.iter())
+            .zip(h1.iter())
+        {
+            *g0k = m00 * a + m01 * b;
+            *g1k = m10 * a + m11 * b;
         }
         let data = e.as_mut_slice();
-        for (k, column) in data.chunks_exact_mut(d).enumerate() {
-            let (x, y) = (g0[k], g1[k]);
+        for ((column, x), y) in data.chunks_exact_mut(d).zip(g0.iter()).zip(g1.iter()) {
             for ((value, a), b) in column.iter_mut().zip(h0.iter()).zip(h1.iter()) {
                 *value -= a * x + b * y;
             }

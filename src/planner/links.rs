@@ -54,6 +54,9 @@ pub struct LinkPredictor<'a> {
     /// Robot → index among the followers.
     follower_slot: Vec<Option<usize>>,
     links: Vec<LinkSpec>,
+    /// Per link, the follower slots of its two ends (`None`: a leader or an anchor, whose
+    /// move does not depend on the joint action).
+    ends: Vec<(Option<usize>, Option<usize>)>,
     /// Action pair (i·k + j) → the first pair with the same difference of moves.
     same_difference: Vec<usize>,
     /// Slot (link × action pair) → index into `outcomes`, or [`EMPTY`]: 4 bytes per slot to
@@ -88,7 +91,7 @@ impl<'a> LinkPredictor<'a> {
         actions: &'a [Vector2<f64>],
     ) -> Self {
         let mut next = 0;
-        let follower_slot = team
+        let follower_slot: Vec<Option<usize>> = team
             .robots
             .iter()
             .map(|r| {
@@ -99,6 +102,8 @@ impl<'a> LinkPredictor<'a> {
             })
             .collect();
         let links = possible_links(team.robot_count(), team.anchors.len());
+        let slot_of = |node: usize| follower_slot.get(node).copied().flatten();
+        let ends = links.iter().map(|l| (slot_of(l.a), slot_of(l.b))).collect();
         let k = actions.len();
         let slots = links.len() * k * k;
         let same_difference = (0..k * k)
@@ -118,6 +123,7 @@ impl<'a> LinkPredictor<'a> {
             actions,
             follower_slot,
             links,
+            ends,
             same_difference,
             cache: vec![EMPTY; slots],
             outcomes: Vec::new(),
@@ -135,14 +141,6 @@ impl<'a> LinkPredictor<'a> {
         match self.follower_slot[i] {
             Some(f) => self.actions[joint[f]],
             None => self.team.robots[i].control,
-        }
-    }
-
-    fn action_index(&self, node: usize, joint: &[usize]) -> usize {
-        if node < self.team.robot_count() {
-            self.follower_slot[node].map_or(0, |f| joint[f])
-        } else {
-            0
         }
     }
 
@@ -200,8 +198,8 @@ impl<'a> LinkPredictor<'a> {
         probabilities.clear();
         let mut result = Ok(());
         for l in 0..self.links.len() {
-            match self.outcome_checked(l, joint, cancel) {
-                Ok(outcome) => probabilities.push(outcome.probability),
+            match self.probability_checked(l, joint, cancel) {
+                Ok(probability) => probabilities.push(probability),
                 Err(interrupted) => {
                     result = Err(interrupted);
                     break;
@@ -233,12 +231,32 @@ impl<'a> LinkPredictor<'a> {
         }
     }
 
+    /// The probability of [`Self::outcome_checked`], without copying the whole outcome.
+    fn probability_checked(
+        &mut self,
+        index: usize,
+        joint: &[usize],
+        cancel: &Cancel,
+    ) -> Result<f64, Interrupted> {
+        let place = self.place(index, joint);
+        match self.cache[place.slot] {
+            EMPTY => {
+                if matches!(self.method, Method::MonteCarlo { .. }) {
+                    cancel.check()?;
+                }
+                Ok(self.fill(index, joint, place).probability)
+            }
+            at => Ok(self.outcomes[at as usize].probability),
+        }
+    }
+
     /// Where link `index` under `joint` is cached.
     fn place(&self, index: usize, joint: &[usize]) -> Place {
-        let spec = self.links[index];
+        let (a, b) = self.ends[index];
         let k = self.actions.len();
-        let mut pair = self.action_index(spec.a, joint) * k + self.action_index(spec.b, joint);
-        let followers = self.is_follower(spec.a) && self.is_follower(spec.b);
+        let action = |slot: Option<usize>| slot.map_or(0, |f| joint[f]);
+        let mut pair = action(a) * k + action(b);
+        let followers = a.is_some() && b.is_some();
         if followers {
             pair = self.same_difference[pair];
         }
@@ -276,10 +294,6 @@ impl<'a> LinkPredictor<'a> {
             self.outcomes.push(fresh);
         }
         fresh
-    }
-
-    fn is_follower(&self, node: usize) -> bool {
-        self.follower_slot.get(node).is_some_and(Option::is_some)
     }
 
     /// The move of node `node` (zero for an anchor).

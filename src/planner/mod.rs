@@ -241,7 +241,7 @@ pub fn plan(
         memo.seen
     };
     let (chosen, tied_actions) = search::choose(&seen, options.tie_break);
-    let mut estimate = seen[&chosen];
+    let mut estimate = seen[chosen.as_slice()];
     if !estimate.exact {
         // The chosen action's interval is refined to the target (δ, the state budget).
         estimate = evaluate_joint_below(

@@ -12,6 +12,7 @@ use std::collections::BTreeMap;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use smallvec::SmallVec;
 
 use super::states::CostEstimate;
 use super::{PlanError, TieBreak};
@@ -35,11 +36,15 @@ pub fn beyond(lower: f64, bar: f64) -> bool {
     lower > bar && !ties(lower, bar)
 }
 
+/// A joint action (one action index per follower) as a memo key: inline up to four
+/// followers, so a search of a small team allocates no key per action.
+pub type Joint = SmallVec<[usize; 4]>;
+
 /// Evaluates joint actions (memoised), in any order. The evaluator gets a bar: it may stop
 /// refining (a `pruned` estimate) once the action's lower bound is [`beyond`] it.
 pub struct Memo<F> {
     pub evaluate: F,
-    pub seen: BTreeMap<Vec<usize>, CostEstimate>,
+    pub seen: BTreeMap<Joint, CostEstimate>,
 }
 
 impl<F> Memo<F>
@@ -63,7 +68,7 @@ where
             }
         }
         let fresh = (self.evaluate)(joint, bar)?;
-        self.seen.insert(joint.to_vec(), fresh);
+        self.seen.insert(Joint::from_slice(joint), fresh);
         Ok(fresh)
     }
 
@@ -73,7 +78,7 @@ where
     /// no later action (larger lower bound) can beat or tie the best and the rest stay
     /// pruned. Safe for the argmin and for the tie set (overlapping intervals are refined).
     pub fn exhaustive(&mut self, followers: usize, actions: usize) -> Result<(), PlanError> {
-        let mut joint = vec![0usize; followers];
+        let mut joint: Joint = smallvec::smallvec![0; followers];
         let mut all = Vec::new();
         // The least first-pass upper bound: the best action costs at most this.
         let mut best_upper = f64::INFINITY;
@@ -145,13 +150,13 @@ where
 
 /// The chosen joint action among the evaluated ones, and how many tied with it. Pruned
 /// estimates are left out: their lower bound is beyond a final estimate's upper bound.
-pub fn choose(seen: &BTreeMap<Vec<usize>, CostEstimate>, tie_break: TieBreak) -> (Vec<usize>, u32) {
+pub fn choose(seen: &BTreeMap<Joint, CostEstimate>, tie_break: TieBreak) -> (Vec<usize>, u32) {
     let min = seen
         .values()
         .filter(|e| !e.pruned)
         .map(|e| e.expected)
         .fold(f64::INFINITY, f64::min);
-    let mut tied: Vec<&Vec<usize>> = seen
+    let mut tied: Vec<&Joint> = seen
         .iter()
         .filter(|(_, e)| !e.pruned && ties(e.expected, min))
         .map(|(k, _)| k)
@@ -161,5 +166,5 @@ pub fn choose(seen: &BTreeMap<Vec<usize>, CostEstimate>, tie_break: TieBreak) ->
         TieBreak::First => 0,
         TieBreak::Random { seed } => ChaCha8Rng::seed_from_u64(seed).random_range(0..tied.len()),
     };
-    (tied[pick].clone(), tied.len() as u32)
+    (tied[pick].to_vec(), tied.len() as u32)
 }

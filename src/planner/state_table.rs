@@ -99,7 +99,9 @@ impl StateCostTable {
                 uncertain_links += 1;
                 p.push(pl);
             } else {
-                fixed_log_mode += (-q).ln_1p();
+                if q > 0.0 {
+                    fixed_log_mode += (-q).ln_1p();
+                }
                 p.push(if pl >= 0.5 { 1.0 } else { 0.0 });
             }
         }
@@ -178,7 +180,9 @@ impl Walk<'_> {
         }
         // Present: the slot below is free (deeper writes go further down).
         let (above, below) = self.levels.split_at_mut(depth + 1);
-        below[0].copy_from(&above[source]);
+        below[0]
+            .as_mut_slice()
+            .copy_from_slice(above[source].as_slice());
         self.update.apply(&mut below[0], jac, 1.0)?;
         self.visit(depth + 1, depth + 1, state | 1 << depth)?;
         self.visit(depth + 1, source, state)

@@ -393,7 +393,9 @@ fn enumerate_depth_first(
             }
             // Present: the slot below is free (deeper writes go further down).
             let (above, below) = self.levels.split_at_mut(depth + 1);
-            below[0].copy_from(&above[source]);
+            below[0]
+                .as_mut_slice()
+                .copy_from_slice(above[source].as_slice());
             self.update.apply(&mut below[0], jac, 1.0)?;
             self.visit(depth + 1, depth + 1, mass * p)?;
             self.visit(depth + 1, source, mass * (1.0 - p))
