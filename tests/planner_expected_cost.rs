@@ -247,3 +247,35 @@ fn coinciding_range_means_carry_no_information() {
     let j = model.jacobian(0, Some(1), Vector2::new(1.0, 1.0), Vector2::new(1.0, 1.0));
     assert_eq!(j.rows, 0);
 }
+
+/// The depth-first walk over all 2^k states (δ = 0 and a budget that fits them) stops at a
+/// passed deadline instead of running on: 18 uncertain links, 262,144 states.
+#[test]
+fn full_enumeration_stops_at_a_passed_deadline() {
+    let t = team(
+        &[
+            (0.0, 3.0, Role::Leader),
+            (3.0, 5.0, Role::Follower),
+            (4.0, 2.0, Role::Follower),
+            (1.0, 1.0, Role::Leader),
+        ],
+        &[(0.0, 0.0), (5.0, 5.0), (2.0, 6.0)],
+        0.1,
+        0.04,
+    );
+    let model = MeasurementModel::RelativePosition {
+        noise: Matrix2::identity() * 0.05,
+    };
+    let jacobians = link_jacobians(&t, &model);
+    assert_eq!(jacobians.len(), 18);
+    let probs = vec![0.5; 18];
+    let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
+    let late = Cancel::with_deadline(std::time::Instant::now());
+    let stopped = expected_cost(&prior, &jacobians, &probs, &NO_CUT, &late);
+    assert_eq!(
+        stopped,
+        Err(clamp_planner::planner::PlanError::Interrupted(
+            clamp_planner::cancel::Interrupted::DeadlineExceeded
+        ))
+    );
+}

@@ -3,7 +3,7 @@
 
 mod planner_support;
 
-use clamp_planner::belief::Role;
+use clamp_planner::belief::{Role, TeamBelief};
 use clamp_planner::cancel::Cancel;
 use clamp_planner::ekf::predicted_covariance;
 use clamp_planner::link::Method;
@@ -14,6 +14,23 @@ use clamp_planner::planner::{
 };
 use nalgebra::{Matrix2, Vector2};
 use planner_support::{brute_force_team, correlate, dense_links, link_jacobians, team};
+
+/// Leader (0, 3), follower (3, 5), `third` at (4, 2), anchor at the origin; prior 0.1 I plus
+/// a deterministic correlation of `correlation`, motion noise 0.04 I.
+fn three_robots(third: Role, correlation: f64) -> TeamBelief {
+    let mut t = team(
+        &[
+            (0.0, 3.0, Role::Leader),
+            (3.0, 5.0, Role::Follower),
+            (4.0, 2.0, third),
+        ],
+        &[(0.0, 0.0)],
+        0.1,
+        0.04,
+    );
+    correlate(&mut t, correlation);
+    t
+}
 
 fn linear() -> MeasurementModel {
     MeasurementModel::RelativePosition {
@@ -33,17 +50,7 @@ const NO_EPSILON: StateOptions = StateOptions {
 /// the ends and within 1e-12 of them.
 #[test]
 fn table_expectation_equals_brute_force() {
-    let mut t = team(
-        &[
-            (0.0, 3.0, Role::Leader),
-            (3.0, 5.0, Role::Follower),
-            (4.0, 2.0, Role::Leader),
-        ],
-        &[(0.0, 0.0)],
-        0.1,
-        0.04,
-    );
-    correlate(&mut t, 0.05);
+    let t = three_robots(Role::Leader, 0.05);
     let model = linear();
     let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
     let mut table = StateCostTable::build(&prior, &link_jacobians(&t, &model)).expect("6 links");
@@ -73,17 +80,7 @@ fn table_expectation_equals_brute_force() {
 /// those links fixed at their likelier state, their deviation mass in the interval.
 #[test]
 fn table_fixes_epsilon_links_like_the_per_action_enumeration() {
-    let mut t = team(
-        &[
-            (0.0, 3.0, Role::Leader),
-            (3.0, 5.0, Role::Follower),
-            (4.0, 2.0, Role::Follower),
-        ],
-        &[(0.0, 0.0)],
-        0.1,
-        0.04,
-    );
-    correlate(&mut t, 0.03);
+    let t = three_robots(Role::Follower, 0.03);
     let model = linear();
     let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
     let jacobians = link_jacobians(&t, &model);
@@ -123,16 +120,7 @@ fn table_fixes_epsilon_links_like_the_per_action_enumeration() {
 /// same bits whichever other states surround it: the A-optimality baseline's ties rely on it.
 #[test]
 fn certain_links_pick_one_state_bit_for_bit() {
-    let t = team(
-        &[
-            (0.0, 3.0, Role::Leader),
-            (3.0, 5.0, Role::Follower),
-            (4.0, 2.0, Role::Follower),
-        ],
-        &[(0.0, 0.0)],
-        0.1,
-        0.04,
-    );
+    let t = three_robots(Role::Follower, 0.0);
     let model = linear();
     let prior = PredictedPrior::new(predicted_covariance(&t), t.leaders());
     let mut table = StateCostTable::build(&prior, &link_jacobians(&t, &model)).expect("6 links");
@@ -161,17 +149,7 @@ fn certain_links_pick_one_state_bit_for_bit() {
 }
 
 fn paper_problem() -> PlanningProblem {
-    let mut t = team(
-        &[
-            (0.0, 3.0, Role::Leader),
-            (3.0, 5.0, Role::Follower),
-            (4.0, 2.0, Role::Follower),
-        ],
-        &[(0.0, 0.0)],
-        0.1,
-        0.04,
-    );
-    correlate(&mut t, 0.02);
+    let mut t = three_robots(Role::Follower, 0.02);
     t.robots[0].control = Vector2::new(0.7, 0.7);
     PlanningProblem {
         team: t,

@@ -6,7 +6,8 @@
 //! does not depend on the followers' moves (docs/planner.md, "Model"). So all 2^L link
 //! states cost the same under every joint action; only their probabilities (eq. 18) change.
 //! The table holds the 2^L costs, built once by a depth-first walk (one Kalman update per
-//! present link, as in `states::enumerate_depth_first`), and a joint action's expected
+//! present link, [`walk_states`], which the per-action enumeration uses too), and a joint
+//! action's expected
 //! cost (eq. 20) is the multilinear contraction of the table with its link probabilities:
 //! 2^L − 1 multiply-adds over every state, no δ cut and no bounds to refine. ε-links are
 //! fixed as in the per-action path, so both paths give the same answer to rounding.
@@ -47,16 +48,16 @@ impl StateCostTable {
             return None;
         }
         let informative: Vec<&LinkJacobian> = links.iter().map(|&l| &jacobians[l]).collect();
-        let dim = prior.covariance.nrows();
-        let mut walk = Walk {
-            links: &informative,
-            levels: vec![prior.covariance.clone(); informative.len() + 1],
-            update: CovarianceUpdate::new(dim),
-            prior,
-            costs: vec![0.0; 1 << informative.len()],
+        let mut costs = vec![0.0; 1 << informative.len()];
+        let mut fill = |state: usize, cost: f64| -> Result<(), std::convert::Infallible> {
+            costs[state] = cost;
+            Ok(())
         };
-        walk.visit(0, 0, 0)?;
-        let mut costs = walk.costs;
+        match walk_states(prior, prior.covariance.clone(), &informative, &mut fill) {
+            Ok(Some(())) => {}
+            Ok(None) => return None,
+            Err(never) => match never {},
+        }
         // Monotone in the links (each adds information): clamp rounding into
         // [C_all, C_none] so that every expectation stays inside them too.
         let (all, none) = (costs[costs.len() - 1], costs[0]);
@@ -128,7 +129,7 @@ impl StateCostTable {
 /// order). Sums out the highest link first: T'[s] = (1 − p) T[s] + p T[s + half]. Each
 /// entry is a convex combination of costs (no cancellation), and p ∈ {0, 1} picks one
 /// state's cost bit for bit (the baseline's ties stay exact).
-fn contract(costs: &[f64], scratch: &mut Vec<f64>, p: &[f64]) -> f64 {
+pub(super) fn contract(costs: &[f64], scratch: &mut Vec<f64>, p: &[f64]) -> f64 {
     let Some(top) = p.len().checked_sub(1) else {
         return costs[0];
     };
@@ -151,39 +152,76 @@ fn contract(costs: &[f64], scratch: &mut Vec<f64>, p: &[f64]) -> f64 {
     scratch[0]
 }
 
-/// The depth-first walk over the links' states that fills the table.
-struct Walk<'a> {
+/// Visits every state of `links` depth first from the covariance `start` (the state with
+/// none of them present), calling `leaf(state, cost)` with the leaders' cost (eq. 19) of
+/// each; bit i of `state` is link i present. Each state's covariance follows from its
+/// parent's by one Kalman update (the link made present), so the 2^k states cost
+/// 2^(k−1) − 1 updates and no solve (the last link's two states share one covariance, by its
+/// trace reduction), present before absent at every level. `Ok(None)` when an update is not
+/// positive definite; a `leaf` error stops the walk (e.g. a cancellation).
+pub(super) fn walk_states<E>(
+    prior: &PredictedPrior,
+    start: DMatrix<f64>,
+    links: &[&LinkJacobian],
+    leaf: &mut dyn FnMut(usize, f64) -> Result<(), E>,
+) -> Result<Option<()>, E> {
+    let dim = start.nrows();
+    let mut walk = Walk {
+        links,
+        levels: vec![start; links.len() + 1],
+        update: CovarianceUpdate::new(dim),
+        prior,
+        leaf,
+    };
+    match walk.visit(0, 0, 0) {
+        Ok(()) => Ok(Some(())),
+        Err(Stop::Numerical) => Ok(None),
+        Err(Stop::Leaf(e)) => Err(e),
+    }
+}
+
+/// Why a walk stopped early.
+enum Stop<E> {
+    /// An update was not positive definite.
+    Numerical,
+    Leaf(E),
+}
+
+/// The depth-first walk of [`walk_states`].
+struct Walk<'a, E> {
     links: &'a [&'a LinkJacobian],
     /// levels[i]: the covariance of a state whose deepest present link is at depth i − 1.
     levels: Vec<DMatrix<f64>>,
     update: CovarianceUpdate,
     prior: &'a PredictedPrior,
-    costs: Vec<f64>,
+    leaf: &'a mut dyn FnMut(usize, f64) -> Result<(), E>,
 }
 
-impl Walk<'_> {
-    /// Fills the states below `depth` (bits `depth..` of `state` still clear) from the
-    /// covariance in `levels[source]`; `None` on an update that is not positive definite.
-    fn visit(&mut self, depth: usize, source: usize, state: usize) -> Option<()> {
+impl<E> Walk<'_, E> {
+    /// Visits the states below `depth` (bits `depth..` of `state` still clear) from the
+    /// covariance in `levels[source]`.
+    fn visit(&mut self, depth: usize, source: usize, state: usize) -> Result<(), Stop<E>> {
         let Some(&jac) = self.links.get(depth) else {
             // No link at all.
-            self.costs[state] = self.prior.leader_trace(&self.levels[source]);
-            return Some(());
+            let cost = self.prior.leader_trace(&self.levels[source]);
+            return (self.leaf)(state, cost).map_err(Stop::Leaf);
         };
         if depth + 1 == self.links.len() {
             // The last link: both states' costs from the one covariance, no update.
             let absent = self.prior.leader_trace(&self.levels[source]);
-            let reduction = leader_reduction(&self.levels[source], jac, &self.prior.leader_coords)?;
-            self.costs[state] = absent;
-            self.costs[state | 1 << depth] = absent - reduction;
-            return Some(());
+            let reduction = leader_reduction(&self.levels[source], jac, &self.prior.leader_coords)
+                .ok_or(Stop::Numerical)?;
+            (self.leaf)(state | 1 << depth, absent - reduction).map_err(Stop::Leaf)?;
+            return (self.leaf)(state, absent).map_err(Stop::Leaf);
         }
         // Present: the slot below is free (deeper writes go further down).
         let (above, below) = self.levels.split_at_mut(depth + 1);
         below[0]
             .as_mut_slice()
             .copy_from_slice(above[source].as_slice());
-        self.update.apply(&mut below[0], jac, 1.0)?;
+        self.update
+            .apply(&mut below[0], jac, 1.0)
+            .ok_or(Stop::Numerical)?;
         self.visit(depth + 1, depth + 1, state | 1 << depth)?;
         self.visit(depth + 1, source, state)
     }

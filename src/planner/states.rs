@@ -21,11 +21,10 @@ use std::collections::BinaryHeap;
 use nalgebra::DMatrix;
 
 use super::PlanError;
-use super::bound_tree::{
-    CovarianceUpdate, Refinement, TreeLink, TreeProblem, leader_cost, leader_reduction,
-};
+use super::bound_tree::{Refinement, TreeLink, TreeProblem, leader_cost};
 use super::cost::PredictedPrior;
-use crate::cancel::Cancel;
+use super::state_table::walk_states;
+use crate::cancel::{Cancel, Interrupted};
 use crate::measurement::LinkJacobian;
 
 /// How far to enumerate link states (see [`super::PlanOptions`]).
@@ -195,7 +194,9 @@ pub fn expected_cost_below(
         return Ok(estimate);
     }
     // Few uncertain links: all 2^k states (no δ cut), within the budget.
-    if fits && let Some(estimate) = enumerate_depth_first(prior, links, probabilities, epsilon)? {
+    if fits
+        && let Some(estimate) = enumerate_depth_first(prior, links, probabilities, epsilon, cancel)?
+    {
         return Ok(estimate);
     }
     let options = if branchable <= ENUMERATE_MAX_LINKS {
@@ -338,6 +339,7 @@ fn enumerate_depth_first(
     links: &[LinkJacobian],
     probabilities: &[f64],
     epsilon: f64,
+    cancel: &Cancel,
 ) -> Result<Option<CostEstimate>, PlanError> {
     let numerical = |e: crate::ekf::EkfError| PlanError::InvalidProblem(e.to_string());
     let mut fixed_log_mode = 0.0; // Σ ln(1 − q) over ε-fixed links
@@ -359,66 +361,31 @@ fn enumerate_depth_first(
     }
     let (cost_all, cost_none) = cost_range(prior, links)?;
     let start = prior.posterior(fixed_present).map_err(numerical)?;
-
-    struct Walk<'a> {
-        uncertain: &'a [(&'a LinkJacobian, f64)],
-        /// levels[i]: the covariance of a state whose deepest present link is at depth i − 1.
-        levels: Vec<nalgebra::DMatrix<f64>>,
-        update: CovarianceUpdate,
-        prior: &'a PredictedPrior,
-        range: (f64, f64),
-        weighted: f64,
-        explored: f64,
-    }
-    impl Walk<'_> {
-        /// Visits the states below `depth` from the covariance in `levels[source]`; `None`
-        /// on a failed update.
-        fn visit(&mut self, depth: usize, source: usize, mass: f64) -> Option<()> {
-            let Some(&(jac, p)) = self.uncertain.get(depth) else {
-                let cost = self.prior.leader_trace(&self.levels[source]);
-                self.weighted += mass * cost.clamp(self.range.0, self.range.1);
-                self.explored += mass;
-                return Some(());
-            };
-            if depth + 1 == self.uncertain.len() {
-                // The last link: both states' costs from the one covariance, no update.
-                let absent = self.prior.leader_trace(&self.levels[source]);
-                let present = absent
-                    - leader_reduction(&self.levels[source], jac, &self.prior.leader_coords)?;
-                for (cost, m) in [(present, mass * p), (absent, mass * (1.0 - p))] {
-                    self.weighted += m * cost.clamp(self.range.0, self.range.1);
-                    self.explored += m;
-                }
-                return Some(());
-            }
-            // Present: the slot below is free (deeper writes go further down).
-            let (above, below) = self.levels.split_at_mut(depth + 1);
-            below[0]
-                .as_mut_slice()
-                .copy_from_slice(above[source].as_slice());
-            self.update.apply(&mut below[0], jac, 1.0)?;
-            self.visit(depth + 1, depth + 1, mass * p)?;
-            self.visit(depth + 1, source, mass * (1.0 - p))
+    let jacobians: Vec<&LinkJacobian> = uncertain.iter().map(|(j, _)| *j).collect();
+    let (mut weighted, mut explored, mut visited) = (0.0, 0.0, 0u64);
+    // The mass multiplied in link order, as a walk carrying it down would.
+    let mut sum = |state: usize, cost: f64| -> Result<(), Interrupted> {
+        visited += 1;
+        if visited.is_multiple_of(4096) {
+            cancel.check()?;
         }
-    }
-    let dim = start.nrows();
-    let mut walk = Walk {
-        uncertain: &uncertain,
-        levels: vec![start; uncertain.len() + 1],
-        update: CovarianceUpdate::new(dim),
-        prior,
-        range: (cost_all, cost_none),
-        weighted: 0.0,
-        explored: 0.0,
+        let mass: f64 = uncertain
+            .iter()
+            .enumerate()
+            .map(|(i, &(_, p))| if state >> i & 1 == 1 { p } else { 1.0 - p })
+            .product();
+        weighted += mass * cost.clamp(cost_all, cost_none);
+        explored += mass;
+        Ok(())
     };
-    if walk.visit(0, 0, 1.0).is_none() || !walk.weighted.is_finite() {
+    if walk_states(prior, start, &jacobians, &mut sum)?.is_none() || !weighted.is_finite() {
         return Ok(None);
     }
     let fixed_mode_mass = fixed_log_mode.exp();
     Ok(Some(enumerated_estimate(
         Enumerated {
-            weighted: fixed_mode_mass * walk.weighted,
-            explored: fixed_mode_mass * walk.explored,
+            weighted: fixed_mode_mass * weighted,
+            explored: fixed_mode_mass * explored,
             missing: -fixed_log_mode.exp_m1(),
             exact: true,
             states: 1u64 << uncertain.len(),
@@ -787,9 +754,10 @@ mod tests {
                     screen: false,
                 };
                 let cancel = Cancel::never();
-                let walk = enumerate_depth_first(&prior, &links, &probabilities, options.epsilon)
-                    .unwrap()
-                    .expect("positive definite updates");
+                let walk =
+                    enumerate_depth_first(&prior, &links, &probabilities, options.epsilon, &cancel)
+                        .unwrap()
+                        .expect("positive definite updates");
                 let ordered =
                     enumerate_states(&prior, &links, &probabilities, &options, &cancel).unwrap();
                 assert!(walk.exact && ordered.exact, "{model:?}");
