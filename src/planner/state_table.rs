@@ -16,7 +16,9 @@ use nalgebra::DMatrix;
 
 use super::bound_tree::{CovarianceUpdate, leader_reduction};
 use super::cost::PredictedPrior;
-use super::states::{CostEstimate, StateOptions};
+use super::states::{
+    CostEstimate, Enumerated, StateOptions, enumerated_estimate, is_uncertain_probability,
+};
 use crate::measurement::LinkJacobian;
 
 /// Most informative links for a table (2^8 = 256 states): beyond, the table's 2^L updates
@@ -95,11 +97,11 @@ impl StateCostTable {
         p.clear();
         for &l in &self.links {
             let pl = crate::link::clamp_probability(probabilities[l]);
-            let q = pl.min(1.0 - pl);
-            if q >= epsilon && q > 0.0 {
+            if is_uncertain_probability(pl, epsilon) {
                 uncertain_links += 1;
                 p.push(pl);
             } else {
+                let q = pl.min(1.0 - pl);
                 if q > 0.0 {
                     fixed_log_mode += (-q).ln_1p();
                 }
@@ -108,20 +110,22 @@ impl StateCostTable {
         }
         let value = contract(&self.costs, &mut self.scratch, &p);
         self.fixed = p;
-        let missing = -fixed_log_mode.exp_m1();
+        // The uncertain states' masses sum to 1: scaled by the ε-links' mode mass, the sums
+        // are those of the per-action enumeration, and so is the interval built from them.
+        let kept = fixed_log_mode.exp();
         let (all, none) = (self.costs[self.costs.len() - 1], self.costs[0]);
-        let kept = value * (1.0 - missing);
-        let (lower, upper) = (kept + missing * all, kept + missing * none);
-        CostEstimate {
-            expected: value.clamp(lower, upper),
-            lower,
-            upper,
-            exact: true,
-            states_evaluated: self.states(),
-            unexplored_mass: missing,
-            uncertain_links,
-            pruned: false,
-        }
+        enumerated_estimate(
+            Enumerated {
+                weighted: kept * value,
+                explored: kept,
+                missing: -fixed_log_mode.exp_m1(),
+                exact: true,
+                states: self.states(),
+                uncertain_links,
+            },
+            all,
+            none,
+        )
     }
 }
 

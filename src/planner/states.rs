@@ -213,9 +213,13 @@ pub fn expected_cost_below(
 /// A link whose state is enumerated or branched on: it carries information and its
 /// min(p, 1 − p) is positive and at least ε (the others are fixed at their likelier value).
 fn is_uncertain(jac: &LinkJacobian, p: f64, epsilon: f64) -> bool {
-    let p = crate::link::clamp_probability(p);
+    jac.rows > 0 && is_uncertain_probability(crate::link::clamp_probability(p), epsilon)
+}
+
+/// The probability half of [`is_uncertain`]: min(p, 1 − p) is positive and at least ε.
+pub(super) fn is_uncertain_probability(p: f64, epsilon: f64) -> bool {
     let q = p.min(1.0 - p);
-    jac.rows > 0 && q >= epsilon && q > 0.0
+    q >= epsilon && q > 0.0
 }
 
 /// (C_all, C_none): the costs with every informative link present and with none, between
@@ -398,17 +402,17 @@ fn enumerate_depth_first(
 
 /// What an enumeration summed: Σ mass·cost and Σ mass over the evaluated states, and the mass
 /// left out (ε-links' deviations plus any cut).
-struct Enumerated {
-    weighted: f64,
-    explored: f64,
-    missing: f64,
-    exact: bool,
-    states: u64,
-    uncertain_links: usize,
+pub(super) struct Enumerated {
+    pub weighted: f64,
+    pub explored: f64,
+    pub missing: f64,
+    pub exact: bool,
+    pub states: u64,
+    pub uncertain_links: usize,
 }
 
 /// The interval [Σ p·c + m·C_all, Σ p·c + m·C_none] and the explored states' renormalised mean.
-fn enumerated_estimate(sums: Enumerated, cost_all: f64, cost_none: f64) -> CostEstimate {
+pub(super) fn enumerated_estimate(sums: Enumerated, cost_all: f64, cost_none: f64) -> CostEstimate {
     let lower = sums.weighted + sums.missing * cost_all;
     let upper = sums.weighted + sums.missing * cost_none;
     let expected = if sums.explored > 0.0 {
