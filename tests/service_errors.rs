@@ -345,6 +345,47 @@ async fn plan_followers_rejects_malformed_teams() {
     server.stop().await;
 }
 
+/// Budgets bound a plan's work and memory (the bound tree keeps its nodes, the search its
+/// joint actions): asking for more than the server allows is RESOURCE_EXHAUSTED naming the
+/// limit; the limit itself, and 0 (the planner's default), are served.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plan_budgets_over_limits_are_resource_exhausted() {
+    let server = TestServer::start_with(ServeConfig {
+        limits: Limits {
+            max_state_budget: 100,
+            max_action_budget: 30,
+            ..Limits::DEFAULT
+        },
+        ..ServeConfig::default()
+    })
+    .await;
+    let mut request = paper_plan_request();
+    request.state_budget = 101;
+    assert_status(
+        plan(&server, request).await,
+        Code::ResourceExhausted,
+        &["state_budget: 101 exceeds the limit max_state_budget = 100"],
+    );
+    let mut request = paper_plan_request();
+    request.action_budget = u64::MAX;
+    assert_status(
+        plan(&server, request).await,
+        Code::ResourceExhausted,
+        &[
+            "action_budget: ",
+            "exceeds the limit max_action_budget = 30",
+        ],
+    );
+    let mut request = paper_plan_request();
+    (request.state_budget, request.action_budget) = (100, 30);
+    assert!(plan(&server, request).await.is_ok(), "at the limits");
+    assert!(
+        plan(&server, paper_plan_request()).await.is_ok(),
+        "defaults"
+    );
+    server.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn plan_followers_over_limits_is_resource_exhausted() {
     let server = TestServer::start_with(ServeConfig {

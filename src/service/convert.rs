@@ -760,6 +760,19 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
         pb::TieBreak::Random => TieBreak::Random { seed: request.seed },
     };
     let defaults = PlanOptions::default();
+    let requested = |v: u64| usize::try_from(v).unwrap_or(usize::MAX);
+    limit(
+        Path::Root("state_budget"),
+        "max_state_budget",
+        limits.max_state_budget,
+        requested(request.state_budget),
+    )?;
+    limit(
+        Path::Root("action_budget"),
+        "max_action_budget",
+        limits.max_action_budget,
+        requested(request.action_budget),
+    )?;
     let options = PlanOptions {
         policy,
         method,

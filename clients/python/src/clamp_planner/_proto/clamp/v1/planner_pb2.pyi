@@ -745,9 +745,12 @@ class PlanFollowersRequest(_message.Message):
     state_budget: _builtins.int
     """Most link states (enumeration) or bound-tree nodes for the chosen joint action (the
     search compares candidates on the tree's root bounds, one node each); 0 means 4096.
+    Above the server's max_state_budget (default 65536): RESOURCE_EXHAUSTED.
     """
     action_budget: _builtins.int
-    """Most joint actions evaluated exhaustively (beyond: coordinate descent); 0 means 625."""
+    """Most joint actions evaluated exhaustively (beyond: coordinate descent); 0 means 625.
+    Above the server's max_action_budget (default 15625): RESOURCE_EXHAUSTED.
+    """
     assume_independent: _builtins.bool
     """Ignore the joint covariance's cross terms when predicting links (the paper's assumption)."""
     tie_break: Global___TieBreak.ValueType
