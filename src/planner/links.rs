@@ -169,19 +169,10 @@ impl<'a> LinkPredictor<'a> {
         let mut probabilities = std::mem::take(&mut self.probabilities);
         jacobians.clear();
         probabilities.clear();
-        let mut result = Ok(());
-        for l in 0..self.links.len() {
-            match self.outcome_checked(l, joint, cancel) {
-                Ok(outcome) => {
-                    jacobians.push(outcome.jacobian);
-                    probabilities.push(outcome.probability);
-                }
-                Err(interrupted) => {
-                    result = Err(interrupted);
-                    break;
-                }
-            }
-        }
+        let result = self.each_outcome(joint, cancel, |outcome| {
+            jacobians.push(outcome.jacobian);
+            probabilities.push(outcome.probability);
+        });
         self.jacobians = jacobians;
         self.probabilities = probabilities;
         result.map(|()| (&self.jacobians[..], &self.probabilities[..]))
@@ -196,58 +187,36 @@ impl<'a> LinkPredictor<'a> {
     ) -> Result<&[f64], Interrupted> {
         let mut probabilities = std::mem::take(&mut self.probabilities);
         probabilities.clear();
-        let mut result = Ok(());
-        for l in 0..self.links.len() {
-            match self.probability_checked(l, joint, cancel) {
-                Ok(probability) => probabilities.push(probability),
-                Err(interrupted) => {
-                    result = Err(interrupted);
-                    break;
-                }
-            }
-        }
+        let result = self.each_outcome(joint, cancel, |outcome| {
+            probabilities.push(outcome.probability)
+        });
         self.probabilities = probabilities;
         result.map(|()| &self.probabilities[..])
     }
 
-    /// [`Self::outcome`], checking `cancel` before a Monte Carlo prediction that is not
-    /// cached yet: one can take seconds. The closed-form methods take a microsecond or two
-    /// per link, less than the clock read; the search checks once per joint action anyway.
-    fn outcome_checked(
+    /// `visit`s every link's outcome under `joint`, in link order, by reference (no copy of a
+    /// cached one), checking `cancel` before a Monte Carlo prediction that is not cached yet:
+    /// one can take seconds. The closed-form methods take a microsecond or two per link, less
+    /// than the clock read; the search checks once per joint action anyway.
+    fn each_outcome(
         &mut self,
-        index: usize,
         joint: &[usize],
         cancel: &Cancel,
-    ) -> Result<LinkOutcome, Interrupted> {
-        let place = self.place(index, joint);
-        match self.cached(place.slot) {
-            Some(hit) => Ok(hit),
-            None => {
-                if matches!(self.method, Method::MonteCarlo { .. }) {
-                    cancel.check()?;
+        mut visit: impl FnMut(&LinkOutcome),
+    ) -> Result<(), Interrupted> {
+        for index in 0..self.links.len() {
+            let place = self.place(index, joint);
+            match self.cache[place.slot] {
+                EMPTY => {
+                    if matches!(self.method, Method::MonteCarlo { .. }) {
+                        cancel.check()?;
+                    }
+                    visit(&self.fill(index, joint, place));
                 }
-                Ok(self.fill(index, joint, place))
+                at => visit(&self.outcomes[at as usize]),
             }
         }
-    }
-
-    /// The probability of [`Self::outcome_checked`], without copying the whole outcome.
-    fn probability_checked(
-        &mut self,
-        index: usize,
-        joint: &[usize],
-        cancel: &Cancel,
-    ) -> Result<f64, Interrupted> {
-        let place = self.place(index, joint);
-        match self.cache[place.slot] {
-            EMPTY => {
-                if matches!(self.method, Method::MonteCarlo { .. }) {
-                    cancel.check()?;
-                }
-                Ok(self.fill(index, joint, place).probability)
-            }
-            at => Ok(self.outcomes[at as usize].probability),
-        }
+        Ok(())
     }
 
     /// Where link `index` under `joint` is cached.

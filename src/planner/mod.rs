@@ -306,12 +306,20 @@ fn shared_state_table(
     predictor: &LinkPredictor<'_>,
     followers: usize,
 ) -> Option<StateCostTable> {
-    if !problem.model.is_linear() {
+    // Every relative-position link carries information (two rows), so the table has a
+    // state per subset of all the links.
+    let links = predictor.links();
+    if !problem.model.is_linear() || links.len() > state_table::TABLE_MAX_LINKS {
+        return None;
+    }
+    let states = 1u64 << links.len();
+    // At least one sweep of the search: every follower tries every action.
+    let actions = (followers * problem.follower_actions.len()) as u64;
+    if states > 8 * actions.max(1) || states > options.state_budget as u64 {
         return None;
     }
     let robots = problem.team.robot_count();
-    let jacobians: Vec<_> = predictor
-        .links()
+    let jacobians: Vec<_> = links
         .iter()
         .map(|spec| {
             let b = (spec.b < robots).then_some(spec.b);
@@ -320,16 +328,7 @@ fn shared_state_table(
                 .jacobian(spec.a, b, Vector2::zeros(), Vector2::zeros())
         })
         .collect();
-    let informative = jacobians.iter().filter(|j| j.rows > 0).count();
-    // At least one sweep of the search: every follower tries every action.
-    let actions = (followers * problem.follower_actions.len()) as u64;
-    let states = 1u64 << informative.min(state_table::TABLE_MAX_LINKS + 1);
-    let worth_it = informative <= state_table::TABLE_MAX_LINKS
-        && states <= 8 * actions.max(1)
-        && states <= options.state_budget as u64;
-    worth_it
-        .then(|| StateCostTable::build(prior, &jacobians))
-        .flatten()
+    StateCostTable::build(prior, &jacobians)
 }
 
 /// The expected cost of one joint action: predict every link, then take the expectation.

@@ -7,10 +7,10 @@
 //! states cost the same under every joint action; only their probabilities (eq. 18) change.
 //! The table holds the 2^L costs, built once by a depth-first walk (one Kalman update per
 //! present link, [`walk_states`], which the per-action enumeration uses too), and a joint
-//! action's expected
-//! cost (eq. 20) is the multilinear contraction of the table with its link probabilities:
-//! 2^L − 1 multiply-adds over every state, no δ cut and no bounds to refine. ε-links are
-//! fixed as in the per-action path, so both paths give the same answer to rounding.
+//! action's expected cost (eq. 20) is the multilinear contraction of the table with its
+//! link probabilities: 2^L − 1 multiply-adds over every state, no δ cut and no bounds to
+//! refine. ε-links are fixed as in the per-action path, so both paths give the same answer
+//! to rounding.
 
 use nalgebra::DMatrix;
 
@@ -133,7 +133,7 @@ impl StateCostTable {
 /// order). Sums out the highest link first: T'[s] = (1 − p) T[s] + p T[s + half]. Each
 /// entry is a convex combination of costs (no cancellation), and p ∈ {0, 1} picks one
 /// state's cost bit for bit (the baseline's ties stay exact).
-pub(super) fn contract(costs: &[f64], scratch: &mut Vec<f64>, p: &[f64]) -> f64 {
+fn contract(costs: &[f64], scratch: &mut Vec<f64>, p: &[f64]) -> f64 {
     let Some(top) = p.len().checked_sub(1) else {
         return costs[0];
     };

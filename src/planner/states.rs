@@ -332,9 +332,9 @@ fn tree_estimate(
     }))
 }
 
-/// Every state of the k uncertain links, depth first: a state's posterior follows from its
-/// parent's by one Kalman update of the covariance (the link made present), so the 2^k
-/// states cost 2^k − 1 updates of d² work and no solve. The Woodbury form of
+/// Every state of the k uncertain links, depth first ([`walk_states`]): a state's posterior
+/// follows from its parent's by one Kalman update of the covariance (the link made present),
+/// so the 2^k states cost under 2^k updates of d² work and no solve. The Woodbury form of
 /// [`enumerate_states`] needs a solve and a gather per state, which dominates for the few
 /// links of a small team. ε-fixed links sit at their likelier value, as there.
 /// `None` when an update is not positive definite (the Woodbury enumeration decides).
