@@ -437,15 +437,60 @@ async fn overload_is_decided_before_the_message_is_decoded() {
     server.stop().await;
 }
 
+/// The queue's wait bound: once a finished request has shown that a permit is held for about
+/// a second, a request arriving while the only permit is taken would wait about a second,
+/// beyond max_queue_wait = 100 ms: it is shed at once, naming the bound, although the queue
+/// has room (the test above, without the bound, shows the same request queued and served).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_request_whose_expected_wait_is_too_long_is_shed_at_once() {
+    let server = TestServer::start_with(ServeConfig {
+        max_concurrent_requests: 1,
+        max_queued_requests: 8,
+        max_queue_wait: Duration::from_millis(100),
+        limits: HOLDER_LIMITS,
+        ..ServeConfig::default()
+    })
+    .await;
+    server
+        .client
+        .clone()
+        .predict_connectivity(monte_carlo_lasting(6, Duration::from_secs(1)))
+        .await
+        .expect("the teaching request completes");
+    let mut holder_client = server.client.clone();
+    let holder = tokio::spawn(async move {
+        holder_client
+            .predict_connectivity(monte_carlo_lasting(6, Duration::from_secs(2)))
+            .await
+    });
+    let started = std::time::Instant::now();
+    let shed = wait_until_shedding(&server).await;
+    assert!(
+        shed.message().contains("max_queue_wait = 100 ms")
+            && shed.message().contains("max_concurrent_requests = 1"),
+        "{}",
+        shed.message()
+    );
+    assert!(
+        started.elapsed() < Duration::from_secs(1),
+        "shed while the holder still runs, not after waiting for it"
+    );
+    assert_eq!(health_status(&server, "").await, ServingStatus::Serving);
+    holder.await.unwrap().expect("the holder completes");
+    server.stop().await;
+}
+
 /// With one permit and a queue of one: a request arriving while the permit is taken waits
 /// and is answered once the permit comes back; one more is shed at once (RESOURCE_EXHAUSTED,
 /// naming both bounds) while health answers; a queued request whose deadline passes before
-/// a permit frees is DEADLINE_EXCEEDED.
+/// a permit frees is DEADLINE_EXCEEDED. (No wait bound here: the second-long holders would
+/// make every queued request's expected wait too long.)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bounded_queue_waits_for_a_permit_and_sheds_past_it() {
     let server = TestServer::start_with(ServeConfig {
         max_concurrent_requests: 1,
         max_queued_requests: 1,
+        max_queue_wait: Duration::from_secs(3600),
         limits: HOLDER_LIMITS,
         ..ServeConfig::default()
     })

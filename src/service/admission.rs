@@ -1,14 +1,21 @@
 //! Admission before decoding: a PlannerService request takes a compute permit from its
-//! headers, before its message is read. When every permit is taken it waits in a bounded
-//! queue (at most `max_queued_requests`, each until its deadline, first come first served);
-//! past the queue it is answered `RESOURCE_EXHAUSTED` (trailers-only) at once. A waiting
-//! request's body stays unread in the transport (HTTP/2 flow control holds the sender), so
-//! neither waiting nor rejected requests are decoded, and memory stays flat however many
-//! arrive. The permit travels with the request (an extension) to the handler, which holds it
-//! until the computation really ends. Health and reflection are never limited.
+//! headers, before its message is read. When every permit is taken it waits in a queue,
+//! first come first served, until its deadline; it is answered `RESOURCE_EXHAUSTED`
+//! (trailers-only) at once instead when the queue is full (`max_queued_requests`) or when its
+//! expected wait exceeds `max_queue_wait`. A waiting request's body stays unread in the
+//! transport (HTTP/2 flow control holds the sender), so neither waiting nor rejected requests
+//! are decoded, and memory stays flat however many arrive. The permit travels with the
+//! request (an extension) to the handler, which holds it until the computation really ends.
+//! Health and reflection are never limited.
+//!
+//! Two bounds because a count alone bounds the wrong thing for latency: 32 queued paper-team
+//! plans wait ~1 ms, 32 queued 10,000-link batches ~250 ms. The count bounds the unread bytes
+//! (memory, see `server::flow_control_windows`); the expected wait, from the mean time a
+//! permit is held, bounds how long an admitted request queues.
 
 use std::future::Future;
 use std::pin::Pin;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
@@ -18,6 +25,7 @@ use tonic::body::Body;
 use tonic::codegen::http;
 use tower::{Layer, Service};
 
+use super::config::ServeConfig;
 use super::deadline;
 use super::errors::ServiceError;
 use super::metrics;
@@ -25,13 +33,53 @@ use super::metrics;
 /// Path prefix of the limited service's methods.
 const LIMITED_PREFIX: &str = "/clamp.v1.PlannerService/";
 
+/// A compute permit. Its release records how long it was held, for the expected wait.
+#[derive(Debug)]
+pub struct Permit {
+    _permit: OwnedSemaphorePermit,
+    granted: Instant,
+    hold: Arc<HoldTime>,
+}
+
+impl Drop for Permit {
+    fn drop(&mut self) {
+        self.hold.record(self.granted.elapsed());
+    }
+}
+
+/// Mean time a compute permit is held: an exponentially weighted mean (weight 1/8 per
+/// release) in nanoseconds, so that it follows a change of workload within tens of requests;
+/// zero until the first release.
+#[derive(Debug, Default)]
+pub struct HoldTime(AtomicU64);
+
+impl HoldTime {
+    pub fn record(&self, held: Duration) {
+        let sample = u64::try_from(held.as_nanos()).unwrap_or(u64::MAX).max(1);
+        // A compare-and-swap loop, so that concurrent releases all count.
+        let _ = self
+            .0
+            .fetch_update(Ordering::Relaxed, Ordering::Relaxed, |mean| {
+                Some(if mean == 0 {
+                    sample
+                } else {
+                    mean - mean / 8 + sample / 8
+                })
+            });
+    }
+
+    pub fn mean(&self) -> Duration {
+        Duration::from_nanos(self.0.load(Ordering::Relaxed))
+    }
+}
+
 /// The permit granted to one request (taken once by the handler).
 #[derive(Debug, Clone, Default)]
-pub struct Admitted(Arc<Mutex<Option<OwnedSemaphorePermit>>>);
+pub struct Admitted(Arc<Mutex<Option<Permit>>>);
 
 impl Admitted {
     /// The request's permit, if the admission layer granted one and nobody took it yet.
-    pub fn take(&self) -> Option<OwnedSemaphorePermit> {
+    pub fn take(&self) -> Option<Permit> {
         self.0.lock().ok()?.take()
     }
 }
@@ -40,31 +88,93 @@ impl Admitted {
 #[derive(Debug, Clone)]
 pub struct Permits {
     /// Requests being computed.
-    pub compute: Arc<Semaphore>,
+    compute: Arc<Semaphore>,
     /// Places in the wait queue (a waiting request holds one until it gets a compute permit).
-    pub queue: Arc<Semaphore>,
-    /// Sizes, for the overload message.
+    queue: Arc<Semaphore>,
+    hold: Arc<HoldTime>,
+    /// The bounds, also for the overload messages.
     pub limit: usize,
     pub queue_limit: usize,
+    pub max_queue_wait: Duration,
     /// Deadline of a request that sends no `grpc-timeout`.
     pub default_timeout: Duration,
 }
 
+/// `ahead + 1` requests served `limit` at a time, each holding a permit for `hold`;
+/// saturating (`Duration::mul_f64` would panic past `Duration::MAX`).
+fn expected_wait(hold: Duration, ahead: usize, limit: usize) -> Duration {
+    let rounds = (ahead as f64 + 1.0) / limit.max(1) as f64;
+    Duration::try_from_secs_f64(hold.as_secs_f64() * rounds).unwrap_or(Duration::MAX)
+}
+
+/// Why a request was shed.
+enum Refusal {
+    QueueFull,
+    WaitTooLong,
+}
+
 impl Permits {
-    pub fn new(limit: usize, queue_limit: usize, default_timeout: Duration) -> Self {
+    pub fn new(config: &ServeConfig) -> Self {
+        let limit = config.max_concurrent_requests.max(1);
         Self {
             compute: Arc::new(Semaphore::new(limit)),
-            queue: Arc::new(Semaphore::new(queue_limit)),
+            queue: Arc::new(Semaphore::new(config.max_queued_requests)),
+            hold: Arc::default(),
             limit,
-            queue_limit,
-            default_timeout,
+            queue_limit: config.max_queued_requests,
+            max_queue_wait: config.max_queue_wait,
+            default_timeout: config.default_timeout,
         }
+    }
+
+    /// A free compute permit, if there is one (the semaphore hands released permits to
+    /// waiters first, so this never overtakes a queued request).
+    pub fn try_acquire(&self) -> Option<Permit> {
+        let permit = self.compute.clone().try_acquire_owned().ok()?;
+        Some(self.timed(permit))
+    }
+
+    fn timed(&self, permit: OwnedSemaphorePermit) -> Permit {
+        Permit {
+            _permit: permit,
+            granted: Instant::now(),
+            hold: self.hold.clone(),
+        }
+    }
+
+    /// How long a request joining the queue now should wait for a permit: the requests
+    /// ahead of it and itself, served `limit` at a time, each holding a permit for the mean
+    /// hold time.
+    pub fn expected_wait(&self) -> Duration {
+        let ahead = self.queue_limit - self.queue.available_permits();
+        expected_wait(self.hold.mean(), ahead, self.limit)
+    }
+
+    /// A place in the queue, or why there is none.
+    fn queue_place(&self) -> Result<OwnedSemaphorePermit, Refusal> {
+        if self.expected_wait() > self.max_queue_wait {
+            return Err(Refusal::WaitTooLong);
+        }
+        self.queue
+            .clone()
+            .try_acquire_owned()
+            .map_err(|_| Refusal::QueueFull)
     }
 
     pub fn overloaded(&self) -> ServiceError {
         ServiceError::Overloaded {
             limit: self.limit,
             queue: self.queue_limit,
+        }
+    }
+
+    fn refused(&self, refusal: Refusal) -> ServiceError {
+        match refusal {
+            Refusal::QueueFull => self.overloaded(),
+            Refusal::WaitTooLong => ServiceError::QueueWaitTooLong {
+                limit: self.limit,
+                max_ms: self.max_queue_wait.as_millis(),
+            },
         }
     }
 }
@@ -97,7 +207,7 @@ pub struct Admission<S> {
     permits: Permits,
 }
 
-fn admit<B>(request: &mut http::Request<B>, permit: OwnedSemaphorePermit) {
+fn admit<B>(request: &mut http::Request<B>, permit: Permit) {
     request
         .extensions_mut()
         .insert(Admitted(Arc::new(Mutex::new(Some(permit)))));
@@ -123,31 +233,34 @@ where
             return Box::pin(self.inner.call(request));
         };
         let rpc = rpc_name(method);
-        // Fast path: a free permit (the semaphore hands released permits to waiters first,
-        // so this never overtakes a queued request).
-        if let Ok(permit) = self.permits.compute.clone().try_acquire_owned() {
+        if let Some(permit) = self.permits.try_acquire() {
             admit(&mut request, permit);
             return Box::pin(self.inner.call(request));
         }
-        let Ok(place) = self.permits.queue.clone().try_acquire_owned() else {
-            metrics::record_load_shed(rpc);
-            let status = tonic::Status::from(self.permits.overloaded());
-            return Box::pin(async move { Ok(status.into_http()) });
+        let place = match self.permits.queue_place() {
+            Ok(place) => place,
+            Err(refusal) => {
+                metrics::record_load_shed(rpc);
+                let status = tonic::Status::from(self.permits.refused(refusal));
+                return Box::pin(async move { Ok(status.into_http()) });
+            }
         };
         // Wait for a permit until the request's own deadline; `inner` was polled ready, so
         // it goes with the request and a fresh clone stays here (tower's clone-and-swap).
         let clone = self.inner.clone();
         let mut inner = std::mem::replace(&mut self.inner, clone);
-        let compute = self.permits.compute.clone();
+        let permits = self.permits.clone();
         let start = deadline::arrival(request.extensions()).unwrap_or_else(Instant::now);
         let timeout = deadline::request_timeout(request.extensions(), self.permits.default_timeout);
         let until = deadline::deadline(start, timeout);
         Box::pin(async move {
-            let waited = tokio::time::timeout_at(until.into(), compute.acquire_owned()).await;
+            let waited =
+                tokio::time::timeout_at(until.into(), permits.compute.clone().acquire_owned())
+                    .await;
             drop(place);
             match waited {
                 Ok(Ok(permit)) => {
-                    admit(&mut request, permit);
+                    admit(&mut request, permits.timed(permit));
                     inner.call(request).await
                 }
                 // The semaphore is never closed; treat it like a deadline all the same.
@@ -170,5 +283,76 @@ fn rpc_name(method: &str) -> &'static str {
         "PredictConnectivity" => "PredictConnectivity",
         "PlanFollowers" => "PlanFollowers",
         _ => "unknown",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hold_time_starts_at_the_first_release_then_weighs_each_by_an_eighth() {
+        let hold = HoldTime::default();
+        assert_eq!(hold.mean(), Duration::ZERO);
+        hold.record(Duration::from_millis(80));
+        assert_eq!(hold.mean(), Duration::from_millis(80));
+        hold.record(Duration::from_millis(0));
+        assert_eq!(hold.mean(), Duration::from_millis(70));
+        hold.record(Duration::from_millis(150));
+        assert_eq!(hold.mean(), Duration::from_millis(80));
+    }
+
+    fn permits(limit: usize, queue: usize, max_queue_wait: Duration) -> Permits {
+        Permits::new(&ServeConfig {
+            max_concurrent_requests: limit,
+            max_queued_requests: queue,
+            max_queue_wait,
+            ..ServeConfig::default()
+        })
+    }
+
+    #[test]
+    fn the_expected_wait_counts_the_requests_ahead_served_limit_at_a_time() {
+        let p = permits(2, 8, Duration::from_millis(25));
+        // Nothing measured yet: no wait is expected, the count alone bounds the queue.
+        assert_eq!(p.expected_wait(), Duration::ZERO);
+        p.hold.record(Duration::from_millis(10));
+        // Itself alone: half a round of 10 ms.
+        assert_eq!(p.expected_wait(), Duration::from_millis(5));
+        let places: Vec<_> = (0..4).map(|_| p.queue_place().ok().unwrap()).collect();
+        // Four ahead and itself: 2.5 rounds.
+        assert_eq!(p.expected_wait(), Duration::from_millis(25));
+        let fifth = p.queue_place().ok().unwrap();
+        // Now 30 ms > 25 ms: refused although three places are free.
+        assert!(matches!(p.queue_place(), Err(Refusal::WaitTooLong)));
+        drop((places, fifth));
+        assert!(p.queue_place().is_ok());
+    }
+
+    #[test]
+    fn a_full_queue_refuses_whatever_the_wait() {
+        let p = permits(1, 1, Duration::MAX);
+        let _place = p.queue_place().ok().unwrap();
+        assert!(matches!(p.queue_place(), Err(Refusal::QueueFull)));
+    }
+
+    #[test]
+    fn an_absurd_expected_wait_saturates_instead_of_panicking() {
+        let hold = Duration::from_nanos(u64::MAX);
+        assert_eq!(expected_wait(hold, usize::MAX, 1), Duration::MAX);
+        // A limit of zero is read as one, not divided by.
+        let ten = Duration::from_millis(10);
+        assert_eq!(expected_wait(ten, 0, 0), ten);
+    }
+
+    #[test]
+    fn a_released_permit_records_its_hold_time() {
+        let p = permits(1, 0, Duration::MAX);
+        let permit = p.try_acquire().unwrap();
+        assert!(p.try_acquire().is_none());
+        std::thread::sleep(Duration::from_millis(5));
+        drop(permit);
+        assert!(p.hold.mean() >= Duration::from_millis(5));
+        assert!(p.try_acquire().is_some());
     }
 }

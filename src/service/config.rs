@@ -103,6 +103,11 @@ pub struct ServeConfig {
     /// past them requests are shed at once with RESOURCE_EXHAUSTED. 0: no queue.
     #[arg(long, env = "CLAMP_MAX_QUEUED_REQUESTS", default_value_t = default_queue())]
     pub max_queued_requests: usize,
+    /// Longest expected wait for a compute permit (queue length × mean permit hold time ÷
+    /// permits) with which a request still joins the queue; beyond it the request is shed at
+    /// once with RESOURCE_EXHAUSTED.
+    #[arg(long, env = "CLAMP_MAX_QUEUE_WAIT", default_value = "50ms", value_parser = parse_duration)]
+    pub max_queue_wait: Duration,
     /// Deadline applied when the client sends no `grpc-timeout` (e.g. 30s, 500ms).
     #[arg(long, env = "CLAMP_DEFAULT_TIMEOUT", default_value = "30s", value_parser = parse_duration)]
     pub default_timeout: Duration,
@@ -126,11 +131,13 @@ pub fn default_concurrency() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get()) * 2
 }
 
-/// Sixteen waiting requests per core (eight per permit): a burst that size is served in order
-/// instead of refused, each waiting at most its deadline; it holds no decoded message (the
-/// admission layer waits before reading the body), so memory does not grow with the queue.
+/// Thirty-two waiting requests per core (sixteen per permit): a burst that size is served in
+/// order instead of refused, each waiting at most its deadline, and only while the expected
+/// wait is within `max_queue_wait` (the latency bound; this count bounds memory). A queued
+/// request holds no decoded message (the admission layer waits before reading the body),
+/// only up to one 256 kB stream window of unread bytes: 8 MB per core at most.
 pub fn default_queue() -> usize {
-    std::thread::available_parallelism().map_or(2, |n| n.get()) * 16
+    std::thread::available_parallelism().map_or(2, |n| n.get()) * 32
 }
 
 impl Default for ServeConfig {
@@ -140,6 +147,7 @@ impl Default for ServeConfig {
             metrics_addr: None,
             max_concurrent_requests: default_concurrency(),
             max_queued_requests: default_queue(),
+            max_queue_wait: Duration::from_millis(50),
             default_timeout: Duration::from_secs(30),
             drain_grace: Duration::from_secs(10),
             limits: Limits::DEFAULT,

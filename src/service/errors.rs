@@ -25,6 +25,14 @@ pub enum ServiceError {
          max_queued_requests = {queue} waiting; retry with backoff"
     )]
     Overloaded { limit: usize, queue: usize },
+    /// Every compute permit taken and the expected wait for one beyond `max_queue_wait`.
+    /// The message is the same for every such request (no measured wait in it), so that
+    /// clients and dashboards can group them.
+    #[error(
+        "server overloaded: limit max_concurrent_requests = {limit} reached and the expected \
+         wait for a permit exceeds max_queue_wait = {max_ms} ms; retry with backoff"
+    )]
+    QueueWaitTooLong { limit: usize, max_ms: u128 },
     /// The client's deadline (or the server's default timeout) passed before the answer.
     #[error("deadline exceeded after {elapsed_ms} ms (deadline {deadline_ms} ms)")]
     DeadlineExceeded { elapsed_ms: u128, deadline_ms: u128 },
@@ -49,7 +57,9 @@ impl ServiceError {
     pub fn code(&self) -> Code {
         match self {
             Self::InvalidArgument { .. } => Code::InvalidArgument,
-            Self::LimitExceeded { .. } | Self::Overloaded { .. } => Code::ResourceExhausted,
+            Self::LimitExceeded { .. }
+            | Self::Overloaded { .. }
+            | Self::QueueWaitTooLong { .. } => Code::ResourceExhausted,
             Self::DeadlineExceeded { .. } => Code::DeadlineExceeded,
             Self::Cancelled => Code::Cancelled,
             Self::Internal(_) => Code::Internal,

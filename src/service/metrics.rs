@@ -60,7 +60,8 @@ fn describe() {
     metrics::describe_gauge!(IN_FLIGHT, "PlannerService requests being computed");
     metrics::describe_counter!(
         LOAD_SHED,
-        "requests refused because max_concurrent_requests and max_queued_requests were reached"
+        "requests refused because max_concurrent_requests was reached and the queue was full \
+         (max_queued_requests) or too slow (max_queue_wait)"
     );
     metrics::describe_counter!(LINKS_PREDICTED, "links predicted by PredictConnectivity");
     metrics::describe_counter!(STATES_EVALUATED, "link states evaluated by PlanFollowers");

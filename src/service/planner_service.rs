@@ -59,11 +59,7 @@ impl PlannerService {
         Self {
             limits: config.limits,
             default_timeout: config.default_timeout,
-            permits: Permits::new(
-                config.max_concurrent_requests.max(1),
-                config.max_queued_requests,
-                config.default_timeout,
-            ),
+            permits: Permits::new(config),
             batch_threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
         }
     }
@@ -91,9 +87,7 @@ impl PlannerService {
         let admitted = extensions
             .get::<super::admission::Admitted>()
             .and_then(|admitted| admitted.take());
-        let Some(permit) =
-            admitted.or_else(|| self.permits.compute.clone().try_acquire_owned().ok())
-        else {
+        let Some(permit) = admitted.or_else(|| self.permits.try_acquire()) else {
             metrics::record_load_shed(rpc);
             return Err(self.permits.overloaded());
         };
@@ -559,7 +553,7 @@ mod tests {
             max_concurrent_requests: 1,
             ..ServeConfig::default()
         });
-        let _held = service.permits.compute.clone().try_acquire_owned().unwrap();
+        let _held = service.permits.try_acquire().unwrap();
         for placement in [Placement::Inline, Placement::Blocking] {
             let result: Result<(), _> = service
                 .run("Test", &tonic::Extensions::default(), placement, |_| Ok(()))
