@@ -161,6 +161,9 @@ pub enum PlanError {
     Interrupted(#[from] Interrupted),
 }
 
+/// Joint actions priced from the shared state table between two deadline checks.
+const TABLE_ACTIONS_PER_CHECK: usize = 16;
+
 /// Chooses the followers' joint action (eq. 20 or the baseline), checking `cancel` as it goes.
 ///
 /// Exhaustive over all |A|^M joint actions when that is ≤ `action_budget`; otherwise
@@ -213,21 +216,33 @@ pub fn plan(
     let mut table = shared_state_table(problem, options, &prior, &predictor, followers.len());
     let mut states_evaluated = table.as_ref().map_or(0, StateCostTable::states);
     let mut baseline_actions = 0u64;
+    let mut table_actions = 0usize;
     let seen = {
-        let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
-            cancel.check()?;
+        let evaluate = |joint: &[usize], bar: Option<f64>| {
             if let Some(table) = &mut table {
+                // A joint action costs ≤ 8 closed-form links and one contraction here, a
+                // fraction of a microsecond once its links are cached: the clock is read every
+                // TABLE_ACTIONS_PER_CHECK actions (≤ ~0.3 ms apart), not per action (measured:
+                // 1 % of a paper-team plan). Monte Carlo links check before each prediction.
+                if table_actions.is_multiple_of(TABLE_ACTIONS_PER_CHECK) {
+                    cancel.check()?;
+                }
+                table_actions += 1;
                 let probabilities = predictor.joint_probabilities(joint, cancel)?;
                 return Ok(table.expected(probabilities, &state_options));
             }
+            cancel.check()?;
             let estimate =
                 evaluate_joint_below(&mut predictor, &prior, joint, &screen_options, bar, cancel)?;
             states_evaluated += estimate.states_evaluated;
             Ok(estimate)
-        });
+        };
         if exhaustive {
+            let mut memo = search::Memo::for_exhaustive(evaluate, followers.len(), action_count);
             memo.exhaustive(followers.len(), action_count)?;
+            memo.seen
         } else {
+            let mut memo = search::Memo::new(evaluate);
             let mut seeds = vec![all_stay.clone()];
             if options.policy == Policy::ExpectedCost {
                 let (seed, evaluated) = baseline_descent(problem, &prior, &all_stay, cancel)?;
@@ -237,11 +252,10 @@ pub fn plan(
             for seed in seeds {
                 memo.descend(&seed, action_count)?;
             }
+            memo.seen
         }
-        memo.seen
     };
-    let (chosen, tied_actions) = search::choose(&seen, options.tie_break);
-    let mut estimate = seen[chosen.as_slice()];
+    let (chosen, mut estimate, tied_actions) = search::choose(&seen, options.tie_break);
     if !estimate.exact {
         // The chosen action's interval is refined to the target (δ, the state budget).
         estimate = evaluate_joint_below(

@@ -40,21 +40,144 @@ pub fn beyond(lower: f64, bar: f64) -> bool {
 /// followers, so a search of a small team allocates no key per action.
 pub type Joint = SmallVec<[usize; 4]>;
 
+/// Most joint actions given a dense slot each (the service's action budget is at most 15,625).
+pub const DENSE_MAX_SLOTS: usize = 1 << 16;
+
+/// The estimates evaluated so far, by joint action.
+pub enum Seen {
+    /// Every joint action has a slot, in enumeration order (slot = the joint action read as
+    /// a number in base `actions`, first follower most significant): for the exhaustive
+    /// search, which visits them all, index arithmetic instead of a tree of keys (measured:
+    /// the tree's inserts were 2.5 % of a paper-team plan's server CPU).
+    Dense {
+        actions: usize,
+        followers: usize,
+        slots: Vec<Option<CostEstimate>>,
+        filled: usize,
+    },
+    /// The joint actions a descent visits, a vanishing part of all of them.
+    Sparse(BTreeMap<Joint, CostEstimate>),
+}
+
+impl Seen {
+    fn slot(actions: usize, joint: &[usize]) -> usize {
+        joint.iter().fold(0, |slot, &a| slot * actions + a)
+    }
+
+    pub fn get(&self, joint: &[usize]) -> Option<&CostEstimate> {
+        match self {
+            Seen::Dense { actions, slots, .. } => slots[Self::slot(*actions, joint)].as_ref(),
+            Seen::Sparse(map) => map.get(joint),
+        }
+    }
+
+    fn insert(&mut self, joint: &[usize], estimate: CostEstimate) {
+        match self {
+            Seen::Dense {
+                actions,
+                slots,
+                filled,
+                ..
+            } => {
+                let slot = &mut slots[Self::slot(*actions, joint)];
+                *filled += usize::from(slot.is_none());
+                *slot = Some(estimate);
+            }
+            Seen::Sparse(map) => {
+                map.insert(Joint::from_slice(joint), estimate);
+            }
+        }
+    }
+
+    /// Joint actions evaluated.
+    pub fn len(&self) -> usize {
+        match self {
+            Seen::Dense { filled, .. } => *filled,
+            Seen::Sparse(map) => map.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Every evaluated estimate, in enumeration order.
+    pub fn estimates(&self) -> Box<dyn Iterator<Item = &CostEstimate> + '_> {
+        match self {
+            Seen::Dense { slots, .. } => Box::new(slots.iter().flatten()),
+            Seen::Sparse(map) => Box::new(map.values()),
+        }
+    }
+
+    /// Every evaluated joint action and its estimate, in enumeration order.
+    pub fn iter(&self) -> Box<dyn Iterator<Item = (Joint, &CostEstimate)> + '_> {
+        match self {
+            Seen::Dense {
+                actions,
+                followers,
+                slots,
+                ..
+            } => {
+                let (actions, followers) = (*actions, *followers);
+                Box::new(
+                    slots
+                        .iter()
+                        .enumerate()
+                        .filter_map(move |(slot, estimate)| {
+                            let estimate = estimate.as_ref()?;
+                            let mut joint: Joint = smallvec::smallvec![0; followers];
+                            let mut rest = slot;
+                            for a in joint.iter_mut().rev() {
+                                *a = rest % actions;
+                                rest /= actions;
+                            }
+                            Some((joint, estimate))
+                        }),
+                )
+            }
+            Seen::Sparse(map) => Box::new(map.iter().map(|(joint, e)| (joint.clone(), e))),
+        }
+    }
+}
+
 /// Evaluates joint actions (memoised), in any order. The evaluator gets a bar: it may stop
 /// refining (a `pruned` estimate) once the action's lower bound is [`beyond`] it.
 pub struct Memo<F> {
     pub evaluate: F,
-    pub seen: BTreeMap<Joint, CostEstimate>,
+    pub seen: Seen,
 }
 
 impl<F> Memo<F>
 where
     F: FnMut(&[usize], Option<f64>) -> Result<CostEstimate, PlanError>,
 {
+    /// For a search that visits few of the joint actions.
     pub fn new(evaluate: F) -> Self {
         Self {
             evaluate,
-            seen: BTreeMap::new(),
+            seen: Seen::Sparse(BTreeMap::new()),
+        }
+    }
+
+    /// For the exhaustive search over all `actions`^`followers` joint actions: dense up to
+    /// [`DENSE_MAX_SLOTS`] of them (a few MB), sparse beyond (the action budget of a direct
+    /// caller may allow more than should be allocated at once).
+    pub fn for_exhaustive(evaluate: F, followers: usize, actions: usize) -> Self {
+        let total = u32::try_from(followers)
+            .ok()
+            .and_then(|f| actions.checked_pow(f))
+            .filter(|&total| total <= DENSE_MAX_SLOTS);
+        let Some(total) = total else {
+            return Self::new(evaluate);
+        };
+        Self {
+            evaluate,
+            seen: Seen::Dense {
+                actions,
+                followers,
+                slots: vec![None; total],
+                filled: 0,
+            },
         }
     }
 
@@ -68,7 +191,7 @@ where
             }
         }
         let fresh = (self.evaluate)(joint, bar)?;
-        self.seen.insert(Joint::from_slice(joint), fresh);
+        self.seen.insert(joint, fresh);
         Ok(fresh)
     }
 
@@ -99,6 +222,11 @@ where
                 }
                 joint[f] = 0;
             }
+        }
+        // A final (unpruned) estimate is never refined again: when every first answer is
+        // final (the shared state table's are), the second pass would only look them up.
+        if self.seen.estimates().all(|e| !e.pruned) {
+            return Ok(());
         }
         all.sort_by(|x, y| x.0.total_cmp(&y.0).then_with(|| x.1.cmp(&y.1)));
         for (lower, joint) in all {
@@ -148,23 +276,92 @@ where
     }
 }
 
-/// The chosen joint action among the evaluated ones, and how many tied with it. Pruned
-/// estimates are left out: their lower bound is beyond a final estimate's upper bound.
-pub fn choose(seen: &BTreeMap<Joint, CostEstimate>, tie_break: TieBreak) -> (Vec<usize>, u32) {
+/// The chosen joint action among the evaluated ones, its estimate, and how many tied with
+/// it. Pruned estimates are left out: their lower bound is beyond a final estimate's upper
+/// bound.
+pub fn choose(seen: &Seen, tie_break: TieBreak) -> (Vec<usize>, CostEstimate, u32) {
     let min = seen
-        .values()
+        .estimates()
         .filter(|e| !e.pruned)
         .map(|e| e.expected)
         .fold(f64::INFINITY, f64::min);
-    let mut tied: Vec<&Joint> = seen
+    // `iter` is in enumeration order.
+    let tied: Vec<(Joint, CostEstimate)> = seen
         .iter()
         .filter(|(_, e)| !e.pruned && ties(e.expected, min))
-        .map(|(k, _)| k)
+        .map(|(k, e)| (k, *e))
         .collect();
-    tied.sort(); // enumeration order
     let pick = match tie_break {
         TieBreak::First => 0,
         TieBreak::Random { seed } => ChaCha8Rng::seed_from_u64(seed).random_range(0..tied.len()),
     };
-    (tied[pick].to_vec(), tied.len() as u32)
+    let (joint, estimate) = &tied[pick];
+    (joint.to_vec(), *estimate, tied.len() as u32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn estimate(expected: f64) -> CostEstimate {
+        CostEstimate {
+            expected,
+            lower: expected,
+            upper: expected,
+            exact: true,
+            states_evaluated: 1,
+            unexplored_mass: 0.0,
+            uncertain_links: 0,
+            pruned: false,
+        }
+    }
+
+    /// A cost with ties: three followers, three actions, cost depends on the action sum only.
+    fn cost(joint: &[usize]) -> Result<CostEstimate, PlanError> {
+        let sum: usize = joint.iter().sum();
+        Ok(estimate((sum as f64 - 3.0).abs()))
+    }
+
+    #[test]
+    fn dense_and_sparse_memos_agree_on_order_choice_and_ties() {
+        let mut dense = Memo::for_exhaustive(|j: &[usize], _| cost(j), 3, 3);
+        let mut sparse = Memo::new(|j: &[usize], _| cost(j));
+        assert!(matches!(dense.seen, Seen::Dense { .. }));
+        // The sparse memo is filled in reverse order: its iteration must not depend on it.
+        let mut all = Vec::new();
+        dense.exhaustive(3, 3).unwrap();
+        for (joint, _) in dense.seen.iter() {
+            all.push(joint);
+        }
+        for joint in all.iter().rev() {
+            sparse.get(joint, None).unwrap();
+        }
+        assert_eq!(dense.seen.len(), 27);
+        assert_eq!(sparse.seen.len(), 27);
+        let dense_order: Vec<_> = dense.seen.iter().map(|(j, e)| (j, *e)).collect();
+        let sparse_order: Vec<_> = sparse.seen.iter().map(|(j, e)| (j, *e)).collect();
+        assert_eq!(dense_order, sparse_order);
+        // Enumeration order: lexicographic, first follower most significant.
+        assert_eq!(dense_order[0].0.as_slice(), &[0, 0, 0]);
+        assert_eq!(dense_order[5].0.as_slice(), &[0, 1, 2]);
+        assert_eq!(dense_order[26].0.as_slice(), &[2, 2, 2]);
+        for tie_break in [TieBreak::First, TieBreak::Random { seed: 7 }] {
+            let (a, b) = (
+                choose(&dense.seen, tie_break),
+                choose(&sparse.seen, tie_break),
+            );
+            assert_eq!(a, b);
+        }
+        // Sum 3 over three actions in {0, 1, 2}: 7 tied joint actions, the first is (0, 1, 2).
+        let (first, best, tied) = choose(&dense.seen, TieBreak::First);
+        assert_eq!((first, best.expected, tied), (vec![0, 1, 2], 0.0, 7));
+    }
+
+    #[test]
+    fn too_many_joint_actions_for_dense_slots_fall_back_to_a_map() {
+        let memo = Memo::for_exhaustive(|j: &[usize], _| cost(j), 17, 2);
+        assert!(matches!(memo.seen, Seen::Sparse(_)));
+        let memo = Memo::for_exhaustive(|j: &[usize], _| cost(j), 64, 25);
+        assert!(matches!(memo.seen, Seen::Sparse(_)));
+    }
 }
