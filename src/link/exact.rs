@@ -178,13 +178,13 @@ impl Tangential {
     fn hermite(&self, range: f64) -> Option<f64> {
         let rules = hermite_rules();
         let integrand = |nodes: &[f64], values: &mut [f64]| {
-            let mut intervals = [(0.0, 0.0); HERMITE_THIRD];
+            let mut intervals = [[0.0; 2]; HERMITE_THIRD];
             for (interval, &t) in intervals.iter_mut().zip(nodes) {
                 let a = self.s_a * t;
                 let half_chord = ((range - a) * (range + a)).max(0.0).sqrt();
-                *interval = (half_chord, self.distance + self.slope * a);
+                *interval = [half_chord, self.distance + self.slope * a];
             }
-            interval_probabilities(&intervals[..nodes.len()], self.s_b, values);
+            interval_probabilities(&mut intervals[..nodes.len()], self.s_b, values);
         };
         // Without regression on a (isotropic Σ, or Σ's axes along μ: the paper's teams) the
         // integrand is even in a, bit for bit: the half chord depends on a² through a
@@ -210,7 +210,7 @@ impl Tangential {
         // The nodes ±θ share the half chord and the Gaussian weight. Nodes whose weight is
         // negligible are left out of the batch (value 0).
         nested_trapezoid(max_spacing, |nodes: &[(f64, f64)], values: &mut [f64]| {
-            let mut intervals = [(0.0, 0.0); 2 * TRAPEZOID_BATCH];
+            let mut intervals = [[0.0; 2]; 2 * TRAPEZOID_BATCH];
             let mut weights = [(0, 0.0); TRAPEZOID_BATCH];
             let mut live = 0;
             for (k, &(sin, cos)) in nodes.iter().enumerate() {
@@ -223,12 +223,12 @@ impl Tangential {
                 let half_chord = range * cos;
                 let shift = self.slope * a;
                 weights[live] = (k, density * (-exponent).exp() * half_chord);
-                intervals[2 * live] = (half_chord, self.distance + shift);
-                intervals[2 * live + 1] = (half_chord, self.distance - shift);
+                intervals[2 * live] = [half_chord, self.distance + shift];
+                intervals[2 * live + 1] = [half_chord, self.distance - shift];
                 live += 1;
             }
             let mut p = [0.0; 2 * TRAPEZOID_BATCH];
-            interval_probabilities(&intervals[..2 * live], self.s_b, &mut p[..2 * live]);
+            interval_probabilities(&mut intervals[..2 * live], self.s_b, &mut p[..2 * live]);
             for (&(k, weight), pair) in weights[..live].iter().zip(p.chunks_exact(2)) {
                 values[k] = weight * (pair[0] + pair[1]);
             }
@@ -549,25 +549,21 @@ fn interval_probability(h: f64, m: f64, s: f64) -> f64 {
 /// trapezoid level's node pairs in chunks).
 const INTERVAL_BATCH: usize = 32;
 
-/// [`interval_probability`] of each (h, m) in `intervals` (at most [`INTERVAL_BATCH`]) with
+/// [`interval_probability`] of each [h, m] in `intervals` (at most [`INTERVAL_BATCH`]) with
 /// the common s > 0, into `out`: the tails of all of them in one [`upper_tails`] batch.
-fn interval_probabilities(intervals: &[(f64, f64)], s: f64, out: &mut [f64]) {
+/// `intervals` is the scratch: each [h, m] is overwritten by its two tails, so that no
+/// zero-filled tail buffer is needed (a 512-byte memset per call was ~2 % of a paper-team
+/// plan's server CPU).
+fn interval_probabilities(intervals: &mut [[f64; 2]], s: f64, out: &mut [f64]) {
     debug_assert!(s > 0.0 && intervals.len() <= INTERVAL_BATCH);
-    let n = intervals.len();
     let inv_s = 1.0 / s;
-    let mut tails = [0.0; 2 * INTERVAL_BATCH];
     let mut straddles = [false; INTERVAL_BATCH];
-    for ((pair, straddle), &(h, m)) in tails.chunks_exact_mut(2).zip(&mut straddles).zip(intervals)
-    {
-        let plan = IntervalTails::new(h, m, inv_s);
-        (pair[0], pair[1], *straddle) = (plan.t1, plan.t2, plan.straddles);
+    for (pair, straddle) in intervals.iter_mut().zip(&mut straddles) {
+        let plan = IntervalTails::new(pair[0], pair[1], inv_s);
+        (*pair, *straddle) = ([plan.t1, plan.t2], plan.straddles);
     }
-    upper_tails(&mut tails[..2 * n]);
-    for ((p, &straddle), pair) in out
-        .iter_mut()
-        .zip(&straddles[..n])
-        .zip(tails.chunks_exact(2))
-    {
+    upper_tails(intervals.as_flattened_mut());
+    for ((p, &straddle), pair) in out.iter_mut().zip(&straddles).zip(intervals.iter()) {
         *p = IntervalTails::combine(straddle, pair[0], pair[1]);
     }
 }
