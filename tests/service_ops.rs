@@ -480,6 +480,52 @@ async fn a_request_whose_expected_wait_is_too_long_is_shed_at_once() {
     server.stop().await;
 }
 
+/// The queue's wait bound as a timeout: on a fresh server (no permit released yet, so no
+/// wait is expected) a request queued behind a second-long holder is shed once it has waited
+/// max_queue_wait = 200 ms, naming the bound, while the holder still runs.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_queued_request_is_shed_once_it_has_waited_max_queue_wait() {
+    let server = TestServer::start_with(ServeConfig {
+        max_concurrent_requests: 1,
+        max_queued_requests: 8,
+        max_queue_wait: Duration::from_millis(200),
+        limits: HOLDER_LIMITS,
+        ..ServeConfig::default()
+    })
+    .await;
+    let mut holder_client = server.client.clone();
+    let holder = tokio::spawn(async move {
+        holder_client
+            .predict_connectivity(monte_carlo_lasting(6, Duration::from_secs(2)))
+            .await
+    });
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let started = std::time::Instant::now();
+    let shed = server
+        .client
+        .clone()
+        .predict_connectivity(predict_request(
+            paper_links(PAPER_CONTROLS),
+            pb::PredictionMethod::MeanDistance,
+        ))
+        .await
+        .expect_err("no permit within the bound");
+    let waited = started.elapsed();
+    assert_eq!(shed.code(), Code::ResourceExhausted, "{shed:?}");
+    assert!(
+        shed.message()
+            .contains("no permit freed within max_queue_wait = 200 ms"),
+        "{}",
+        shed.message()
+    );
+    assert!(
+        waited >= Duration::from_millis(200) && waited < Duration::from_millis(1500),
+        "queued for the bound, then shed before the holder ended: {waited:?}"
+    );
+    holder.await.unwrap().expect("the holder completes");
+    server.stop().await;
+}
+
 /// With one permit and a queue of one: a request arriving while the permit is taken waits
 /// and is answered once the permit comes back; one more is shed at once (RESOURCE_EXHAUSTED,
 /// naming both bounds) while health answers; a queued request whose deadline passes before

@@ -1,8 +1,9 @@
 //! Admission before decoding: a PlannerService request takes a compute permit from its
 //! headers, before its message is read. When every permit is taken it waits in a queue,
-//! first come first served, until its deadline; it is answered `RESOURCE_EXHAUSTED`
-//! (trailers-only) at once instead when the queue is full (`max_queued_requests`) or when its
-//! expected wait exceeds `max_queue_wait`. A waiting request's body stays unread in the
+//! first come first served, until its deadline and for at most `max_queue_wait`; it is
+//! answered `RESOURCE_EXHAUSTED` (trailers-only) at once instead when the queue is full
+//! (`max_queued_requests`) or when its expected wait exceeds `max_queue_wait`, and once it
+//! has waited `max_queue_wait` without a permit. A waiting request's body stays unread in the
 //! transport (HTTP/2 flow control holds the sender), so neither waiting nor rejected requests
 //! are decoded, and memory stays flat however many arrive. The permit travels with the
 //! request (an extension) to the handler, which holds it until the computation really ends.
@@ -10,8 +11,9 @@
 //!
 //! Two bounds because a count alone bounds the wrong thing for latency: 32 queued paper-team
 //! plans wait ~1 ms, 32 queued 10,000-link batches ~250 ms. The count bounds the unread bytes
-//! (memory, see `server::flow_control_windows`); the expected wait, from the mean time a
-//! permit is held, bounds how long an admitted request queues.
+//! (memory, see `server::flow_control_windows`); `max_queue_wait` bounds how long a request
+//! queues: refused at arrival when the wait expected from the mean time a permit is held is
+//! longer, shed when it has waited that long (the estimate lags a change to heavier requests).
 
 use std::future::Future;
 use std::pin::Pin;
@@ -111,6 +113,8 @@ fn expected_wait(hold: Duration, ahead: usize, limit: usize) -> Duration {
 enum Refusal {
     QueueFull,
     WaitTooLong,
+    /// Queued, but no permit came within `max_queue_wait`.
+    QueueTimeout,
 }
 
 impl Permits {
@@ -172,6 +176,10 @@ impl Permits {
         match refusal {
             Refusal::QueueFull => self.overloaded(),
             Refusal::WaitTooLong => ServiceError::QueueWaitTooLong {
+                limit: self.limit,
+                max_ms: self.max_queue_wait.as_millis(),
+            },
+            Refusal::QueueTimeout => ServiceError::QueueTimeout {
                 limit: self.limit,
                 max_ms: self.max_queue_wait.as_millis(),
             },
@@ -245,34 +253,45 @@ where
                 return Box::pin(async move { Ok(status.into_http()) });
             }
         };
-        // Wait for a permit until the request's own deadline; `inner` was polled ready, so
-        // it goes with the request and a fresh clone stays here (tower's clone-and-swap).
+        // Wait for a permit until the request's own deadline or `max_queue_wait`, whichever
+        // comes first; `inner` was polled ready, so it goes with the request and a fresh
+        // clone stays here (tower's clone-and-swap).
         let clone = self.inner.clone();
         let mut inner = std::mem::replace(&mut self.inner, clone);
         let permits = self.permits.clone();
         let start = deadline::arrival(request.extensions()).unwrap_or_else(Instant::now);
         let timeout = deadline::request_timeout(request.extensions(), self.permits.default_timeout);
         let until = deadline::deadline(start, timeout);
+        let queue_until = Instant::now().checked_add(self.permits.max_queue_wait);
+        let wait_until = queue_until.map_or(until, |q| q.min(until));
         Box::pin(async move {
             let waited =
-                tokio::time::timeout_at(until.into(), permits.compute.clone().acquire_owned())
+                tokio::time::timeout_at(wait_until.into(), permits.compute.clone().acquire_owned())
                     .await;
             drop(place);
-            match waited {
+            let error = match waited {
                 Ok(Ok(permit)) => {
                     admit(&mut request, permits.timed(permit));
-                    inner.call(request).await
+                    return inner.call(request).await;
                 }
-                // The semaphore is never closed; treat it like a deadline all the same.
+                // The expected wait was wrong (the first requests of a heavier workload): a
+                // request waits at most `max_queue_wait`, then it is shed like one refused at
+                // arrival (and counted as shed).
+                Err(_) if wait_until < until => {
+                    metrics::record_load_shed(rpc);
+                    permits.refused(Refusal::QueueTimeout)
+                }
+                // The deadline; the semaphore is never closed, but treat that alike.
                 Ok(Err(_)) | Err(_) => {
                     let error = ServiceError::DeadlineExceeded {
                         elapsed_ms: start.elapsed().as_millis(),
                         deadline_ms: timeout.as_millis(),
                     };
                     metrics::record_request(rpc, error.code(), start.elapsed());
-                    Ok(tonic::Status::from(error).into_http())
+                    error
                 }
-            }
+            };
+            Ok(tonic::Status::from(error).into_http())
         })
     }
 }

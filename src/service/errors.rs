@@ -33,6 +33,12 @@ pub enum ServiceError {
          wait for a permit exceeds max_queue_wait = {max_ms} ms; retry with backoff"
     )]
     QueueWaitTooLong { limit: usize, max_ms: u128 },
+    /// Queued, and no compute permit came within `max_queue_wait`.
+    #[error(
+        "server overloaded: limit max_concurrent_requests = {limit} reached and no permit \
+         freed within max_queue_wait = {max_ms} ms; retry with backoff"
+    )]
+    QueueTimeout { limit: usize, max_ms: u128 },
     /// The client's deadline (or the server's default timeout) passed before the answer.
     #[error("deadline exceeded after {elapsed_ms} ms (deadline {deadline_ms} ms)")]
     DeadlineExceeded { elapsed_ms: u128, deadline_ms: u128 },
@@ -59,7 +65,8 @@ impl ServiceError {
             Self::InvalidArgument { .. } => Code::InvalidArgument,
             Self::LimitExceeded { .. }
             | Self::Overloaded { .. }
-            | Self::QueueWaitTooLong { .. } => Code::ResourceExhausted,
+            | Self::QueueWaitTooLong { .. }
+            | Self::QueueTimeout { .. } => Code::ResourceExhausted,
             Self::DeadlineExceeded { .. } => Code::DeadlineExceeded,
             Self::Cancelled => Code::Cancelled,
             Self::Internal(_) => Code::Internal,
