@@ -569,6 +569,20 @@ fn unique_id<'a>(path: Path<'_>, id: &'a str, seen: &mut HashSet<&'a str>) -> Re
 }
 
 /// The 2n×2n joint covariance, row-major: finite, symmetric, positive semi-definite.
+/// The smallest eigenvalue of the symmetric `m` if it is below −[`MATRIX_TOLERANCE`] · `scale`
+/// (not positive semi-definite), else `None`. A matrix with a Cholesky factor is positive
+/// definite up to the factorisation's backward error (~n ε ‖m‖, far inside the tolerance), so
+/// it is accepted without the eigen-decomposition (two thirds of the request's conversion, 5 k
+/// of a paper-team plan's ~220 k instructions); every other matrix is decided by its
+/// eigenvalues.
+fn indefinite(m: &DMatrix<f64>, scale: f64) -> Option<f64> {
+    if m.clone().cholesky().is_some() {
+        return None;
+    }
+    let smallest = SymmetricEigen::new(m.clone()).eigenvalues.min();
+    (smallest < -MATRIX_TOLERANCE * scale).then_some(smallest)
+}
+
 fn joint_covariance(values: &[f64], robots: usize) -> Result<DMatrix<f64>> {
     let dim = 2 * robots;
     if values.len() != dim * dim {
@@ -601,9 +615,7 @@ fn joint_covariance(values: &[f64], robots: usize) -> Result<DMatrix<f64>> {
         }
     }
     let m = (&m + m.transpose()) * 0.5;
-    let eigenvalues = SymmetricEigen::new(m.clone()).eigenvalues;
-    let smallest = eigenvalues.min();
-    if smallest < -MATRIX_TOLERANCE * scale {
+    if let Some(smallest) = indefinite(&m, scale) {
         return Err(ServiceError::invalid(
             "covariance",
             format!("not positive semi-definite (smallest eigenvalue {smallest})"),
@@ -882,6 +894,31 @@ mod tests {
                 "{m:?}"
             );
         }
+    }
+
+    /// The Cholesky fast accept in `indefinite` never accepts a matrix the eigenvalue test
+    /// rejects: random 6 × 6 covariances made singular, near-singular and indefinite by shifts
+    /// around their smallest eigenvalue, at two scales.
+    #[test]
+    fn fast_joint_psd_check_agrees_with_the_eigenvalues() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut verdicts = [0usize; 2];
+        for i in 0..5_000 {
+            let a = DMatrix::<f64>::from_fn(6, 6, |_, _| rng.random_range(-1.0..1.0));
+            let base = &a * a.transpose();
+            let lowest = SymmetricEigen::new(base.clone()).eigenvalues.min();
+            // Scaled and shifted so that the smallest eigenvalue is within ± 3 tolerances of 0.
+            let scale = if i % 2 == 0 { 1.0 } else { 1e-4 };
+            let singular = (base - DMatrix::identity(6, 6) * lowest) * scale;
+            let amax = singular.amax().max(1.0);
+            let offset = rng.random_range(-3.0..3.0) * MATRIX_TOLERANCE * amax;
+            let m = singular + DMatrix::identity(6, 6) * offset;
+            let eigen = SymmetricEigen::new(m.clone()).eigenvalues.min() < -MATRIX_TOLERANCE * amax;
+            assert_eq!(indefinite(&m, amax).is_some(), eigen, "{m}");
+            verdicts[usize::from(eigen)] += 1;
+        }
+        // Both verdicts occur.
+        assert!(verdicts[0] > 500 && verdicts[1] > 500, "{verdicts:?}");
     }
 
     #[test]
