@@ -1,5 +1,7 @@
 //! The cost of one link state (eq. 19): trace of the leaders' posterior covariance block.
 
+use std::sync::OnceLock;
+
 use nalgebra::DMatrix;
 
 use crate::ekf;
@@ -10,27 +12,37 @@ use crate::measurement::LinkJacobian;
 #[derive(Debug, Clone)]
 pub struct PredictedPrior {
     pub covariance: DMatrix<f64>,
-    pub information: Option<DMatrix<f64>>,
+    /// (P⁺)⁻¹, or `None` if P⁺ is not positive definite: computed on first use, since a
+    /// plan priced from the shared state table never needs it (~2 % of a paper-team plan).
+    information: OnceLock<Option<DMatrix<f64>>>,
     /// Rows/columns 2i, 2i+1 of every leader i.
     pub leader_coords: Vec<usize>,
 }
 
 impl PredictedPrior {
     pub fn new(covariance: DMatrix<f64>, leaders: impl IntoIterator<Item = usize>) -> Self {
-        let information = covariance.clone().cholesky().map(|c| {
-            let mut y = c.inverse();
-            ekf::symmetrize(&mut y);
-            y
-        });
         let leader_coords = leaders
             .into_iter()
             .flat_map(|i| [2 * i, 2 * i + 1])
             .collect();
         Self {
             covariance,
-            information,
+            information: OnceLock::new(),
             leader_coords,
         }
+    }
+
+    /// (P⁺)⁻¹ if P⁺ is positive definite.
+    pub fn information(&self) -> Option<&DMatrix<f64>> {
+        self.information
+            .get_or_init(|| {
+                self.covariance.clone().cholesky().map(|c| {
+                    let mut y = c.inverse();
+                    ekf::symmetrize(&mut y);
+                    y
+                })
+            })
+            .as_ref()
     }
 
     /// Trace of the leaders' block of `p`.
@@ -44,7 +56,7 @@ impl PredictedPrior {
         present: impl IntoIterator<Item = &'l LinkJacobian>,
     ) -> Result<DMatrix<f64>, ekf::EkfError> {
         let links: Vec<LinkJacobian> = present.into_iter().copied().collect();
-        match &self.information {
+        match self.information() {
             Some(info) => ekf::posterior_from_information(info.clone(), &links),
             None => ekf::virtual_update(&self.covariance, &links),
         }

@@ -138,7 +138,7 @@ pub fn expected_cost_below(
     let fits = branchable < 63 && (1u64 << branchable) <= budget;
     let enumerate = branchable <= ENUMERATE_MAX_LINKS || (fits && options.delta <= 0.0);
     if let Some(bar) = bar
-        && let Some(information) = &prior.information
+        && let Some(information) = prior.information()
         && let Some(jensen) = jensen_bound(information, prior, links, probabilities)
         && super::search::beyond(jensen, bar)
     {
@@ -157,7 +157,7 @@ pub fn expected_cost_below(
     }
     if enumerate
         && let Some(bar) = bar
-        && let Some(information) = &prior.information
+        && let Some(information) = prior.information()
     {
         // Before enumerating 2^k states for a caller that only needs to know whether the
         // action can beat `bar`: the bound tree's root bounds are rigorous, so an action
@@ -180,7 +180,7 @@ pub fn expected_cost_below(
         }
     }
     if !enumerate
-        && let Some(information) = &prior.information
+        && let Some(information) = prior.information()
         && let Some(estimate) = tree_estimate(
             information,
             prior,
