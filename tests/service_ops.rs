@@ -110,11 +110,7 @@ async fn reflection_v1_and_v1alpha_list_the_planner_service() {
 async fn wait_until_shedding(server: &TestServer) -> tonic::Status {
     let mut client = server.client.clone();
     for _ in 0..500 {
-        let small = predict_request(
-            paper_links(PAPER_CONTROLS),
-            pb::PredictionMethod::MeanDistance,
-        );
-        match client.predict_connectivity(small).await {
+        match client.predict_connectivity(small_request()).await {
             Err(status) if status.code() == Code::ResourceExhausted => return status,
             _ => tokio::time::sleep(Duration::from_millis(10)).await,
         }
@@ -156,11 +152,7 @@ async fn client_deadline_gives_deadline_exceeded_and_stops_the_work() {
 async fn assert_permit_returns(server: &TestServer) {
     let mut client = server.client.clone();
     for _ in 0..500 {
-        let small = predict_request(
-            paper_links(PAPER_CONTROLS),
-            pb::PredictionMethod::MeanDistance,
-        );
-        match client.predict_connectivity(small).await {
+        match client.predict_connectivity(small_request()).await {
             Ok(_) => return,
             Err(status) => {
                 assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
@@ -437,39 +429,65 @@ async fn overload_is_decided_before_the_message_is_decoded() {
     server.stop().await;
 }
 
+/// One compute permit, a queue of `queue` places and the wait bound `max_queue_wait`.
+async fn one_permit_server(queue: usize, max_queue_wait: Duration) -> TestServer {
+    TestServer::start_with(ServeConfig {
+        max_concurrent_requests: 1,
+        max_queued_requests: queue,
+        max_queue_wait,
+        limits: HOLDER_LIMITS,
+        ..ServeConfig::default()
+    })
+    .await
+}
+
+/// A request that holds the server's permit for about `duration`.
+fn spawn_holder(
+    server: &TestServer,
+    duration: Duration,
+) -> tokio::task::JoinHandle<Result<tonic::Response<pb::PredictConnectivityResponse>, tonic::Status>>
+{
+    let mut client = server.client.clone();
+    tokio::spawn(async move {
+        client
+            .predict_connectivity(monte_carlo_lasting(6, duration))
+            .await
+    })
+}
+
+/// `status` is RESOURCE_EXHAUSTED and its message names every one of `parts`.
+fn assert_shed_naming(status: &tonic::Status, parts: &[&str]) {
+    assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
+    for part in parts {
+        assert!(status.message().contains(part), "{}", status.message());
+    }
+}
+
+/// A request that takes microseconds once it has a permit.
+fn small_request() -> pb::PredictConnectivityRequest {
+    predict_request(
+        paper_links(PAPER_CONTROLS),
+        pb::PredictionMethod::MeanDistance,
+    )
+}
+
 /// The queue's wait bound: once a finished request has shown that a permit is held for about
 /// a second, a request arriving while the only permit is taken would wait about a second,
 /// beyond max_queue_wait = 100 ms: it is shed at once, naming the bound, although the queue
 /// has room (the test above, without the bound, shows the same request queued and served).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_request_whose_expected_wait_is_too_long_is_shed_at_once() {
-    let server = TestServer::start_with(ServeConfig {
-        max_concurrent_requests: 1,
-        max_queued_requests: 8,
-        max_queue_wait: Duration::from_millis(100),
-        limits: HOLDER_LIMITS,
-        ..ServeConfig::default()
-    })
-    .await;
-    server
-        .client
-        .clone()
-        .predict_connectivity(monte_carlo_lasting(6, Duration::from_secs(1)))
+    let server = one_permit_server(8, Duration::from_millis(100)).await;
+    spawn_holder(&server, Duration::from_secs(1))
         .await
+        .unwrap()
         .expect("the teaching request completes");
-    let mut holder_client = server.client.clone();
-    let holder = tokio::spawn(async move {
-        holder_client
-            .predict_connectivity(monte_carlo_lasting(6, Duration::from_secs(2)))
-            .await
-    });
+    let holder = spawn_holder(&server, Duration::from_secs(2));
     let started = std::time::Instant::now();
     let shed = wait_until_shedding(&server).await;
-    assert!(
-        shed.message().contains("max_queue_wait = 100 ms")
-            && shed.message().contains("max_concurrent_requests = 1"),
-        "{}",
-        shed.message()
+    assert_shed_naming(
+        &shed,
+        &["max_queue_wait = 100 ms", "max_concurrent_requests = 1"],
     );
     assert!(
         started.elapsed() < Duration::from_secs(1),
@@ -485,39 +503,18 @@ async fn a_request_whose_expected_wait_is_too_long_is_shed_at_once() {
 /// max_queue_wait = 200 ms, naming the bound, while the holder still runs.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_queued_request_is_shed_once_it_has_waited_max_queue_wait() {
-    let server = TestServer::start_with(ServeConfig {
-        max_concurrent_requests: 1,
-        max_queued_requests: 8,
-        max_queue_wait: Duration::from_millis(200),
-        limits: HOLDER_LIMITS,
-        ..ServeConfig::default()
-    })
-    .await;
-    let mut holder_client = server.client.clone();
-    let holder = tokio::spawn(async move {
-        holder_client
-            .predict_connectivity(monte_carlo_lasting(6, Duration::from_secs(2)))
-            .await
-    });
+    let server = one_permit_server(8, Duration::from_millis(200)).await;
+    let holder = spawn_holder(&server, Duration::from_secs(2));
     tokio::time::sleep(Duration::from_millis(300)).await;
     let started = std::time::Instant::now();
     let shed = server
         .client
         .clone()
-        .predict_connectivity(predict_request(
-            paper_links(PAPER_CONTROLS),
-            pb::PredictionMethod::MeanDistance,
-        ))
+        .predict_connectivity(small_request())
         .await
         .expect_err("no permit within the bound");
     let waited = started.elapsed();
-    assert_eq!(shed.code(), Code::ResourceExhausted, "{shed:?}");
-    assert!(
-        shed.message()
-            .contains("no permit freed within max_queue_wait = 200 ms"),
-        "{}",
-        shed.message()
-    );
+    assert_shed_naming(&shed, &["no permit freed within max_queue_wait = 200 ms"]);
     assert!(
         waited >= Duration::from_millis(200) && waited < Duration::from_millis(1500),
         "queued for the bound, then shed before the holder ended: {waited:?}"
@@ -533,33 +530,16 @@ async fn a_queued_request_is_shed_once_it_has_waited_max_queue_wait() {
 /// make every queued request's expected wait too long.)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bounded_queue_waits_for_a_permit_and_sheds_past_it() {
-    let server = TestServer::start_with(ServeConfig {
-        max_concurrent_requests: 1,
-        max_queued_requests: 1,
-        max_queue_wait: Duration::from_secs(3600),
-        limits: HOLDER_LIMITS,
-        ..ServeConfig::default()
-    })
-    .await;
+    let server = one_permit_server(1, Duration::from_secs(3600)).await;
     // Holds the permit for about a second and then finishes.
-    let mut first_client = server.client.clone();
-    let first = tokio::spawn(async move {
-        first_client
-            .predict_connectivity(monte_carlo_lasting(6, Duration::from_secs(1)))
-            .await
-    });
+    let first = spawn_holder(&server, Duration::from_secs(1));
     tokio::time::sleep(Duration::from_millis(200)).await;
 
     // The queued request: sent while the permit is taken, answered OK later.
     let mut queued_client = server.client.clone();
     let queued = tokio::spawn(async move {
         let started = std::time::Instant::now();
-        let answer = queued_client
-            .predict_connectivity(predict_request(
-                paper_links(PAPER_CONTROLS),
-                pb::PredictionMethod::MeanDistance,
-            ))
-            .await;
+        let answer = queued_client.predict_connectivity(small_request()).await;
         (answer, started.elapsed())
     });
     tokio::time::sleep(Duration::from_millis(100)).await;
@@ -569,18 +549,12 @@ async fn a_bounded_queue_waits_for_a_permit_and_sheds_past_it() {
     let shed = server
         .client
         .clone()
-        .predict_connectivity(predict_request(
-            paper_links(PAPER_CONTROLS),
-            pb::PredictionMethod::MeanDistance,
-        ))
+        .predict_connectivity(small_request())
         .await
         .expect_err("permit and queue are taken");
-    assert_eq!(shed.code(), Code::ResourceExhausted, "{shed:?}");
-    assert!(
-        shed.message().contains("max_concurrent_requests = 1")
-            && shed.message().contains("max_queued_requests = 1"),
-        "{}",
-        shed.message()
+    assert_shed_naming(
+        &shed,
+        &["max_concurrent_requests = 1", "max_queued_requests = 1"],
     );
     assert!(
         started.elapsed() < Duration::from_secs(1),
@@ -612,10 +586,7 @@ async fn a_bounded_queue_waits_for_a_permit_and_sheds_past_it() {
         holder_client.predict_connectivity(request).await
     });
     tokio::time::sleep(Duration::from_millis(200)).await;
-    let mut request = Request::new(predict_request(
-        paper_links(PAPER_CONTROLS),
-        pb::PredictionMethod::MeanDistance,
-    ));
+    let mut request = Request::new(small_request());
     request.set_timeout(Duration::from_millis(500));
     let status = server
         .client
