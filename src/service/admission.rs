@@ -53,10 +53,10 @@ impl Drop for Permit {
 /// release) in nanoseconds, so that it follows a change of workload within tens of requests;
 /// zero until the first release.
 #[derive(Debug, Default)]
-pub struct HoldTime(AtomicU64);
+struct HoldTime(AtomicU64);
 
 impl HoldTime {
-    pub fn record(&self, held: Duration) {
+    fn record(&self, held: Duration) {
         let sample = u64::try_from(held.as_nanos()).unwrap_or(u64::MAX).max(1);
         // A compare-and-swap loop, so that concurrent releases all count.
         let _ = self
@@ -70,7 +70,7 @@ impl HoldTime {
             });
     }
 
-    pub fn mean(&self) -> Duration {
+    fn mean(&self) -> Duration {
         Duration::from_nanos(self.0.load(Ordering::Relaxed))
     }
 }
