@@ -103,9 +103,9 @@ pub struct ServeConfig {
     /// past them requests are shed at once with RESOURCE_EXHAUSTED. 0: no queue.
     #[arg(long, env = "CLAMP_MAX_QUEUED_REQUESTS", default_value_t = default_queue())]
     pub max_queued_requests: usize,
-    /// Longest expected wait for a compute permit (queue length × mean permit hold time ÷
-    /// permits) with which a request still joins the queue; beyond it the request is shed at
-    /// once with RESOURCE_EXHAUSTED.
+    /// Longest a PlannerService request waits for a compute permit: one whose expected wait
+    /// (queue length × mean permit hold time ÷ permits) is longer is shed at once, and one
+    /// still queued after it is shed then, both with RESOURCE_EXHAUSTED.
     #[arg(long, env = "CLAMP_MAX_QUEUE_WAIT", default_value = "50ms", value_parser = parse_duration)]
     pub max_queue_wait: Duration,
     /// Deadline applied when the client sends no `grpc-timeout` (e.g. 30s, 500ms).
@@ -132,8 +132,8 @@ pub fn default_concurrency() -> usize {
 }
 
 /// Thirty-two waiting requests per core (sixteen per permit): a burst that size is served in
-/// order instead of refused, each waiting at most its deadline, and only while the expected
-/// wait is within `max_queue_wait` (the latency bound; this count bounds memory). A queued
+/// order instead of refused, each waiting at most its deadline and `max_queue_wait` (the
+/// latency bound; this count bounds memory). A queued
 /// request holds no decoded message (the admission layer waits before reading the body),
 /// only up to one 256 kB stream window of unread bytes: 8 MB per core at most.
 pub fn default_queue() -> usize {
