@@ -202,13 +202,11 @@ where
     /// pruned. Safe for the argmin and for the tie set (overlapping intervals are refined).
     pub fn exhaustive(&mut self, followers: usize, actions: usize) -> Result<(), PlanError> {
         let mut joint: Joint = smallvec::smallvec![0; followers];
-        let mut all = Vec::new();
         // The least first-pass upper bound: the best action costs at most this.
         let mut best_upper = f64::INFINITY;
         'enumerate: loop {
             let root = self.get(&joint, Some(f64::NEG_INFINITY))?;
             best_upper = best_upper.min(root.upper);
-            all.push((root.lower, joint.clone()));
             // Increment the last digit first: lexicographic order.
             let mut f = followers;
             loop {
@@ -228,6 +226,8 @@ where
         if self.seen.estimates().all(|e| !e.pruned) {
             return Ok(());
         }
+        // The first answers are what the memo holds now.
+        let mut all: Vec<(f64, Joint)> = self.seen.iter().map(|(j, e)| (e.lower, j)).collect();
         all.sort_by(|x, y| x.0.total_cmp(&y.0).then_with(|| x.1.cmp(&y.1)));
         for (lower, joint) in all {
             if beyond(lower, best_upper) {
