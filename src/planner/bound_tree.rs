@@ -329,8 +329,23 @@ fn innovation_inverse(e: &DMatrix<f64>, j: &LinkJacobian) -> Option<Matrix2<f64>
         }
         Some(Matrix2::new(1.0 / s00, 0.0, 0.0, 0.0))
     } else {
-        s.cholesky().map(|c| c.inverse())
+        symmetric_inverse_2x2(&s)
     }
+}
+
+/// The inverse of a symmetric 2×2 matrix (its lower triangle, as a Cholesky factorisation
+/// reads it), or `None` unless it is positive definite and finite. In closed form: one
+/// division instead of the factorisation's two square roots and its triangular inverse,
+/// which made this the planner's most expensive function (12 % of a paper-team plan's
+/// cycles, `perf`), though it is only a handful of instructions.
+fn symmetric_inverse_2x2(s: &Matrix2<f64>) -> Option<Matrix2<f64>> {
+    let (a, b, c) = (s[(0, 0)], s[(1, 0)], s[(1, 1)]);
+    let det = a * c - b * b;
+    if !(a > 0.0 && det > 0.0 && det.is_finite()) {
+        return None;
+    }
+    let inv = 1.0 / det;
+    Some(Matrix2::new(c * inv, -b * inv, -b * inv, a * inv))
 }
 
 impl<'a> TreeProblem<'a> {
@@ -614,5 +629,42 @@ mod tests {
         assert!(spd_inverse(indefinite).is_none());
         let nan = DMatrix::from_row_slice(1, 1, &[f64::NAN]);
         assert!(spd_inverse(nan).is_none());
+    }
+
+    /// The closed-form 2×2 inverse against nalgebra's Cholesky inverse, from well to badly
+    /// conditioned; singular, indefinite, infinite and NaN matrices are refused.
+    #[test]
+    fn closed_form_2x2_inverse_matches_cholesky_and_refuses_what_it_cannot_invert() {
+        for (a, b, c) in [
+            (1.0, 0.0, 1.0),
+            (0.28, 0.05, 0.31),
+            (2.0, -1.9, 2.0),
+            (1e-6, 3e-7, 4e-6),
+            (1e6, 0.0, 1e-6),
+            (1.0, 0.999_999, 1.0),
+        ] {
+            let s = Matrix2::new(a, b, b, c);
+            let ours = symmetric_inverse_2x2(&s).expect("SPD");
+            let reference = s.cholesky().expect("SPD").inverse();
+            let error = (ours - reference).abs().max() / reference.abs().max();
+            // The condition number times machine epsilon bounds both.
+            let condition = s.symmetric_eigenvalues().max() / s.symmetric_eigenvalues().min();
+            assert!(error <= 1e-15 * condition.max(1.0) * 4.0, "{s}: {error}");
+            assert_eq!(ours, ours.transpose(), "symmetric by construction");
+        }
+        for (a, b, c) in [
+            (1.0, 1.0, 1.0),
+            (1.0, 2.0, 1.0),
+            (-1.0, 0.0, -1.0),
+            (0.0, 0.0, 1.0),
+            (f64::INFINITY, 0.0, 1.0),
+            (f64::NAN, 0.0, 1.0),
+            (1.0, 0.0, f64::NAN),
+        ] {
+            assert!(
+                symmetric_inverse_2x2(&Matrix2::new(a, b, b, c)).is_none(),
+                "{a} {b} {c}"
+            );
+        }
     }
 }
