@@ -226,14 +226,23 @@ pub(super) struct CovarianceUpdate {
     g1: Vec<f64>,
 }
 
+/// Largest state dimension (2 × robots) whose update runs with its size known at compile
+/// time: small teams (the paper's three robots, d = 6) are the service's common case, and
+/// with d a constant the d-long loops unroll into a few vector operations instead of
+/// running as short loops with remainders (the update was the largest part of a paper-team
+/// plan's state table).
+const FIXED_MAX_DIM: usize = 8;
+
 impl CovarianceUpdate {
     pub(super) fn new(d: usize) -> Self {
+        // The fixed-size path keeps its rows on the stack.
+        let buffer = if d <= FIXED_MAX_DIM { 0 } else { d };
         Self {
             d,
-            h0: vec![0.0; d],
-            h1: vec![0.0; d],
-            g0: vec![0.0; d],
-            g1: vec![0.0; d],
+            h0: vec![0.0; buffer],
+            h1: vec![0.0; buffer],
+            g0: vec![0.0; buffer],
+            g1: vec![0.0; buffer],
         }
     }
 
@@ -244,54 +253,90 @@ impl CovarianceUpdate {
         j: &LinkJacobian,
         weight: f64,
     ) -> Option<()> {
-        let d = self.d;
-        let (h0, h1, g0, g1) = (&mut self.h0, &mut self.h1, &mut self.g0, &mut self.g1);
-        // Ē is symmetric: row a of Ē is column a, contiguous in memory.
-        let data = e.as_slice();
-        let column = |c: usize| &data[c * d..(c + 1) * d];
-        let (ax, ay) = (column(2 * j.a), column(2 * j.a + 1));
-        let (c00, c01, c10, c11) = (
-            j.coeff[(0, 0)],
-            j.coeff[(0, 1)],
-            j.coeff[(1, 0)],
-            j.coeff[(1, 1)],
-        );
-        // Zipped slices throughout: no index, no bounds check in the d-long loops.
-        let rows = h0.iter_mut().zip(h1.iter_mut()).zip(ax.iter().zip(ay));
-        match j.b {
-            Some(b) => {
-                let (bx, by) = (column(2 * b), column(2 * b + 1));
-                for (((h0k, h1k), (ak, ayk)), (bk, byk)) in rows.zip(bx.iter().zip(by)) {
-                    let (rx, ry) = (ak - bk, ayk - byk);
-                    *h0k = c00 * rx + c01 * ry;
-                    *h1k = c10 * rx + c11 * ry;
-                }
-            }
-            None => {
-                for ((h0k, h1k), (ak, ayk)) in rows {
-                    *h0k = c00 * ak + c01 * ayk;
-                    *h1k = c10 * ak + c11 * ayk;
-                }
-            }
-        }
         let m = innovation_inverse(e, j)? * weight;
-        let (m00, m01, m10, m11) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
-        for (((g0k, g1k), a), b) in g0
-            .iter_mut()
-            .zip(g1.iter_mut())
-            .zip(h0.iter())
-            .zip(h1.iter())
-        {
-            *g0k = m00 * a + m01 * b;
-            *g1k = m10 * a + m11 * b;
-        }
         let data = e.as_mut_slice();
-        for ((column, x), y) in data.chunks_exact_mut(d).zip(g0.iter()).zip(g1.iter()) {
-            for ((value, a), b) in column.iter_mut().zip(h0.iter()).zip(h1.iter()) {
-                *value -= a * x + b * y;
+        debug_assert_eq!(data.len(), self.d * self.d);
+        match self.d {
+            2 => update_fixed::<2>(data, j, &m),
+            4 => update_fixed::<4>(data, j, &m),
+            6 => update_fixed::<6>(data, j, &m),
+            8 => update_fixed::<8>(data, j, &m),
+            d => {
+                let (h0, h1, g0, g1) = (
+                    &mut self.h0[..d],
+                    &mut self.h1[..d],
+                    &mut self.g0[..d],
+                    &mut self.g1[..d],
+                );
+                update_rows(data, d, j, &m, h0, h1, g0, g1);
             }
         }
         Some(())
+    }
+}
+
+/// [`update_rows`] with d = `D` a constant and the rows on the stack.
+fn update_fixed<const D: usize>(data: &mut [f64], j: &LinkJacobian, m: &Matrix2<f64>) {
+    let (mut h0, mut h1, mut g0, mut g1) = ([0.0; D], [0.0; D], [0.0; D], [0.0; D]);
+    update_rows(data, D, j, m, &mut h0, &mut h1, &mut g0, &mut g1);
+}
+
+/// E ← E − (HE)ᵀ M (HE) for E (d × d, column-major `data`, symmetric) and M = w·S⁻¹; the rows
+/// of HE go to `h0`, `h1` and those of M·HE to `g0`, `g1` (each d long). Inlined into each
+/// [`update_fixed`] so that d is a constant there; the arithmetic is the same either way.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)] // four scratch rows, reused rather than allocated
+fn update_rows(
+    data: &mut [f64],
+    d: usize,
+    j: &LinkJacobian,
+    m: &Matrix2<f64>,
+    h0: &mut [f64],
+    h1: &mut [f64],
+    g0: &mut [f64],
+    g1: &mut [f64],
+) {
+    // Ē is symmetric: row a of Ē is column a, contiguous in memory.
+    let column = |c: usize| &data[c * d..(c + 1) * d];
+    let (ax, ay) = (column(2 * j.a), column(2 * j.a + 1));
+    let (c00, c01, c10, c11) = (
+        j.coeff[(0, 0)],
+        j.coeff[(0, 1)],
+        j.coeff[(1, 0)],
+        j.coeff[(1, 1)],
+    );
+    // Zipped slices throughout: no index, no bounds check in the d-long loops.
+    let rows = h0.iter_mut().zip(h1.iter_mut()).zip(ax.iter().zip(ay));
+    match j.b {
+        Some(b) => {
+            let (bx, by) = (column(2 * b), column(2 * b + 1));
+            for (((h0k, h1k), (ak, ayk)), (bk, byk)) in rows.zip(bx.iter().zip(by)) {
+                let (rx, ry) = (ak - bk, ayk - byk);
+                *h0k = c00 * rx + c01 * ry;
+                *h1k = c10 * rx + c11 * ry;
+            }
+        }
+        None => {
+            for ((h0k, h1k), (ak, ayk)) in rows {
+                *h0k = c00 * ak + c01 * ayk;
+                *h1k = c10 * ak + c11 * ayk;
+            }
+        }
+    }
+    let (m00, m01, m10, m11) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
+    for (((g0k, g1k), a), b) in g0
+        .iter_mut()
+        .zip(g1.iter_mut())
+        .zip(h0.iter())
+        .zip(h1.iter())
+    {
+        *g0k = m00 * a + m01 * b;
+        *g1k = m10 * a + m11 * b;
+    }
+    for ((column, x), y) in data.chunks_exact_mut(d).zip(g0.iter()).zip(g1.iter()) {
+        for ((value, a), b) in column.iter_mut().zip(h0.iter()).zip(h1.iter()) {
+            *value -= a * x + b * y;
+        }
     }
 }
 
@@ -629,6 +674,67 @@ mod tests {
         assert!(spd_inverse(indefinite).is_none());
         let nan = DMatrix::from_row_slice(1, 1, &[f64::NAN]);
         assert!(spd_inverse(nan).is_none());
+    }
+
+    /// The fixed-size update gives the dynamic one's result bit for bit, and both match the
+    /// Kalman update E − E Hᵀ (H E Hᵀ + R)⁻¹ H E formed with nalgebra, for a two-row
+    /// robot–robot link, a one-row link and a robot–anchor link on a 6 × 6 covariance.
+    #[test]
+    fn fixed_size_update_matches_the_dynamic_one_and_the_kalman_formula() {
+        let d = 6;
+        let a = DMatrix::from_fn(d, d, |i, j| ((i * 5 + j * 3) % 7) as f64 * 0.05 - 0.1);
+        let e = &a * a.transpose() + DMatrix::identity(d, d) * 0.2;
+        let links = [
+            LinkJacobian {
+                a: 0,
+                b: Some(2),
+                rows: 2,
+                coeff: Matrix2::new(1.0, 0.2, -0.3, 0.9),
+                noise: Matrix2::new(0.05, 0.01, 0.01, 0.04),
+            },
+            LinkJacobian {
+                a: 1,
+                b: Some(2),
+                rows: 1,
+                coeff: Matrix2::new(0.6, 0.8, 0.0, 0.0),
+                noise: Matrix2::new(0.02, 0.0, 0.0, 0.0),
+            },
+            LinkJacobian {
+                a: 1,
+                b: None,
+                rows: 2,
+                coeff: Matrix2::identity(),
+                noise: Matrix2::identity() * 0.03,
+            },
+        ];
+        for j in &links {
+            let m = innovation_inverse(&e, j).expect("positive definite");
+            let mut fixed = e.clone();
+            update_fixed::<6>(fixed.as_mut_slice(), j, &m);
+            let mut dynamic = e.clone();
+            let mut rows = vec![vec![0.0; d]; 4];
+            let [h0, h1, g0, g1] = &mut rows[..] else {
+                unreachable!()
+            };
+            update_rows(dynamic.as_mut_slice(), d, j, &m, h0, h1, g0, g1);
+            assert_eq!(fixed, dynamic, "link {}-{:?}", j.a, j.b);
+
+            let mut h = DMatrix::zeros(j.rows, d);
+            for r in 0..j.rows {
+                for c in 0..2 {
+                    h[(r, 2 * j.a + c)] = j.coeff[(r, c)];
+                    if let Some(b) = j.b {
+                        h[(r, 2 * b + c)] = -j.coeff[(r, c)];
+                    }
+                }
+            }
+            let noise = j.noise.view((0, 0), (j.rows, j.rows)).into_owned();
+            let s = &h * &e * h.transpose() + noise;
+            let s_inv = s.try_inverse().expect("invertible");
+            let kalman = &e - &e * h.transpose() * s_inv * &h * &e;
+            let error = (&fixed - &kalman).abs().max();
+            assert!(error <= 1e-14, "link {}-{:?}: {error}", j.a, j.b);
+        }
     }
 
     /// The closed-form 2×2 inverse against nalgebra's Cholesky inverse, from well to badly
