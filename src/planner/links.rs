@@ -106,11 +106,18 @@ impl<'a> LinkPredictor<'a> {
         let ends = links.iter().map(|l| (slot_of(l.a), slot_of(l.b))).collect();
         let k = actions.len();
         let slots = links.len() * k * k;
-        let same_difference = (0..k * k)
-            .map(|pair| {
-                let difference = actions[pair / k] - actions[pair % k];
-                (0..=pair)
-                    .find(|&first| actions[first / k] - actions[first % k] == difference)
+        // The k² differences once, then a scan for each pair's first equal one (the scan
+        // recomputing them took two integer divisions per candidate: 6 % of a paper-team plan).
+        let differences: Vec<Vector2<f64>> = (0..k * k)
+            .map(|pair| actions[pair / k] - actions[pair % k])
+            .collect();
+        let same_difference = differences
+            .iter()
+            .enumerate()
+            .map(|(pair, difference)| {
+                differences[..pair]
+                    .iter()
+                    .position(|earlier| earlier == difference)
                     .unwrap_or(pair)
             })
             .collect();
