@@ -1,5 +1,7 @@
 # One planner next to a fleet manager, here the Python client's simulated CLAMP-LF loop.
 #   docker compose -f docker/compose.yaml up --build
+# CLAMP_PORT (50051), CLAMP_METRICS_PORT (9090) and CLAMP_FLEET_STEPS (50) may be set in the
+# environment; docker/smoke-test.sh runs this file with podman-compose on free ports.
 # Both use the host's network (the planner listens on 127.0.0.1 only), so no bridge network
 # is created; on a machine where bridges are fine, drop `network_mode` and point the client
 # at `planner:50051` instead.
@@ -13,9 +15,9 @@ services:
     image: localhost/clamp-planner:0.1.0
     network_mode: host
     environment:
-      CLAMP_LISTEN: 127.0.0.1:50051
-      CLAMP_HEALTH_ADDR: 127.0.0.1:50051
-      CLAMP_METRICS_ADDR: 127.0.0.1:9090
+      CLAMP_LISTEN: 127.0.0.1:${CLAMP_PORT:-50051}
+      CLAMP_HEALTH_ADDR: 127.0.0.1:${CLAMP_PORT:-50051}
+      CLAMP_METRICS_ADDR: 127.0.0.1:${CLAMP_METRICS_PORT:-9090}
     read_only: true
     cap_drop: [ALL]
     security_opt: ["no-new-privileges:true"]
@@ -36,7 +38,7 @@ services:
       dockerfile: docker/fleet-client.Dockerfile
     image: localhost/clamp-fleet-client:0.1.0
     network_mode: host
-    command: ["--target", "127.0.0.1:50051", "--steps", "50"]
+    command: ["--target", "127.0.0.1:${CLAMP_PORT:-50051}", "--steps", "${CLAMP_FLEET_STEPS:-50}"]
     depends_on:
       planner:
         condition: service_healthy

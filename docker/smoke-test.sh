@@ -2,7 +2,8 @@
 # Container smoke test: builds the image from the host-built static binary, runs it with host
 # networking on 127.0.0.1 (never a bridge network), waits for health SERVING, drives it with
 # the Python client's demo loop and the load generator, sends SIGTERM and checks a clean exit;
-# then does the same through `podman kube play`. Idempotent; run from any directory.
+# then does the same through `podman kube play`, and runs docker/compose.yaml (planner and
+# fleet client containers) with podman-compose. Idempotent; run from any directory.
 #   docker/smoke-test.sh
 # Needs root (or podman/buildah/runc already installed) on Debian 12.
 set -euo pipefail
@@ -14,13 +15,16 @@ fail() { printf '  [smoke] FAILED: %s\n' "$*" >&2; exit 1; }
 
 # --- tools --------------------------------------------------------------------------------
 missing=()
-for tool in podman buildah runc; do command -v "$tool" >/dev/null || missing+=("$tool"); done
+# debootstrap: the fleet client's Python base image is built here (see "compose" below).
+for tool in podman buildah runc debootstrap; do
+  command -v "$tool" >/dev/null || missing+=("$tool")
+done
 if [ ${#missing[@]} -gt 0 ]; then
-  [ "$(id -u)" = 0 ] || fail "need ${missing[*]} (apt-get install -y podman buildah runc, as root)"
+  [ "$(id -u)" = 0 ] || fail "need ${missing[*]} (apt-get install -y ${missing[*]}, as root)"
   say "installing ${missing[*]} from Debian"
   # A fresh machine may have no package lists yet.
   DEBIAN_FRONTEND=noninteractive apt-get update -qq >/dev/null
-  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq podman buildah runc >/dev/null
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 
 # This machine (docs/deployment.md): runc, not crun; explicit ulimits, or runc fails setting
@@ -87,9 +91,11 @@ exercise() { # PORT: the Python demo loop and a short load run against the conta
 
 # --- podman run ---------------------------------------------------------------------------
 name=clamp-planner-smoke
+compose() { "$root/.venv/bin/podman-compose" -f "$root/docker/compose.yaml" "$@"; }
 cleanup() {
   podman rm -f -t 0 "$name" >/dev/null 2>&1 || true
   [ -f "$work/kube.yaml" ] && podman kube down "$work/kube.yaml" >/dev/null 2>&1 || true
+  [ -x "$root/.venv/bin/podman-compose" ] && compose down -t 0 >/dev/null 2>&1 || true
 }
 trap cleanup EXIT
 cleanup
@@ -128,5 +134,71 @@ code="$(podman inspect --format '{{.State.ExitCode}}' "$container")"
 [ "$code" = 0 ] || fail "kube play: exit code $code after SIGTERM"
 say "kube play: clean exit (0) after SIGTERM"
 podman kube down "$work/kube.yaml" >/dev/null
+
+# --- compose ------------------------------------------------------------------------------
+# docker/compose.yaml as written (host network, read-only planner, healthcheck, SIGTERM), run
+# by podman-compose (PyPI, in the project venv) with the planner image built above. The fleet
+# client's image is built from docker/fleet-client.Dockerfile, on a base made here because no
+# image can be pulled: a minimal Debian with python3 and pip (debootstrap from Debian's
+# packages, imported into podman once), the client and its dependencies installed from a
+# wheelhouse downloaded on the host (which reaches PyPI) for that base's Python 3.11.
+if [ ! -x "$root/.venv/bin/podman-compose" ]; then
+  [ -x "$root/.venv/bin/python" ] || python3 -m venv "$root/.venv"
+  "$root/.venv/bin/python" -m pip install --quiet -r "$root/docker/requirements-tools.txt"
+fi
+python_base=localhost/clamp-python-base:bookworm
+if ! podman image exists "$python_base"; then
+  rootfs="$work/python-rootfs"
+  rm -rf "$rootfs"
+  say "building $python_base (debootstrap bookworm, minbase + python3, pip)"
+  debootstrap --variant=minbase --include=python3,python3-pip,python-is-python3 bookworm \
+    "$rootfs" "${CLAMP_DEBIAN_MIRROR:-http://deb.debian.org/debian}" >"$work/debootstrap.log" 2>&1 \
+    || { tail -20 "$work/debootstrap.log"; fail "debootstrap"; }
+  # Like the official python images, pip may install into the system Python (no PEP 668 lock).
+  rm -f "$rootfs"/usr/lib/python3*/EXTERNALLY-MANAGED
+  tar -C "$rootfs" -c . | podman import --quiet --change 'CMD ["python3"]' - "$python_base" >/dev/null
+  rm -rf "$rootfs"
+fi
+wheels="$work/wheels"
+rm -rf "$wheels"
+say "wheelhouse for the fleet client (cp311, manylinux)"
+"$root/.venv/bin/python" -m pip wheel --quiet --no-deps --wheel-dir "$wheels" "$root/clients/python"
+"$root/.venv/bin/python" -m pip download --quiet --dest "$wheels" --only-binary=:all: \
+  --python-version 3.11 --implementation cp --platform manylinux_2_28_x86_64 \
+  --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
+  "$wheels"/clamp_planner_client-*.whl "setuptools>=69" wheel
+fleet_image=localhost/clamp-fleet-client:0.1.0
+say "building $fleet_image on $python_base"
+podman build --quiet --format docker --network host -v "$wheels:/wheels:ro" \
+  --build-arg PYTHON_IMAGE="$python_base" --build-arg PIP_NO_INDEX=1 \
+  --build-arg PIP_FIND_LINKS=/wheels \
+  -f docker/fleet-client.Dockerfile -t "$fleet_image" "$root" >/dev/null
+
+export CLAMP_PORT CLAMP_METRICS_PORT CLAMP_FLEET_STEPS=3
+CLAMP_PORT="$(free_port)"
+CLAMP_METRICS_PORT="$(free_port)"
+by_service() { # SERVICE: its compose container
+  podman ps -a --filter "label=com.docker.compose.project=clamp-planner" \
+    --filter "label=com.docker.compose.service=$1" --format '{{.Names}}' | head -1
+}
+say "podman-compose up (planner on 127.0.0.1:$CLAMP_PORT, fleet client for $CLAMP_FLEET_STEPS steps)"
+# podman 4.3 has no `wait --condition=healthy`, so podman-compose starts the fleet once the
+# planner has started (it warns); the client retries UNAVAILABLE with backoff until it is up.
+compose up -d --no-build >"$work/compose.log" 2>&1 || { cat "$work/compose.log"; fail "compose up"; }
+planner="$(by_service planner)"
+fleet="$(by_service fleet)"
+[ -n "$planner" ] && [ -n "$fleet" ] || { podman ps -a; fail "compose: containers missing"; }
+wait_serving "$CLAMP_PORT" || { podman logs "$planner" 2>&1 | tail -20; fail "compose: no SERVING"; }
+say "compose: $planner SERVING; its healthcheck: $(podman healthcheck run "$planner" && echo healthy)"
+code="$(podman wait "$fleet")"
+podman logs "$fleet" 2>&1 | sed 's/^/    /'
+[ "$code" = 0 ] || fail "compose: the fleet client exited with $code"
+podman logs "$fleet" 2>&1 | grep -q '^final leader trace' || fail "compose: the fleet client did not finish"
+say "compose: the fleet client finished its loop (exit 0)"
+compose stop -t 20 >/dev/null 2>&1
+code="$(podman inspect --format '{{.State.ExitCode}}' "$planner")"
+[ "$code" = 0 ] || { podman logs "$planner" 2>&1 | tail -20; fail "compose: planner exit code $code"; }
+say "compose: planner clean exit (0) after SIGTERM"
+compose down -t 0 >/dev/null 2>&1
 
 say "passed"
