@@ -14,6 +14,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     tonic_prost_build::configure()
         .build_server(true)
         .build_client(true)
+        // prost over one contiguous slice (src/proto/codec.rs says why).
+        .codec_path("crate::proto::codec::SliceCodec")
         .compile_fds(fds)?;
     Ok(())
 }

@@ -2,7 +2,9 @@
 
 #![allow(clippy::all, missing_docs)]
 
-/// `clamp.v1` messages, `PlannerService` client and server.
+pub mod codec;
+
+/// `clamp.v1` messages, `PlannerService` client and server (with [`codec::SliceCodec`]).
 pub mod clamp_v1 {
     tonic::include_proto!("clamp.v1");
 }

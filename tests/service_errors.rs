@@ -420,3 +420,32 @@ async fn plan_followers_over_limits_is_resource_exhausted() {
     );
     server.stop().await;
 }
+
+/// A body that is not a valid `PredictConnectivityRequest` (field 1, `links`, holding the byte
+/// 0x7f: a key with wire type 7, which protobuf does not have) is INTERNAL with prost's reason,
+/// as with tonic's stock codec, and the connection keeps serving.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_undecodable_message_is_internal_and_the_server_keeps_serving() {
+    let server = TestServer::start().await;
+    let mut grpc = tonic::client::Grpc::new(server.channel().await);
+    let path = "/clamp.v1.PlannerService/PredictConnectivity";
+    let not_a_request = pb::FollowerCommand {
+        robot_id: "\u{7f}".into(),
+        control: None,
+    };
+    grpc.ready().await.expect("channel ready");
+    let result = grpc
+        .unary::<_, pb::PredictConnectivityResponse, _>(
+            tonic::Request::new(not_a_request),
+            tonic::codegen::http::uri::PathAndQuery::from_static(path),
+            tonic_prost::ProstCodec::default(),
+        )
+        .await;
+    assert_status(
+        result,
+        Code::Internal,
+        &["failed to decode Protobuf message", "invalid wire type"],
+    );
+    let answer = predict(&server, mean_distance(links())).await;
+    assert!(answer.is_ok(), "{answer:?}");
+}
