@@ -138,6 +138,12 @@ impl Permits {
         Some(self.timed(permit))
     }
 
+    /// Compute permits held right now (requests computing, this one included when asked
+    /// from inside a computation).
+    pub fn in_use(&self) -> usize {
+        self.limit - self.compute.available_permits()
+    }
+
     fn timed(&self, permit: OwnedSemaphorePermit) -> Permit {
         Permit {
             _permit: permit,

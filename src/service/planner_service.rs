@@ -174,6 +174,14 @@ fn finish<T>(
     }
 }
 
+/// Threads for one batch when `in_use` requests (this one included) are computing: the cores
+/// the others leave free. A lone request gets every core; under load each request takes one,
+/// since the other cores are busy anyway and a split would only add its thread spawns and
+/// joins (measured: docs/benchmarks.md, "Splitting a batch only on spare cores").
+fn spare_threads(cores: usize, in_use: usize) -> usize {
+    cores.saturating_sub(in_use.saturating_sub(1)).max(1)
+}
+
 /// Links per thread below which a batch is not split: starting a scoped thread costs some
 /// tens of microseconds, an exact link one to ten.
 const MIN_LINKS_PER_THREAD: usize = 256;
@@ -351,10 +359,12 @@ impl pb::planner_service_server::PlannerService for PlannerService {
             duration_ms = Empty
         );
         let limits = self.limits;
-        let threads = self.batch_threads;
+        let cores = self.batch_threads;
+        let permits = self.permits.clone();
         let placement = predict_placement(&message);
         let result = self
             .run(RPC, &extensions, placement, move |cancel| {
+                let threads = spare_threads(cores, permits.in_use());
                 let input = convert::predict_input(&message, &limits)?;
                 let predictions = predict_links(&input.queries, input.method, cancel, threads)
                     .map_err(|i| errors::from_interrupted(i, 0, 0))?;
@@ -404,6 +414,16 @@ impl pb::planner_service_server::PlannerService for PlannerService {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_batch_is_split_over_the_cores_the_other_requests_leave_free() {
+        assert_eq!(spare_threads(2, 1), 2, "alone: every core");
+        assert_eq!(spare_threads(2, 2), 1);
+        assert_eq!(spare_threads(2, 4), 1, "loaded: one thread, never zero");
+        assert_eq!(spare_threads(4, 2), 3);
+        assert_eq!(spare_threads(2, 0), 2, "asked outside a permit");
+        assert_eq!(spare_threads(1, 1), 1);
+    }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_panic_in_the_computation_is_internal_and_frees_the_permit() {
