@@ -1,10 +1,9 @@
 //! Generated protobuf and gRPC code for `clamp.v1` (see `proto/clamp/v1/planner.proto`).
 
-#![allow(clippy::all, missing_docs)]
-
 pub mod codec;
 
 /// `clamp.v1` messages, `PlannerService` client and server (with [`codec::SliceCodec`]).
+#[allow(clippy::all, missing_docs)] // generated code
 pub mod clamp_v1 {
     tonic::include_proto!("clamp.v1");
 }

@@ -382,7 +382,7 @@ fn innovation_inverse(e: &DMatrix<f64>, j: &LinkJacobian) -> Option<Matrix2<f64>
 /// reads it), or `None` unless it is positive definite and finite. In closed form: one
 /// division instead of the factorisation's two square roots and its triangular inverse,
 /// which made this the planner's most expensive function (12 % of a paper-team plan's
-/// cycles, `perf`), though it is only a handful of instructions.
+/// sampled time, `perf`), though it is only a handful of instructions.
 fn symmetric_inverse_2x2(s: &Matrix2<f64>) -> Option<Matrix2<f64>> {
     let (a, b, c) = (s[(0, 0)], s[(1, 0)], s[(1, 1)]);
     let det = a * c - b * b;

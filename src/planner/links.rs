@@ -106,8 +106,9 @@ impl<'a> LinkPredictor<'a> {
         let ends = links.iter().map(|l| (slot_of(l.a), slot_of(l.b))).collect();
         let k = actions.len();
         let slots = links.len() * k * k;
-        // The k² differences once, then a scan for each pair's first equal one (the scan
-        // recomputing them took two integer divisions per candidate: 6 % of a paper-team plan).
+        // The k² differences once, then a scan for each pair's first equal one (recomputing
+        // them in the scan took two integer divisions per candidate: 1.5 % of a paper-team
+        // plan's instructions).
         let differences: Vec<Vector2<f64>> = (0..k * k)
             .map(|pair| actions[pair / k] - actions[pair % k])
             .collect();
