@@ -11,7 +11,8 @@ ARG PIP_NO_INDEX
 ARG PIP_FIND_LINKS
 WORKDIR /app
 COPY clients/python /app/clients/python
-RUN pip install --no-cache-dir /app/clients/python
+# Installed as root into the image; it runs as 65532 (below).
+RUN pip install --no-cache-dir --root-user-action=ignore /app/clients/python
 USER 65532:65532
 ENTRYPOINT ["python", "-m", "clamp_planner.demo"]
 CMD ["--target", "127.0.0.1:50051", "--steps", "50"]
