@@ -66,15 +66,9 @@ podman build --quiet --format docker -f docker/Dockerfile -t "$image" "$root/tar
 say "image size: $(podman image inspect --format '{{.Size}}' "$image") bytes"
 [ "$(podman image inspect --format '{{.Config.User}}' "$image")" = "65532:65532" ] || fail "image runs as root"
 
-free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
-
-wait_serving() { # PORT
-  for _ in $(seq 1 60); do
-    if "$binary" health --addr "127.0.0.1:$1" --timeout 1s >/dev/null 2>&1; then return 0; fi
-    sleep 0.5
-  done
-  return 1
-}
+# free_port, wait_serving BIN PORT [TRIES] (0.2 s apart).
+# shellcheck source=scripts/lib.sh
+source "$root/scripts/lib.sh"
 
 exercise() { # PORT: the Python demo loop and a short load run against the container
   if ! "$root/.venv/bin/python" -c 'import clamp_planner' 2>/dev/null; then
@@ -104,7 +98,7 @@ port="$(free_port)"
 say "podman run --network host on 127.0.0.1:$port"
 podman run -d --name "$name" --network host --read-only --cap-drop ALL \
   -e "CLAMP_LISTEN=127.0.0.1:$port" -e "CLAMP_HEALTH_ADDR=127.0.0.1:$port" "$image" >/dev/null
-wait_serving "$port" || { podman logs "$name" | tail -20; fail "no SERVING on 127.0.0.1:$port"; }
+wait_serving "$binary" "$port" 150 || { podman logs "$name" | tail -20; fail "no SERVING on 127.0.0.1:$port"; }
 say "health SERVING; the image's own HEALTHCHECK: $(podman healthcheck run "$name" && echo healthy)"
 exercise "$port"
 
@@ -124,7 +118,7 @@ podman kube play --replace "$work/kube.yaml" >/dev/null
 # `<pod>-<container>`: clamp-planner-pod-0-planner.
 container="$(podman ps --format '{{.Names}}' | grep -E '^clamp-planner-pod(-[0-9]+)?-planner$' | head -1)"
 [ -n "$container" ] || { podman ps -a; fail "kube play: no planner container"; }
-wait_serving "$port" || { podman logs "$container" 2>&1 | tail -20; fail "kube play: no SERVING"; }
+wait_serving "$binary" "$port" 150 || { podman logs "$container" 2>&1 | tail -20; fail "kube play: no SERVING"; }
 # The command a Kubernetes exec probe would run, inside the container (podman's own probe
 # conversion needs a shell; see docker/k8s/podman/deployment.yaml).
 say "kube play: $container SERVING; inside it, clamp-planner health: $(podman exec "$container" /clamp-planner health)"
@@ -188,7 +182,7 @@ compose up -d --no-build >"$work/compose.log" 2>&1 || { cat "$work/compose.log";
 planner="$(by_service planner)"
 fleet="$(by_service fleet)"
 [ -n "$planner" ] && [ -n "$fleet" ] || { podman ps -a; fail "compose: containers missing"; }
-wait_serving "$CLAMP_PORT" || { podman logs "$planner" 2>&1 | tail -20; fail "compose: no SERVING"; }
+wait_serving "$binary" "$CLAMP_PORT" 150 || { podman logs "$planner" 2>&1 | tail -20; fail "compose: no SERVING"; }
 say "compose: $planner SERVING; its healthcheck: $(podman healthcheck run "$planner" && echo healthy)"
 code="$(podman wait "$fleet")"
 podman logs "$fleet" 2>&1 | sed 's/^/    /'

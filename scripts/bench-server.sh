@@ -5,14 +5,17 @@
 # waits until health answers and stops it on exit. Sets `bin`, `port`, `target` and `server`
 # (the PID).
 
+# shellcheck source=scripts/lib.sh
+source scripts/lib.sh
+
 # The plain release build (the production image's binary is the same code, linked statically).
 cargo build --quiet --release --locked --bin clamp-planner
 bin=target/release/clamp-planner
-port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
+port="$(free_port)"
 target="http://127.0.0.1:$port"
 
 # shellcheck disable=SC2086 # word splitting of the extra flags is intended
 CLAMP_LOG_LEVEL=warn "$bin" serve --listen "127.0.0.1:$port" ${CLAMP_BENCH_SERVE_ARGS:-} &
 server=$!
 trap 'kill "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true' EXIT
-for _ in $(seq 1 50); do "$bin" health --addr "127.0.0.1:$port" >/dev/null 2>&1 && break; sleep 0.2; done
+wait_serving "$bin" "$port" || true

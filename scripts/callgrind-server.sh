@@ -11,15 +11,17 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 n="$1"; c="$2"; shift 2
+# shellcheck source=scripts/lib.sh
+source scripts/lib.sh
 cargo build --quiet --release --locked --bin clamp-planner
 bin=target/release/clamp-planner
-port="$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
+port="$(free_port)"
 out="$(mktemp -d)"
 CLAMP_LOG_LEVEL=warn valgrind --tool=callgrind --callgrind-out-file="$out/callgrind.out" \
   "$bin" serve --listen "127.0.0.1:$port" 2>"$out/valgrind.log" &
 server=$!
 trap 'kill -INT "$server" 2>/dev/null || true; wait "$server" 2>/dev/null || true; rm -rf "$out"' EXIT
-for _ in $(seq 1 100); do "$bin" health --addr "127.0.0.1:$port" >/dev/null 2>&1 && break; sleep 0.3; done
+wait_serving "$bin" "$port" 150 || { echo "no SERVING under valgrind" >&2; exit 1; }
 "$bin" load --target "http://127.0.0.1:$port" "$@" --concurrency "$c" --requests $((n / 10 + 1)) >/dev/null
 callgrind_control --zero "$server" >/dev/null 2>&1
 "$bin" load --target "http://127.0.0.1:$port" "$@" --concurrency "$c" --requests "$n" \
