@@ -12,9 +12,7 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error>> {
     let config = args.config;
     let grace = config.drain_grace;
     telemetry::init(config.log_format, &config.log_level)?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()?;
+    let runtime = service::runtime(&config)?;
     runtime.block_on(async move {
         let server = service::bind_and_start(config, shutdown_signal()).await?;
         server.wait().await?;

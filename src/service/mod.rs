@@ -21,4 +21,4 @@ pub mod server;
 pub mod telemetry;
 
 pub use config::{ServeConfig, parse_duration};
-pub use server::{RunningServer, ServeError, bind_and_start, start};
+pub use server::{RunningServer, ServeError, bind_and_start, runtime, start};

@@ -194,6 +194,22 @@ where
     Ok(RunningServer { local_addr, task })
 }
 
+/// The runtime `serve` runs the server on. PlannerService computations are the only users of
+/// tokio's blocking pool, and each holds an admission permit while it runs, so the pool never
+/// needs more threads than there are permits. Capping it there (tokio's default is 512) keeps
+/// the thread count fixed under any load, and with it what the allocator caches per thread:
+/// uncapped, a permit handed on just before its finishing thread turned idle made the pool
+/// start another thread, and with the default 4 permits a 10,000-link flood ran on 11–13
+/// threads, each keeping pages of its own batches (RSS 155–185 MB, against 115–137 MB capped;
+/// docs/benchmarks.md, "The blocking pool capped at the permits"). A task spawned while every
+/// thread is finishing waits microseconds in the pool's queue.
+pub fn runtime(config: &ServeConfig) -> std::io::Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .max_blocking_threads(config.max_concurrent_requests.max(1))
+        .enable_all()
+        .build()
+}
+
 /// HTTP/2 receive window of one stream (bytes): what a queued request may have buffered
 /// unread while it waits for a permit. Large enough for a whole 1000-link request (168 kB as
 /// columns, 182 kB as messages) to arrive in one window: through 64 kB it needed at least two
@@ -254,5 +270,65 @@ impl Stream for UntilDrain {
             }
             other => other,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::time::Duration;
+
+    use super::*;
+
+    /// Blocking tasks that each hold a thread for a while: how many ran at the same time.
+    fn most_blocking_tasks_at_once(runtime: &tokio::runtime::Runtime, tasks: usize) -> usize {
+        let running = Arc::new(AtomicUsize::new(0));
+        let most = Arc::new(AtomicUsize::new(0));
+        runtime.block_on(async {
+            let handles: Vec<_> = (0..tasks)
+                .map(|_| {
+                    let (running, most) = (running.clone(), most.clone());
+                    tokio::task::spawn_blocking(move || {
+                        let now = running.fetch_add(1, Ordering::SeqCst) + 1;
+                        most.fetch_max(now, Ordering::SeqCst);
+                        std::thread::sleep(Duration::from_millis(30));
+                        running.fetch_sub(1, Ordering::SeqCst);
+                    })
+                })
+                .collect();
+            for handle in handles {
+                handle.await.expect("a blocking task panicked");
+            }
+        });
+        most.load(Ordering::SeqCst)
+    }
+
+    #[test]
+    fn the_blocking_pool_has_one_thread_per_permit() {
+        let config = ServeConfig {
+            max_concurrent_requests: 2,
+            ..ServeConfig::default()
+        };
+        assert_eq!(
+            most_blocking_tasks_at_once(&runtime(&config).unwrap(), 6),
+            2
+        );
+
+        // The check can fail: tokio's default pool starts a thread for each of them.
+        let uncapped = tokio::runtime::Builder::new_multi_thread().build().unwrap();
+        assert!(most_blocking_tasks_at_once(&uncapped, 6) > 2);
+    }
+
+    #[test]
+    fn a_zero_permit_configuration_still_gets_a_runtime() {
+        let config = ServeConfig {
+            max_concurrent_requests: 0,
+            ..ServeConfig::default()
+        };
+        assert_eq!(
+            most_blocking_tasks_at_once(&runtime(&config).unwrap(), 3),
+            1
+        );
     }
 }
