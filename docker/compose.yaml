@@ -1,7 +1,9 @@
 # One planner next to a fleet manager, here the Python client's simulated CLAMP-LF loop.
 #   docker compose -f docker/compose.yaml up --build
-# CLAMP_PORT (50051), CLAMP_METRICS_PORT (9090) and CLAMP_FLEET_STEPS (50) may be set in the
-# environment; docker/smoke-test.sh runs this file with podman-compose on free ports.
+# CLAMP_PORT (50051), CLAMP_METRICS_PORT (9090), CLAMP_FLEET_STEPS (50) and CLAMP_RUST_IMAGE
+# (the planner's build image, rust:1.88-bookworm) may be set in the environment;
+# docker/smoke-test.sh runs this file with podman-compose on free ports, and
+# docker/source-build-test.sh builds its planner.
 # Both use the host's network (the planner listens on 127.0.0.1 only), so no bridge network
 # is created; on a machine where bridges are fine, drop `network_mode` and point the client
 # at `planner:50051` instead.
@@ -12,6 +14,8 @@ services:
     build:
       context: ..
       dockerfile: docker/Dockerfile.build
+      args:
+        RUST_IMAGE: ${CLAMP_RUST_IMAGE:-rust:1.88-bookworm}
     image: localhost/clamp-planner:0.1.0
     network_mode: host
     environment:

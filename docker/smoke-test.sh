@@ -10,37 +10,14 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root="$PWD"
 
-say() { printf '  [smoke] %s\n' "$*"; }
-fail() { printf '  [smoke] FAILED: %s\n' "$*" >&2; exit 1; }
-
-# --- tools --------------------------------------------------------------------------------
-missing=()
-# debootstrap: the fleet client's Python base image is built here (see "compose" below).
-for tool in podman buildah runc debootstrap; do
-  command -v "$tool" >/dev/null || missing+=("$tool")
-done
-if [ ${#missing[@]} -gt 0 ]; then
-  [ "$(id -u)" = 0 ] || fail "need ${missing[*]} (apt-get install -y ${missing[*]}, as root)"
-  say "installing ${missing[*]} from Debian"
-  # A fresh machine may have no package lists yet.
-  DEBIAN_FRONTEND=noninteractive apt-get update -qq >/dev/null
-  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
-fi
-
-# This machine (docs/deployment.md): runc, not crun; explicit ulimits, or runc fails setting
-# rlimits; cgroup v1 without systemd.
+log_tag=smoke
 work="$root/target/smoke"
-mkdir -p "$work" "$root/target/image"
-cat >"$work/containers.conf" <<'CONF'
-[containers]
-default_ulimits = ["nofile=20000:20000", "nproc=4096:4096"]
-
-[engine]
-runtime = "runc"
-cgroup_manager = "cgroupfs"
-events_logger = "file"
-CONF
-export CONTAINERS_CONF="$work/containers.conf"
+# say, fail, podman_setup, debian_image, run_planner, stop_cleanly.
+# shellcheck source=docker/podman-env.sh
+source "$root/docker/podman-env.sh"
+# debootstrap: the fleet client's Python base image is built here (see "compose" below).
+podman_setup
+mkdir -p "$root/target/image"
 
 # --- image --------------------------------------------------------------------------------
 # scripts/test passes CLAMP_IMAGE_PROFILE=dev: its tests were built for the same static target,
@@ -95,18 +72,13 @@ trap cleanup EXIT
 cleanup
 
 port="$(free_port)"
-say "podman run --network host on 127.0.0.1:$port"
-podman run -d --name "$name" --network host --read-only --cap-drop ALL \
-  -e "CLAMP_LISTEN=127.0.0.1:$port" -e "CLAMP_HEALTH_ADDR=127.0.0.1:$port" "$image" >/dev/null
+run_planner "$name" "$image" "$port"
 wait_serving "$binary" "$port" 150 || { podman logs "$name" | tail -20; fail "no SERVING on 127.0.0.1:$port"; }
 say "health SERVING; the image's own HEALTHCHECK: $(podman healthcheck run "$name" && echo healthy)"
 exercise "$port"
 
 say "SIGTERM (podman stop)"
-podman stop -t 20 "$name" >/dev/null
-code="$(podman inspect --format '{{.State.ExitCode}}' "$name")"
-[ "$code" = 0 ] || { podman logs "$name" | tail -20; fail "exit code $code after SIGTERM"; }
-say "clean exit (0) after SIGTERM"
+stop_cleanly "$name"
 podman rm "$name" >/dev/null
 
 # --- podman kube play ---------------------------------------------------------------------
@@ -123,10 +95,7 @@ wait_serving "$binary" "$port" 150 || { podman logs "$container" 2>&1 | tail -20
 # conversion needs a shell; see docker/k8s/podman/deployment.yaml).
 say "kube play: $container SERVING; inside it, clamp-planner health: $(podman exec "$container" /clamp-planner health)"
 exercise "$port"
-podman stop -t 20 "$container" >/dev/null
-code="$(podman inspect --format '{{.State.ExitCode}}' "$container")"
-[ "$code" = 0 ] || fail "kube play: exit code $code after SIGTERM"
-say "kube play: clean exit (0) after SIGTERM"
+stop_cleanly "$container" "kube play: "
 podman kube down "$work/kube.yaml" >/dev/null
 
 # --- compose ------------------------------------------------------------------------------
@@ -141,18 +110,9 @@ if [ ! -x "$root/.venv/bin/podman-compose" ]; then
   "$root/.venv/bin/python" -m pip install --quiet -r "$root/docker/requirements-tools.txt"
 fi
 python_base=localhost/clamp-python-base:bookworm
-if ! podman image exists "$python_base"; then
-  rootfs="$work/python-rootfs"
-  rm -rf "$rootfs"
-  say "building $python_base (debootstrap bookworm, minbase + python3, pip)"
-  debootstrap --variant=minbase --include=python3,python3-pip,python-is-python3 bookworm \
-    "$rootfs" "${CLAMP_DEBIAN_MIRROR:-http://deb.debian.org/debian}" >"$work/debootstrap.log" 2>&1 \
-    || { tail -20 "$work/debootstrap.log"; fail "debootstrap"; }
-  # Like the official python images, pip may install into the system Python (no PEP 668 lock).
-  rm -f "$rootfs"/usr/lib/python3*/EXTERNALLY-MANAGED
-  tar -C "$rootfs" -c . | podman import --quiet --change 'CMD ["python3"]' - "$python_base" >/dev/null
-  rm -rf "$rootfs"
-fi
+# Like the official python images, pip may install into the system Python (no PEP 668 lock).
+unlock_pip() { rm -f "$1"/usr/lib/python3*/EXTERNALLY-MANAGED; }
+debian_image "$python_base" python3,python3-pip,python-is-python3 unlock_pip 'CMD ["python3"]'
 wheels="$work/wheels"
 rm -rf "$wheels"
 say "wheelhouse for the fleet client (cp311, manylinux)"

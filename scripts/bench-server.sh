@@ -1,3 +1,4 @@
+# shellcheck shell=bash
 # Sourced by the benchmark scripts (bench-load.sh, bench-cpu.sh): builds the release binary and
 # starts `serve` on a free 127.0.0.1 port with its defaults (extra flags through
 # CLAMP_BENCH_SERVE_ARGS) except the log level: warn, without the per-call access log line of
@@ -12,6 +13,7 @@ source scripts/lib.sh
 cargo build --quiet --release --locked --bin clamp-planner
 bin=target/release/clamp-planner
 port="$(free_port)"
+# shellcheck disable=SC2034 # read by the scripts that source this file
 target="http://127.0.0.1:$port"
 
 # shellcheck disable=SC2086 # word splitting of the extra flags is intended

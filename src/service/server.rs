@@ -304,17 +304,17 @@ mod tests {
         most.load(Ordering::SeqCst)
     }
 
-    #[test]
-    fn the_blocking_pool_has_one_thread_per_permit() {
+    fn serving_runtime(max_concurrent_requests: usize) -> tokio::runtime::Runtime {
         let config = ServeConfig {
-            max_concurrent_requests: 2,
+            max_concurrent_requests,
             ..ServeConfig::default()
         };
-        assert_eq!(
-            most_blocking_tasks_at_once(&runtime(&config).unwrap(), 6),
-            2
-        );
+        runtime(&config).unwrap()
+    }
 
+    #[test]
+    fn the_blocking_pool_has_one_thread_per_permit() {
+        assert_eq!(most_blocking_tasks_at_once(&serving_runtime(2), 6), 2);
         // The check can fail: tokio's default pool starts a thread for each of them.
         let uncapped = tokio::runtime::Builder::new_multi_thread().build().unwrap();
         assert!(most_blocking_tasks_at_once(&uncapped, 6) > 2);
@@ -322,13 +322,6 @@ mod tests {
 
     #[test]
     fn a_zero_permit_configuration_still_gets_a_runtime() {
-        let config = ServeConfig {
-            max_concurrent_requests: 0,
-            ..ServeConfig::default()
-        };
-        assert_eq!(
-            most_blocking_tasks_at_once(&runtime(&config).unwrap(), 3),
-            1
-        );
+        assert_eq!(most_blocking_tasks_at_once(&serving_runtime(0), 3), 1);
     }
 }
