@@ -330,7 +330,8 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
     let metrics_addr: std::net::SocketAddr = ([127, 0, 0, 1], port).into();
     let server = TestServer::start_with(ServeConfig {
         metrics_addr: Some(metrics_addr),
-        ..ServeConfig::default()
+        limits: HOLDER_LIMITS,
+        ..single_permit()
     })
     .await;
     let mut client = server.client.clone();
@@ -349,6 +350,12 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
         .await
         .unwrap_err();
     assert_eq!(bad.code(), Code::InvalidArgument);
+    // Shed by the admission layer before any handler runs: still a request with its code.
+    let holder = spawn_holder(&server, Duration::from_millis(1500));
+    // Let it be admitted before the probes start (a probe in flight could make it be shed).
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    wait_until_shedding(&server).await;
+    holder.await.unwrap().unwrap();
 
     let mut body = String::new();
     for _ in 0..100 {
@@ -364,16 +371,33 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
     }
     assert!(body.starts_with("HTTP/1.1 200"), "{body}");
     assert!(
-        body.contains(r#"clamp_requests_total{rpc="PredictConnectivity",code="Ok"} 1"#),
-        "{body}"
-    );
-    assert!(
         body.contains(
             r#"clamp_requests_total{rpc="PredictConnectivity",code="InvalidArgument"} 1"#
         ),
         "{body}"
     );
-    assert!(body.contains("clamp_links_predicted_total 6"), "{body}");
+    let sample = |name: &str| {
+        body.lines()
+            .find_map(|line| line.strip_prefix(name)?.trim().parse::<u64>().ok())
+            .unwrap_or_else(|| panic!("no {name} in {body}"))
+    };
+    // The first call, the holder, and any probe of wait_until_shedding answered before it:
+    // six links each.
+    let ok = sample(r#"clamp_requests_total{rpc="PredictConnectivity",code="Ok"}"#);
+    assert!(ok >= 2, "{body}");
+    assert_eq!(sample("clamp_links_predicted_total"), 6 * ok);
+    let shed = sample(r#"clamp_load_shed_total{rpc="PredictConnectivity"}"#);
+    assert!(shed >= 1);
+    assert_eq!(
+        sample(r#"clamp_requests_total{rpc="PredictConnectivity",code="ResourceExhausted"}"#),
+        shed
+    );
+    assert_eq!(
+        sample(
+            r#"clamp_request_duration_seconds_count{rpc="PredictConnectivity",code="ResourceExhausted"}"#
+        ),
+        shed
+    );
     assert!(
         body.contains("clamp_request_duration_seconds_bucket"),
         "{body}"

@@ -32,9 +32,6 @@ use super::deadline;
 use super::errors::ServiceError;
 use super::metrics;
 
-/// Path prefix of the limited service's methods.
-const LIMITED_PREFIX: &str = "/clamp.v1.PlannerService/";
-
 /// A compute permit. Its release records how long it was held, for the expected wait.
 #[derive(Debug)]
 pub struct Permit {
@@ -243,10 +240,9 @@ where
 
     fn call(&mut self, mut request: http::Request<B>) -> Self::Future {
         let path = request.uri().path();
-        let Some(method) = path.strip_prefix(LIMITED_PREFIX) else {
+        let Some(rpc) = metrics::planner_rpc(path) else {
             return Box::pin(self.inner.call(request));
         };
-        let rpc = rpc_name(method);
         if let Some(permit) = self.permits.try_acquire() {
             admit(&mut request, permit);
             return Box::pin(self.inner.call(request));
@@ -288,26 +284,13 @@ where
                     permits.refused(Refusal::QueueTimeout)
                 }
                 // The deadline; the semaphore is never closed, but treat that alike.
-                Ok(Err(_)) | Err(_) => {
-                    let error = ServiceError::DeadlineExceeded {
-                        elapsed_ms: start.elapsed().as_millis(),
-                        deadline_ms: timeout.as_millis(),
-                    };
-                    metrics::record_request(rpc, error.code(), start.elapsed());
-                    error
-                }
+                Ok(Err(_)) | Err(_) => ServiceError::DeadlineExceeded {
+                    elapsed_ms: start.elapsed().as_millis(),
+                    deadline_ms: timeout.as_millis(),
+                },
             };
             Ok(tonic::Status::from(error).into_http())
         })
-    }
-}
-
-/// The metrics label of a PlannerService method path.
-fn rpc_name(method: &str) -> &'static str {
-    match method {
-        "PredictConnectivity" => "PredictConnectivity",
-        "PlanFollowers" => "PlanFollowers",
-        _ => "unknown",
     }
 }
 

@@ -71,6 +71,20 @@ fn describe() {
     );
 }
 
+/// The `rpc` label of a request path, for PlannerService methods only (health and reflection
+/// are not counted).
+pub fn planner_rpc(path: &str) -> Option<&'static str> {
+    let method = path.strip_prefix(PLANNER_PREFIX)?;
+    Some(match method {
+        "PredictConnectivity" => "PredictConnectivity",
+        "PlanFollowers" => "PlanFollowers",
+        _ => "unknown",
+    })
+}
+
+/// The path prefix of PlannerService's methods.
+pub const PLANNER_PREFIX: &str = "/clamp.v1.PlannerService/";
+
 /// One finished request.
 pub fn record_request(rpc: &'static str, code: tonic::Code, duration: Duration) {
     let code = code_label(code);

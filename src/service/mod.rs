@@ -7,7 +7,8 @@
 //! - [`planner_service`]: the thin `clamp.v1.PlannerService` handlers;
 //! - [`message_limit`]: over-size messages → `RESOURCE_EXHAUSTED`;
 //! - [`server`]: startup, health, reflection, TLS and graceful shutdown;
-//! - [`telemetry`], [`metrics`]: logs/spans and Prometheus metrics.
+//! - [`telemetry`], [`metrics`], [`request_metrics`]: logs/spans, Prometheus metrics, and the
+//!   layer that counts every PlannerService call.
 
 pub mod admission;
 pub mod config;
@@ -17,6 +18,7 @@ pub mod errors;
 pub mod message_limit;
 pub mod metrics;
 pub mod planner_service;
+pub mod request_metrics;
 pub mod server;
 pub mod telemetry;
 

@@ -148,9 +148,9 @@ impl Drop for RaiseOnDrop {
     }
 }
 
-/// Records the outcome of one request on its span and in metrics.
+/// Records the outcome of one request on its span (the request metrics are recorded around
+/// the whole stack, [`super::request_metrics`]).
 fn finish<T>(
-    rpc: &'static str,
     span: &tracing::Span,
     start: Instant,
     result: Result<T, ServiceError>,
@@ -161,7 +161,6 @@ fn finish<T>(
     let elapsed = start.elapsed();
     span.record("code", tracing::field::debug(code));
     span.record("duration_ms", elapsed.as_secs_f64() * 1e3);
-    metrics::record_request(rpc, code, elapsed);
     match result {
         Ok(response) => {
             tracing::info!(parent: span, "ok");
@@ -377,7 +376,7 @@ impl pb::planner_service_server::PlannerService for PlannerService {
             })
             .instrument(span.clone())
             .await;
-        finish(RPC, &span, start, result)
+        finish(&span, start, result)
     }
 
     async fn plan_followers(
@@ -407,7 +406,7 @@ impl pb::planner_service_server::PlannerService for PlannerService {
             })
             .instrument(span.clone())
             .await;
-        finish(RPC, &span, start, result)
+        finish(&span, start, result)
     }
 }
 

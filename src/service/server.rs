@@ -24,6 +24,7 @@ use super::deadline;
 use super::message_limit::MessageLimitLayer;
 use super::metrics;
 use super::planner_service::PlannerService;
+use super::request_metrics::RequestMetricsLayer;
 
 /// Why the server could not start or stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -148,6 +149,8 @@ where
     let router = builder
         .layer(
             tower::ServiceBuilder::new()
+                // Outermost: it sees the final status of every call, shed ones included.
+                .layer(RequestMetricsLayer)
                 .layer(MessageLimitLayer::new(max_message_bytes))
                 // Arrival and grpc-timeout first: the admission queue waits until the deadline.
                 .map_request(deadline::capture_client_timeout)
