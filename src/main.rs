@@ -11,7 +11,7 @@ fn main() -> std::process::ExitCode {
     match clamp_planner::cli::run(clamp_planner::cli::Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("error: {error}");
+            eprintln!("error: {}", clamp_planner::cli::describe(error.as_ref()));
             std::process::ExitCode::FAILURE
         }
     }

@@ -223,6 +223,97 @@ async fn zero_concurrency_is_rejected() {
     assert!(result.is_err());
 }
 
+/// Configurations that could not end, could overflow the clock or mean nothing are refused
+/// before connecting (nothing listens on port 9), each naming its reason.
+#[tokio::test]
+async fn unbounded_or_meaningless_runs_are_rejected_with_their_reason() {
+    let base = || {
+        config(
+            "http://127.0.0.1:9".to_owned(),
+            workload(Rpc::Health, 0),
+            1,
+            Bound::Requests(2),
+        )
+    };
+    let day = Duration::from_secs(24 * 3600);
+    let cases: Vec<(LoadConfig, &str)> = vec![
+        (
+            LoadConfig {
+                rate: Some(1e-9),
+                ..base()
+            },
+            "would take more than 24 h",
+        ),
+        (
+            LoadConfig {
+                bound: Bound::Duration(day + Duration::from_secs(1)),
+                ..base()
+            },
+            "duration must be positive and at most 24 h",
+        ),
+        (
+            LoadConfig {
+                timeout: Duration::ZERO,
+                ..base()
+            },
+            "timeout must be positive",
+        ),
+        (
+            LoadConfig {
+                timeout: Duration::from_secs(3601),
+                ..base()
+            },
+            "at most 3600 s",
+        ),
+        (
+            LoadConfig {
+                target: "ftp://127.0.0.1:9".to_owned(),
+                ..base()
+            },
+            "must be http://HOST:PORT or https://HOST:PORT",
+        ),
+        (
+            LoadConfig {
+                rate: Some(f64::NAN),
+                ..base()
+            },
+            "rate must be a positive number",
+        ),
+    ];
+    for (config, reason) in cases {
+        let error = run(config).await.unwrap_err().to_string();
+        assert!(error.contains(reason), "{error:?} lacks {reason:?}");
+    }
+}
+
+/// A paced run whose next slot falls after its end still lasted its whole duration: 1 call
+/// per 200 ms over 500 ms starts calls at 0, 200 and 400 ms, three calls in 500 ms. An absurdly
+/// slow pace (one call per ~30,000 years) is no error with a duration: one call, then nothing.
+#[tokio::test]
+async fn a_paced_run_lasts_its_duration() {
+    let target = spawn_server(SheddingPlanner::default()).await;
+    let mut paced = config(
+        target,
+        workload(Rpc::Health, 0),
+        1,
+        Bound::Duration(Duration::from_millis(500)),
+    );
+    paced.rate = Some(5.0);
+    let summary = run(paced.clone()).await.unwrap();
+    assert_eq!(summary.count, 3);
+    assert!(summary.total_ms >= 500.0, "{}", summary.total_ms);
+    assert!(
+        summary.requests_per_second <= 6.0,
+        "{}",
+        summary.requests_per_second
+    );
+
+    paced.rate = Some(1e-12);
+    let summary = run(paced).await.unwrap();
+    assert_eq!(summary.count, 1);
+    assert!(summary.total_ms >= 500.0, "{}", summary.total_ms);
+}
+
 /// Every RPC of the load generator against the real server (`service::start` on 127.0.0.1:0,
 /// as the service tests run it), below its concurrency limit: every call answered OK, and
 /// the links of every call counted.
@@ -353,6 +444,39 @@ fn text_summary_reads_like_ghz() {
     }
     // The fullest bucket has the full-width bar.
     assert!(text.contains(&"∎".repeat(40)));
+}
+
+/// The keys of a JSON object, in order and with repeats (serde_json's `Value` keeps only the
+/// last of two equal keys, and strict parsers refuse them).
+struct Keys(Vec<String>);
+
+impl<'de> serde::Deserialize<'de> for Keys {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = Keys;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a JSON object")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Keys, A::Error> {
+                let mut keys = Vec::new();
+                while let Some((key, _)) = map.next_entry::<String, serde::de::IgnoredAny>()? {
+                    keys.push(key);
+                }
+                Ok(Keys(keys))
+            }
+        }
+        deserializer.deserialize_map(Visitor)
+    }
+}
+
+#[test]
+fn json_summary_names_each_key_once() {
+    let Keys(keys) = serde_json::from_str(&synthetic_summary().to_json()).unwrap();
+    let mut unique = keys.clone();
+    unique.sort();
+    unique.dedup();
+    assert_eq!(unique.len(), keys.len(), "{keys:?}");
 }
 
 #[test]

@@ -26,6 +26,12 @@ pub struct HealthArgs {
 enum HealthError {
     #[error("{0:?} reports {1}")]
     NotServing(String, &'static str),
+    #[error("cannot reach {uri}")]
+    Unreachable {
+        uri: String,
+        #[source]
+        source: tonic::transport::Error,
+    },
 }
 
 pub fn run(args: HealthArgs) -> Result<(), Box<dyn std::error::Error>> {
@@ -47,11 +53,12 @@ async fn check(args: &HealthArgs) -> Result<ServingStatus, Box<dyn std::error::E
     } else {
         format!("http://{}", args.addr)
     };
-    let channel = Endpoint::from_shared(uri)?
+    let channel = Endpoint::from_shared(uri.clone())?
         .connect_timeout(args.timeout)
         .timeout(args.timeout)
         .connect()
-        .await?;
+        .await
+        .map_err(|source| HealthError::Unreachable { uri, source })?;
     let response = HealthClient::new(channel)
         .check(HealthCheckRequest {
             service: args.service.clone(),

@@ -54,33 +54,35 @@ pub struct LoadArgs {
     /// HTTP/2 connections the workers share round-robin.
     #[arg(long, default_value_t = 1)]
     pub connections: usize,
-    /// Run for this long (`500ms`, `10s`, `2m`).
+    /// Run for this long (`500ms`, `10s`, `2m`; at most 24h): no call starts after it.
     #[arg(long, value_parser = crate::service::parse_duration)]
     pub duration: Option<Duration>,
     /// Stop after this many calls.
     #[arg(long)]
     pub requests: Option<u64>,
-    /// Links per PredictConnectivity request.
+    /// Links per request (predict-connectivity only).
     #[arg(long, default_value_t = 1000)]
     pub links: usize,
-    /// Prediction method of PredictConnectivity requests.
+    /// Prediction method (predict-connectivity only).
     #[arg(long, value_enum, default_value_t = MethodArg::Exact)]
     pub method: MethodArg,
-    /// Wire form of PredictConnectivity requests (the same links either way).
+    /// Wire form of the links, the same links either way (predict-connectivity only).
     #[arg(long, value_enum, default_value_t = WireArg::Nested)]
     pub wire: WireArg,
-    /// PlanFollowers team: `paper` (Table I) or a robot count for a generated team.
+    /// Team: `paper` (Table I) or a robot count for a generated team (plan-followers only).
     #[arg(long, default_value = "paper")]
     pub team: Team,
-    /// Pace starts at this many requests/s over all workers (open loop).
+    /// Pace starts at this many requests/s over all workers (open loop); with --requests,
+    /// the run may not last more than 24h.
     #[arg(long)]
     pub rate: Option<f64>,
-    /// Per-call deadline.
+    /// Per-call deadline, sent as grpc-timeout (at most 1h).
     #[arg(long, value_parser = crate::service::parse_duration, default_value = "20s")]
     pub timeout: Duration,
     /// Seed of the generated requests.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Summary format: ghz-like text, or JSON (the same figures).
     #[arg(long, value_enum, default_value_t = FormatArg::Text)]
     pub format: FormatArg,
 }

@@ -41,3 +41,56 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
         Command::Load(args) => load::run(args),
     }
 }
+
+/// An error with its chain of causes, `outer: cause: root cause`, each said once: a transport
+/// error alone ("transport error") does not tell a refused port from an unknown host. A cause
+/// whose text the message already holds (an error that prints its source) is not repeated.
+pub fn describe(error: &(dyn std::error::Error + 'static)) -> String {
+    let mut message = error.to_string();
+    let mut cause = error.source();
+    while let Some(inner) = cause {
+        let text = inner.to_string();
+        if !message.contains(&text) {
+            message.push_str(": ");
+            message.push_str(&text);
+        }
+        cause = inner.source();
+    }
+    message
+}
+
+#[cfg(test)]
+mod tests {
+    use super::describe;
+
+    #[derive(Debug, thiserror::Error)]
+    enum Outer {
+        #[error("cannot connect to {0}")]
+        Quiet(&'static str, #[source] Middle),
+        #[error("cannot connect: {0}")]
+        Loud(#[source] Middle),
+    }
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("transport error")]
+    struct Middle(#[source] std::io::Error);
+
+    fn refused() -> Middle {
+        Middle(std::io::Error::new(
+            std::io::ErrorKind::ConnectionRefused,
+            "Connection refused (os error 111)",
+        ))
+    }
+
+    #[test]
+    fn every_cause_is_said_once() {
+        assert_eq!(
+            describe(&Outer::Quiet("http://127.0.0.1:1", refused())),
+            "cannot connect to http://127.0.0.1:1: transport error: Connection refused (os error 111)"
+        );
+        assert_eq!(
+            describe(&Outer::Loud(refused())),
+            "cannot connect: transport error: Connection refused (os error 111)"
+        );
+    }
+}

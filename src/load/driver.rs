@@ -18,6 +18,12 @@ use super::summary::{Recording, RunInfo, Summary, code_name};
 use super::workload::Workload;
 use crate::proto::clamp_v1::planner_service_client::PlannerServiceClient;
 
+/// The longest run the generator accepts (a duration, or a request count at a paced rate):
+/// every run must end, and a day bounds the arithmetic on instants as well.
+pub const MAX_RUN: Duration = Duration::from_secs(24 * 3600);
+/// The longest per-call deadline: the latency histogram's top (one hour).
+pub const MAX_TIMEOUT: Duration = Duration::from_secs(3600);
+
 /// Distinct error messages kept per worker; the rest are counted per code only, so a
 /// server that puts request details in its messages cannot grow the summary without bound.
 const MAX_DISTINCT_ERRORS: usize = 32;
@@ -61,29 +67,58 @@ pub enum LoadError {
         source: tonic::transport::Error,
     },
     #[error("invalid load configuration: {0}")]
-    Config(&'static str),
+    Config(String),
+}
+
+fn invalid(reason: impl Into<String>) -> LoadError {
+    LoadError::Config(reason.into())
 }
 
 impl LoadConfig {
     fn validate(&self) -> Result<(), LoadError> {
+        if !(self.target.starts_with("http://") || self.target.starts_with("https://")) {
+            return Err(invalid(format!(
+                "target `{}` must be http://HOST:PORT or https://HOST:PORT",
+                self.target
+            )));
+        }
         if self.concurrency == 0 {
-            return Err(LoadError::Config("concurrency must be at least 1"));
+            return Err(invalid("concurrency must be at least 1"));
         }
         if self.connections == 0 {
-            return Err(LoadError::Config("connections must be at least 1"));
+            return Err(invalid("connections must be at least 1"));
         }
-        if let Some(rate) = self.rate
-            && !(rate.is_finite() && rate > 0.0)
-        {
-            return Err(LoadError::Config("rate must be a positive number"));
+        if self.timeout.is_zero() || self.timeout > MAX_TIMEOUT {
+            return Err(invalid(format!(
+                "timeout must be positive and at most {} s",
+                MAX_TIMEOUT.as_secs()
+            )));
         }
         match self.bound {
-            Bound::Requests(0) => Err(LoadError::Config("requests must be at least 1")),
-            Bound::Duration(d) if d.is_zero() => {
-                Err(LoadError::Config("duration must be positive"))
+            Bound::Requests(0) => return Err(invalid("requests must be at least 1")),
+            Bound::Duration(d) if d.is_zero() || d > MAX_RUN => {
+                return Err(invalid(format!(
+                    "duration must be positive and at most {} h",
+                    MAX_RUN.as_secs() / 3600
+                )));
             }
-            _ => Ok(()),
+            _ => {}
         }
+        if let Some(rate) = self.rate {
+            if !(rate.is_finite() && rate > 0.0) {
+                return Err(invalid("rate must be a positive number"));
+            }
+            // The last paced call starts at (n − 1) / rate: the run must still end.
+            if let Bound::Requests(n) = self.bound
+                && (n - 1) as f64 / rate > MAX_RUN.as_secs_f64()
+            {
+                return Err(invalid(format!(
+                    "{n} requests at {rate} requests/s would take more than {} h",
+                    MAX_RUN.as_secs() / 3600
+                )));
+            }
+        }
+        Ok(())
     }
 
     fn run_info(&self) -> RunInfo {
@@ -118,14 +153,24 @@ impl Schedule {
     /// Claims the next call, waiting for its slot when paced; `None` when the run is over.
     async fn claim(&self) -> Option<u64> {
         let index = self.next.fetch_add(1, Ordering::Relaxed);
+        if let Bound::Requests(n) = self.bound
+            && index >= n
+        {
+            return None;
+        }
         let not_before = match self.rate {
-            Some(rate) => self.start + Duration::from_secs_f64(index as f64 / rate),
+            // Past the longest run (validated: only a duration-bounded run gets there), the
+            // slot is after the end.
+            Some(rate) => match Duration::try_from_secs_f64(index as f64 / rate) {
+                Ok(offset) if offset <= MAX_RUN => self.start + offset,
+                _ => return None,
+            },
             None => Instant::now(),
         };
-        match self.bound {
-            Bound::Requests(n) if index >= n => return None,
-            Bound::Duration(d) if not_before >= self.start + d => return None,
-            _ => {}
+        if let Bound::Duration(d) = self.bound
+            && not_before >= self.start + d
+        {
+            return None;
         }
         // Sleep only when paced: tokio's timer has millisecond granularity, so even a
         // `sleep_until(now)` waits for the next tick, ~1 ms per call (it capped a closed-loop
@@ -187,7 +232,12 @@ pub async fn run(config: LoadConfig) -> Result<Summary, LoadError> {
         let part = handle.await.expect("load worker panicked");
         recording.merge(&part);
     }
-    recording.elapsed = schedule.start.elapsed();
+    recording.elapsed = match config.bound {
+        // A paced run's workers stop at the first slot past the end, which may come before
+        // it: the run still lasted its duration (3 calls at 1/s in 3 s are 1/s, not 1.5/s).
+        Bound::Duration(d) => schedule.start.elapsed().max(d),
+        Bound::Requests(_) => schedule.start.elapsed(),
+    };
     Ok(Summary::new(config.run_info(), &recording))
 }
 

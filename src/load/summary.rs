@@ -71,7 +71,9 @@ pub struct RunInfo {
     pub connections: usize,
     /// Open-loop rate limit (requests/s), if any.
     pub rate: Option<f64>,
-    /// Work items per request, e.g. `("links", 1000)`.
+    /// Work items per request, e.g. `("links", 1000)`; in the JSON as the summary's
+    /// `items.item` and `items.per_request` (flattened, it would repeat the key `items`).
+    #[serde(skip)]
     pub items: Option<(String, usize)>,
 }
 
