@@ -7,7 +7,8 @@ metadata:
     app.kubernetes.io/name: clamp-planner
     app.kubernetes.io/component: planner
 spec:
-  replicas: 2
+  # No `replicas`: the HorizontalPodAutoscaler owns the count (from 2); a value here would
+  # reset it on every `kubectl apply`.
   revisionHistoryLimit: 3
   selector:
     matchLabels:
@@ -23,9 +24,17 @@ spec:
         app.kubernetes.io/name: clamp-planner
         app.kubernetes.io/component: planner
     spec:
-      # Longer than preStop (5 s) + the server's drain grace (CLAMP_DRAIN_GRACE, 10 s), so the
-      # kubelet never SIGKILLs a draining server.
+      # Longer than preStop (5 s) + the server's drain grace (CLAMP_DRAIN_GRACE, 10 s) + the
+      # 1 s it gives computations to stop, so the kubelet never SIGKILLs a draining server.
       terminationGracePeriodSeconds: 30
+      # One node lost takes one replica, not all: what the PodDisruptionBudget assumes.
+      topologySpreadConstraints:
+        - maxSkew: 1
+          topologyKey: kubernetes.io/hostname
+          whenUnsatisfiable: ScheduleAnyway
+          labelSelector:
+            matchLabels:
+              app.kubernetes.io/name: clamp-planner
       automountServiceAccountToken: false
       securityContext:
         runAsNonRoot: true
@@ -55,8 +64,8 @@ spec:
               containerPort: 9090
               protocol: TCP
           # Native gRPC probes (grpc.health.v1.Health/Check, whole server): no probe binary
-          # in the image. The server reports NOT_SERVING as soon as it starts draining, so
-          # readiness drops before the listener closes.
+          # in the image. Once draining, the server refuses new connections, so readiness
+          # fails; the pod has left the endpoints when it began terminating (preStop below).
           startupProbe:
             grpc:
               port: 50051
@@ -76,18 +85,19 @@ spec:
             failureThreshold: 3
           lifecycle:
             # Give endpoints/DNS time to drop this pod before SIGTERM starts the drain
-            # (the image has no shell, so the kubelet's own sleep action).
+            # (the image has no shell, so the kubelet's own sleep action: Kubernetes >= 1.29).
             preStop:
               sleep:
                 seconds: 5
           resources:
             # Planning is CPU-bound and the heap is small: requests sized for the
             # benchmarks' throughput per core (docs/benchmarks.md), limits for bursts.
-            # Memory: RSS after a load run is 65-126 MB and peaks at 171-196 MB under a
-            # flood of 10,000-link calls past the queue; the limit keeps ~2x that peak.
+            # Memory: RSS after a load run is 56-59 MB and peaks at 127-132 MB under a
+            # flood of 10,000-link calls past the queue; the request covers that peak, the
+            # limit keeps ~3x it.
             requests:
               cpu: 500m
-              memory: 128Mi
+              memory: 160Mi
             limits:
               cpu: "2"
               memory: 384Mi

@@ -10,7 +10,6 @@ pub struct ServeArgs {
 
 pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error>> {
     let config = args.config;
-    let grace = config.drain_grace;
     telemetry::init(config.log_format, &config.log_level)?;
     let runtime = service::runtime(&config)?;
     runtime.block_on(async move {
@@ -19,11 +18,16 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error>> {
         Ok::<_, Box<dyn std::error::Error>>(())
     })?;
     // Ends connections still open after the drain, and bounds the wait for blocking work that
-    // is still running (computations stop at their next cancellation check, normally at once):
-    // dropping the runtime instead would wait for it without limit.
-    runtime.shutdown_timeout(grace);
+    // is still running: dropping the runtime instead would wait for it without limit. That
+    // work was told to stop when its request was dropped and stops at its next cancellation
+    // check (under a millisecond), so a short bound suffices; waiting `grace` again would
+    // double the worst-case stop to 2 × grace, all of compose's 20 s stop_grace_period.
+    runtime.shutdown_timeout(BLOCKING_STOP);
     Ok(())
 }
+
+/// How long `serve` waits, after the drain, for computations still running to stop.
+const BLOCKING_STOP: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// Completes on SIGTERM (container stop, Kubernetes) or SIGINT (Ctrl-C).
 async fn shutdown_signal() {
