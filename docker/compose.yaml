@@ -1,6 +1,6 @@
 # One planner next to a fleet manager, here the Python client's simulated CLAMP-LF loop.
 #   docker compose -f docker/compose.yaml up --build
-# CLAMP_PORT (50051), CLAMP_METRICS_PORT (9090), CLAMP_FLEET_STEPS (50) and CLAMP_RUST_IMAGE
+# CLAMP_PORT (50051), CLAMP_METRICS_PORT (9464), CLAMP_FLEET_STEPS (50) and CLAMP_RUST_IMAGE
 # (the planner's build image, rust:1.88-bookworm) may be set in the environment;
 # docker/smoke-test.sh runs this file with podman-compose on free ports, and
 # docker/source-build-test.sh builds its planner.
@@ -21,7 +21,8 @@ services:
     environment:
       CLAMP_LISTEN: 127.0.0.1:${CLAMP_PORT:-50051}
       CLAMP_HEALTH_ADDR: 127.0.0.1:${CLAMP_PORT:-50051}
-      CLAMP_METRICS_ADDR: 127.0.0.1:${CLAMP_METRICS_PORT:-9090}
+      # Not 9090: on the host's network that is a Prometheus server's own port.
+      CLAMP_METRICS_ADDR: 127.0.0.1:${CLAMP_METRICS_PORT:-9464}
     read_only: true
     cap_drop: [ALL]
     security_opt: ["no-new-privileges:true"]

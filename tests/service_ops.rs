@@ -388,6 +388,9 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
     assert_eq!(sample("clamp_links_predicted_total"), 6 * ok);
     let shed = sample(r#"clamp_load_shed_total{rpc="PredictConnectivity"}"#);
     assert!(shed >= 1);
+    // Series exist before their first event (no PlanFollowers call was made).
+    assert_eq!(sample(r#"clamp_load_shed_total{rpc="PlanFollowers"}"#), 0);
+    assert_eq!(sample("clamp_planner_states_evaluated_total"), 0);
     assert_eq!(
         sample(r#"clamp_requests_total{rpc="PredictConnectivity",code="ResourceExhausted"}"#),
         shed

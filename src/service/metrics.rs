@@ -44,7 +44,20 @@ pub fn install(addr: SocketAddr) -> Result<(), MetricsError> {
         }
     });
     describe();
+    zero_series();
     Ok(())
+}
+
+/// Every counter and gauge at 0 from the start, so that a rate or an alert on, say, load
+/// shedding has a series to read before the first shed rather than "no data".
+fn zero_series() {
+    for rpc in ["PredictConnectivity", "PlanFollowers"] {
+        counter!(LOAD_SHED, "rpc" => rpc).absolute(0);
+        gauge!(IN_FLIGHT, "rpc" => rpc).set(0.0);
+    }
+    for name in [LINKS_PREDICTED, STATES_EVALUATED, ACTIONS_EVALUATED] {
+        counter!(name).absolute(0);
+    }
 }
 
 fn describe() {
