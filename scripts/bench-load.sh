@@ -64,6 +64,8 @@ s = json.load(open(sys.argv[1])); h = json.load(open(sys.argv[2]))
 samples = [int(line) for line in open(sys.argv[3]) if line.strip()]
 print(f'  flood: {s["count"]} calls, {s["requests_per_second"]:,.0f}/s, status codes {s["status_codes"]}')
 print(f'  flood latency p50 {s["latency_ms"]["p50"]:.3f} ms, p99 {s["latency_ms"]["p99"]:.3f} ms')
+for code, p in s["latency_ms_by_code"].items():
+    print(f'    {code}: p50 {p["p50"]:.3f} ms, p99 {p["p99"]:.3f} ms')
 if s["errors"]:
     print(f'  errors: {s["errors"]}')
 print(f'  health during the flood: {h["count"]} calls, {h["status_codes"]}, '

@@ -140,6 +140,47 @@ async fn statuses_and_links_are_counted_per_call() {
     // Links/s counts only the 30 successful calls.
     let expected = 30.0 * 50.0 / (summary.total_ms / 1e3);
     assert!((items.per_second - expected).abs() <= 1e-9 * expected);
+    // Latency percentiles for each code seen, and only those.
+    let codes: Vec<_> = summary.latency_ms_by_code.keys().collect();
+    assert_eq!(codes, ["OK", "RESOURCE_EXHAUSTED"]);
+    assert!(summary.to_text().contains("Latency by status code:"));
+}
+
+/// Per-code latencies are their own: 100 fast refusals and 100 slow successes, recorded by
+/// two workers and merged, keep their own percentiles beside the mixed ones.
+#[test]
+fn latency_by_status_code_separates_fast_refusals_from_slow_answers() {
+    let mut first = Recording::new();
+    let mut second = Recording::new();
+    for i in 1..=100u64 {
+        first.record("RESOURCE_EXHAUSTED", i * 1_000); // 1–100 µs
+        second.record("OK", 10_000_000 + i * 10_000); // 10.01–11 ms
+    }
+    first.merge(&second);
+    first.elapsed = Duration::from_secs(1);
+    let run = RunInfo {
+        rpc: "health".to_owned(),
+        target: "http://127.0.0.1:9".to_owned(),
+        concurrency: 2,
+        connections: 1,
+        rate: None,
+        items: None,
+    };
+    let s = Summary::new(run, &first);
+    assert_eq!(s.count, 200);
+    assert_eq!(s.status_codes["OK"], 100);
+    assert_eq!(s.status_codes["RESOURCE_EXHAUSTED"], 100);
+    let shed = &s.latency_ms_by_code["RESOURCE_EXHAUSTED"];
+    let ok = &s.latency_ms_by_code["OK"];
+    let close = |got: f64, want: f64| (got - want).abs() <= 1e-3 * want;
+    assert!(close(shed.p50, 0.050) && close(shed.p99, 0.099), "{shed:?}");
+    assert!(close(ok.p50, 10.5) && close(ok.p99, 10.99), "{ok:?}");
+    // Mixed, the median is at the boundary between the two groups.
+    assert!(
+        s.latency_ms.p50 < 0.101 && s.latency_ms.p90 > 10.0,
+        "{:?}",
+        s.latency_ms
+    );
 }
 
 #[tokio::test]

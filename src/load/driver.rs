@@ -14,9 +14,14 @@ use tonic::transport::{Channel, Endpoint};
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_client::HealthClient;
 
+use prost::bytes::Bytes;
+use tonic::client::Grpc;
+use tonic::codegen::http::uri::PathAndQuery;
+
 use super::summary::{Recording, RunInfo, Summary, code_name};
+use super::wire::{PreEncoded, encode_all};
 use super::workload::Workload;
-use crate::proto::clamp_v1::planner_service_client::PlannerServiceClient;
+use crate::proto::clamp_v1::{PlanFollowersResponse, PredictConnectivityResponse};
 
 /// The longest run the generator accepts (a duration, or a request count at a paced rate):
 /// every run must end, and a day bounds the arithmetic on instants as well.
@@ -209,7 +214,7 @@ pub async fn run(config: LoadConfig) -> Result<Summary, LoadError> {
         channels.push(channel);
     }
 
-    let workload = Arc::new(config.workload.clone());
+    let workload = Arc::new(Encoded::of(&config.workload));
     let schedule = Arc::new(Schedule {
         next: AtomicU64::new(0),
         start: Instant::now(),
@@ -241,34 +246,76 @@ pub async fn run(config: LoadConfig) -> Result<Summary, LoadError> {
     Ok(Summary::new(config.run_info(), &recording))
 }
 
+/// The workload's requests as the workers send them: PlannerService messages encoded once
+/// ([`super::wire`]); a cloned `Bytes` is a reference count.
+enum Encoded {
+    PredictConnectivity(Vec<Bytes>),
+    PlanFollowers(Vec<Bytes>),
+    Health,
+}
+
+impl Encoded {
+    fn of(workload: &Workload) -> Self {
+        match workload {
+            Workload::PredictConnectivity(pool) => Self::PredictConnectivity(encode_all(pool)),
+            Workload::PlanFollowers(pool) => Self::PlanFollowers(encode_all(pool)),
+            Workload::Health => Self::Health,
+        }
+    }
+}
+
+/// One unary PlannerService call of pre-encoded `request` bytes, answered by a `U`.
+async fn planner_call<U>(
+    planner: &mut Grpc<Channel>,
+    path: &'static str,
+    request: tonic::Request<Bytes>,
+) -> Result<(), tonic::Status>
+where
+    U: prost::Message + Default + Send + 'static,
+{
+    planner
+        .ready()
+        .await
+        .map_err(|error| tonic::Status::unavailable(format!("channel not ready: {error}")))?;
+    let path = PathAndQuery::from_static(path);
+    planner
+        .unary(request, path, PreEncoded::<U>::default())
+        .await
+        .map(drop)
+}
+
 async fn worker(
     channel: Channel,
-    workload: Arc<Workload>,
+    workload: Arc<Encoded>,
     schedule: Arc<Schedule>,
     timeout: Duration,
 ) -> Recording {
-    let mut planner = PlannerServiceClient::new(channel.clone());
+    let mut planner = Grpc::new(channel.clone());
     let mut health = HealthClient::new(channel);
     let mut recording = Recording::new();
     while let Some(index) = schedule.claim().await {
         let started = Instant::now();
         let call = async {
             match workload.as_ref() {
-                Workload::PredictConnectivity(pool) => {
+                Encoded::PredictConnectivity(pool) => {
                     let request = pool[index as usize % pool.len()].clone();
-                    planner
-                        .predict_connectivity(with_timeout(request, timeout))
-                        .await
-                        .map(drop)
+                    planner_call::<PredictConnectivityResponse>(
+                        &mut planner,
+                        "/clamp.v1.PlannerService/PredictConnectivity",
+                        with_timeout(request, timeout),
+                    )
+                    .await
                 }
-                Workload::PlanFollowers(pool) => {
+                Encoded::PlanFollowers(pool) => {
                     let request = pool[index as usize % pool.len()].clone();
-                    planner
-                        .plan_followers(with_timeout(request, timeout))
-                        .await
-                        .map(drop)
+                    planner_call::<PlanFollowersResponse>(
+                        &mut planner,
+                        "/clamp.v1.PlannerService/PlanFollowers",
+                        with_timeout(request, timeout),
+                    )
+                    .await
                 }
-                Workload::Health => {
+                Encoded::Health => {
                     let request = HealthCheckRequest {
                         service: String::new(),
                     };
@@ -281,16 +328,11 @@ async fn worker(
             Err(_) => Err(tonic::Status::deadline_exceeded("client-side timeout")),
         };
         let nanos = started.elapsed().as_nanos().clamp(1, u64::MAX as u128) as u64;
-        // Latencies beyond the histogram's hour saturate at its top rather than being lost.
-        recording.latencies.saturating_record(nanos);
         let code = match &result {
             Ok(()) => tonic::Code::Ok,
             Err(status) => status.code(),
         };
-        *recording
-            .status_codes
-            .entry(code_name(code).to_owned())
-            .or_default() += 1;
+        recording.record(code_name(code), nanos);
         if let Err(status) = result {
             let mut key = format!("{}: {}", code_name(code), status.message());
             if recording.errors.len() >= MAX_DISTINCT_ERRORS && !recording.errors.contains_key(&key)

@@ -4,10 +4,12 @@
 //!
 //! - [`workload`]: the seeded requests (random links, the paper's team, generated teams);
 //! - [`driver`]: connections, workers, bounds, pacing, per-call recording;
+//! - [`wire`]: requests encoded once, sent as bytes;
 //! - [`summary`]: percentiles, histogram, status codes; text and JSON output.
 
 pub mod driver;
 pub mod summary;
+pub mod wire;
 pub mod workload;
 
 pub use driver::{Bound, LoadConfig, LoadError, run};

@@ -27,6 +27,9 @@ pub struct Recording {
     pub status_codes: BTreeMap<String, u64>,
     /// Calls per distinct `CODE: message` of the failed ones.
     pub errors: BTreeMap<String, u64>,
+    /// Latency per status code name, for the codes recorded with [`Recording::record`]: under
+    /// overload, how fast a refusal comes back is its own question.
+    pub latencies_by_code: BTreeMap<String, Histogram<u64>>,
     /// Wall time from the first request to the last response.
     pub elapsed: Duration,
 }
@@ -37,7 +40,29 @@ impl Recording {
             latencies: latency_histogram(),
             status_codes: BTreeMap::new(),
             errors: BTreeMap::new(),
+            latencies_by_code: BTreeMap::new(),
             elapsed: Duration::ZERO,
+        }
+    }
+
+    /// One completed call with the status code name `code`, `nanos` after it started;
+    /// latencies beyond the histogram's hour saturate at its top rather than being lost.
+    pub fn record(&mut self, code: &str, nanos: u64) {
+        self.latencies.saturating_record(nanos);
+        // Look up before inserting: a call should not allocate a key it already has.
+        match self.status_codes.get_mut(code) {
+            Some(n) => *n += 1,
+            None => {
+                self.status_codes.insert(code.to_owned(), 1);
+            }
+        }
+        match self.latencies_by_code.get_mut(code) {
+            Some(h) => h.saturating_record(nanos),
+            None => {
+                let mut h = latency_histogram();
+                h.saturating_record(nanos);
+                self.latencies_by_code.insert(code.to_owned(), h);
+            }
         }
     }
 
@@ -52,6 +77,13 @@ impl Recording {
         }
         for (error, n) in &other.errors {
             *self.errors.entry(error.clone()).or_default() += n;
+        }
+        for (code, h) in &other.latencies_by_code {
+            self.latencies_by_code
+                .entry(code.clone())
+                .or_insert_with(latency_histogram)
+                .add(h)
+                .expect("histograms share bounds");
         }
     }
 }
@@ -87,6 +119,26 @@ pub struct Percentiles {
     pub p99_9: f64,
 }
 
+impl Percentiles {
+    /// Of a latency histogram in nanoseconds; zeros when it is empty.
+    fn of(h: &Histogram<u64>) -> Self {
+        let quantile = |q: f64| {
+            if h.is_empty() {
+                0.0
+            } else {
+                ms(h.value_at_quantile(q) as f64)
+            }
+        };
+        Self {
+            p50: quantile(0.5),
+            p90: quantile(0.9),
+            p95: quantile(0.95),
+            p99: quantile(0.99),
+            p99_9: quantile(0.999),
+        }
+    }
+}
+
 /// One bar of the latency histogram: calls with latency in (previous mark, mark].
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct Bucket {
@@ -115,6 +167,8 @@ pub struct Summary {
     pub average_ms: f64,
     pub requests_per_second: f64,
     pub latency_ms: Percentiles,
+    /// The same percentiles per status code (e.g. how fast RESOURCE_EXHAUSTED comes back).
+    pub latency_ms_by_code: BTreeMap<String, Percentiles>,
     pub histogram: Vec<Bucket>,
     pub status_codes: BTreeMap<String, u64>,
     pub errors: BTreeMap<String, u64>,
@@ -132,13 +186,6 @@ impl Summary {
         let count = h.len();
         let total_s = recording.elapsed.as_secs_f64();
         let rate = |n: f64| if total_s > 0.0 { n / total_s } else { 0.0 };
-        let quantile = |q: f64| {
-            if count == 0 {
-                0.0
-            } else {
-                ms(h.value_at_quantile(q) as f64)
-            }
-        };
         let (fastest, slowest) = if count == 0 {
             (0, 0)
         } else {
@@ -157,13 +204,12 @@ impl Summary {
             fastest_ms: ms(fastest as f64),
             average_ms: if count == 0 { 0.0 } else { ms(h.mean()) },
             requests_per_second: rate(count as f64),
-            latency_ms: Percentiles {
-                p50: quantile(0.5),
-                p90: quantile(0.9),
-                p95: quantile(0.95),
-                p99: quantile(0.99),
-                p99_9: quantile(0.999),
-            },
+            latency_ms: Percentiles::of(h),
+            latency_ms_by_code: recording
+                .latencies_by_code
+                .iter()
+                .map(|(code, h)| (code.clone(), Percentiles::of(h)))
+                .collect(),
             histogram: buckets(h),
             status_codes: recording.status_codes.clone(),
             errors: recording.errors.clone(),
@@ -241,6 +287,17 @@ impl Summary {
         let _ = writeln!(w, "Status code distribution:");
         for (code, n) in &self.status_codes {
             let _ = writeln!(w, "  [{code}]\t{n} responses");
+        }
+        if self.latency_ms_by_code.len() > 1 {
+            let _ = writeln!(w);
+            let _ = writeln!(w, "Latency by status code:");
+            for (code, p) in &self.latency_ms_by_code {
+                let _ = writeln!(
+                    w,
+                    "  [{code}]\tp50 {:.3} ms, p90 {:.3} ms, p99 {:.3} ms",
+                    p.p50, p.p90, p.p99
+                );
+            }
         }
         if !self.errors.is_empty() {
             let _ = writeln!(w);
