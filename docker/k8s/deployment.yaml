@@ -92,7 +92,7 @@ spec:
           resources:
             # Planning is CPU-bound and the heap is small: requests sized for the
             # benchmarks' throughput per core (docs/benchmarks.md), limits for bursts.
-            # Memory: RSS after a load run is 56-59 MB and peaks at 127-132 MB under a
+            # Memory: RSS after a load run is 56-65 MB and peaks at 127-141 MB under a
             # flood of 10,000-link calls past the queue; the request covers that peak, the
             # limit keeps ~3x it.
             requests:
