@@ -21,7 +21,7 @@ use crate::proto::clamp_v1::planner_service_server::{PlannerServiceServer, SERVI
 use super::admission::AdmissionLayer;
 use super::config::ServeConfig;
 use super::deadline;
-use super::message_limit::MessageLimitLayer;
+use super::message_limit;
 use super::metrics;
 use super::planner_service::PlannerService;
 use super::request_metrics::RequestMetricsLayer;
@@ -151,7 +151,9 @@ where
             tower::ServiceBuilder::new()
                 // Outermost: it sees the final status of every call, shed ones included.
                 .layer(RequestMetricsLayer)
-                .layer(MessageLimitLayer::new(max_message_bytes))
+                .map_response(message_limit::over_size_as_resource_exhausted(
+                    max_message_bytes,
+                ))
                 // Arrival and grpc-timeout first: the admission queue waits until the deadline.
                 .map_request(deadline::capture_client_timeout)
                 .layer(AdmissionLayer::new(permits))
