@@ -320,6 +320,13 @@ async fn unbounded_or_meaningless_runs_are_rejected_with_their_reason() {
             },
             "rate must be a positive number",
         ),
+        (
+            LoadConfig {
+                concurrency: 1_000_000,
+                ..base()
+            },
+            "concurrency must be from 1 to 4096",
+        ),
     ];
     for (config, reason) in cases {
         let error = run(config).await.unwrap_err().to_string();

@@ -4,7 +4,7 @@ use std::time::Duration;
 
 use clap::{Args, ValueEnum};
 
-use crate::load::{Bound, LoadConfig, Rpc, Team, Workload};
+use crate::load::{Bound, LoadConfig, MAX_LINKS, Rpc, Team, Workload};
 use crate::proto::clamp_v1::PredictionMethod;
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -60,8 +60,9 @@ pub struct LoadArgs {
     /// Stop after this many calls.
     #[arg(long)]
     pub requests: Option<u64>,
-    /// Links per request (predict-connectivity only).
-    #[arg(long, default_value_t = 1000)]
+    /// Links per request (predict-connectivity only; at most 100000, the server's default
+    /// limit).
+    #[arg(long, default_value_t = 1000, value_parser = parse_links)]
     pub links: usize,
     /// Prediction method (predict-connectivity only).
     #[arg(long, value_enum, default_value_t = MethodArg::Exact)]
@@ -126,6 +127,15 @@ impl LoadArgs {
             rate: self.rate,
             timeout: self.timeout,
         }
+    }
+}
+
+fn parse_links(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n <= MAX_LINKS => Ok(n),
+        _ => Err(format!(
+            "links must be a count from 0 to {MAX_LINKS}, not `{s}`"
+        )),
     }
 }
 

@@ -26,6 +26,9 @@ use crate::proto::clamp_v1::{PlanFollowersResponse, PredictConnectivityResponse}
 /// The longest run the generator accepts (a duration, or a request count at a paced rate):
 /// every run must end, and a day bounds the arithmetic on instants as well.
 pub const MAX_RUN: Duration = Duration::from_secs(24 * 3600);
+/// The most workers: each keeps its own latency histograms (~260 kB each, 1 ns – 1 h at 3
+/// significant digits), so this bounds the generator's memory to about a gigabyte.
+pub const MAX_CONCURRENCY: usize = 4096;
 /// The longest per-call deadline: the latency histogram's top (one hour).
 pub const MAX_TIMEOUT: Duration = Duration::from_secs(3600);
 
@@ -87,8 +90,10 @@ impl LoadConfig {
                 self.target
             )));
         }
-        if self.concurrency == 0 {
-            return Err(invalid("concurrency must be at least 1"));
+        if !(1..=MAX_CONCURRENCY).contains(&self.concurrency) {
+            return Err(invalid(format!(
+                "concurrency must be from 1 to {MAX_CONCURRENCY}"
+            )));
         }
         if self.connections == 0 {
             return Err(invalid("connections must be at least 1"));

@@ -14,4 +14,4 @@ pub mod workload;
 
 pub use driver::{Bound, LoadConfig, LoadError, run};
 pub use summary::{Recording, RunInfo, Summary};
-pub use workload::{Rpc, Team, Workload};
+pub use workload::{MAX_LINKS, MAX_TEAM, Rpc, Team, Workload};

@@ -56,6 +56,14 @@ pub enum Team {
     Generated(usize),
 }
 
+/// The largest generated team (the server's own default limit is 32 robots): beyond it a
+/// request would only measure the refusal, at the cost of building it.
+pub const MAX_TEAM: usize = 1000;
+/// The most links per generated PredictConnectivity request: the server's default limit.
+/// The 16 requests are built before the run, so this also bounds the generator's memory
+/// (~18 MB per 100,000-link request on the wire, a few times that as messages).
+pub const MAX_LINKS: usize = 100_000;
+
 impl FromStr for Team {
     type Err = String;
 
@@ -64,9 +72,9 @@ impl FromStr for Team {
             return Ok(Team::Paper);
         }
         match s.parse::<usize>() {
-            Ok(n) if n >= 2 => Ok(Team::Generated(n)),
+            Ok(n) if (2..=MAX_TEAM).contains(&n) => Ok(Team::Generated(n)),
             _ => Err(format!(
-                "team must be `paper` or a robot count of at least 2, not `{s}`"
+                "team must be `paper` or a robot count from 2 to {MAX_TEAM}, not `{s}`"
             )),
         }
     }
@@ -426,5 +434,8 @@ mod tests {
         assert_eq!("6".parse::<Team>(), Ok(Team::Generated(6)));
         assert!("1".parse::<Team>().is_err());
         assert!("many".parse::<Team>().is_err());
+        assert_eq!("1000".parse::<Team>(), Ok(Team::Generated(MAX_TEAM)));
+        let too_many = "1001".parse::<Team>().unwrap_err();
+        assert!(too_many.contains("from 2 to 1000"), "{too_many}");
     }
 }
