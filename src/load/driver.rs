@@ -2,21 +2,21 @@
 //! previous one answered, over `connections` shared HTTP/2 channels (tasks are spread over
 //! them round-robin; one channel multiplexes its tasks' calls as concurrent streams). An
 //! optional rate turns it into a paced loop: request i may not start before `start + i / rate`.
-//! Every run is bounded by a request count or a duration, and every call by a timeout.
+//! Every run is bounded by a request count or a duration, and every call by a timeout;
+//! PlannerService requests go out pre-encoded ([`super::wire`]).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
+use prost::bytes::Bytes;
 use thiserror::Error;
 use tokio::time::Instant;
+use tonic::client::Grpc;
+use tonic::codegen::http::uri::PathAndQuery;
 use tonic::transport::{Channel, Endpoint};
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_client::HealthClient;
-
-use prost::bytes::Bytes;
-use tonic::client::Grpc;
-use tonic::codegen::http::uri::PathAndQuery;
 
 use super::summary::{Recording, RunInfo, Summary, code_name};
 use super::wire::{PreEncoded, encode_all};
