@@ -28,6 +28,8 @@ spec:
         runAsNonRoot: true
         runAsUser: 65532
         runAsGroup: 65532
+        seccompProfile:
+          type: RuntimeDefault
       containers:
         - name: planner
           image: __IMAGE__
@@ -41,7 +43,7 @@ spec:
           resources:
             requests:
               cpu: 500m
-              memory: 128Mi
+              memory: 160Mi
             limits:
               cpu: "2"
               memory: 384Mi
