@@ -411,13 +411,16 @@ async fn every_rpc_against_the_real_server() {
 }
 
 fn synthetic_summary() -> Summary {
-    // 1000 calls of 1 µs, 2 µs, …, 1000 µs over 2 s.
+    // 1000 calls of 1 µs, 2 µs, …, 1000 µs over 2 s; every hundredth one UNAVAILABLE.
     let mut recording = Recording::new();
     for micros in 1..=1000u64 {
-        recording.latencies.record(micros * 1000).unwrap();
+        let code = if micros % 100 == 0 {
+            "UNAVAILABLE"
+        } else {
+            "OK"
+        };
+        recording.record(code, micros * 1000);
     }
-    recording.status_codes.insert("OK".to_owned(), 990);
-    recording.status_codes.insert("UNAVAILABLE".to_owned(), 10);
     recording
         .errors
         .insert("UNAVAILABLE: draining".to_owned(), 10);

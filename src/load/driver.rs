@@ -219,7 +219,11 @@ pub async fn run(config: LoadConfig) -> Result<Summary, LoadError> {
         channels.push(channel);
     }
 
+    let info = config.run_info();
+    // The messages are not needed once encoded: a run of 100,000-link requests would hold
+    // them twice.
     let workload = Arc::new(Encoded::of(&config.workload));
+    drop(config.workload);
     let schedule = Arc::new(Schedule {
         next: AtomicU64::new(0),
         start: Instant::now(),
@@ -248,7 +252,7 @@ pub async fn run(config: LoadConfig) -> Result<Summary, LoadError> {
         Bound::Duration(d) => schedule.start.elapsed().max(d),
         Bound::Requests(_) => schedule.start.elapsed(),
     };
-    Ok(Summary::new(config.run_info(), &recording))
+    Ok(Summary::new(info, &recording))
 }
 
 /// The workload's requests as the workers send them: PlannerService messages encoded once

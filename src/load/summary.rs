@@ -21,15 +21,12 @@ pub fn latency_histogram() -> Histogram<u64> {
 /// What the workers recorded, merged.
 #[derive(Debug, Clone)]
 pub struct Recording {
-    /// Latency of every completed call (any status), in nanoseconds.
-    pub latencies: Histogram<u64>,
-    /// Calls per gRPC status code name (`OK`, `RESOURCE_EXHAUSTED`, …).
-    pub status_codes: BTreeMap<String, u64>,
+    /// Latency of every completed call in nanoseconds, per gRPC status code name (`OK`,
+    /// `RESOURCE_EXHAUSTED`, …): the call counts per code are their lengths, and the run's
+    /// latencies their sum. Under overload, how fast a refusal comes back is its own question.
+    pub latencies_by_code: BTreeMap<String, Histogram<u64>>,
     /// Calls per distinct `CODE: message` of the failed ones.
     pub errors: BTreeMap<String, u64>,
-    /// Latency per status code name, for the codes recorded with [`Recording::record`]: under
-    /// overload, how fast a refusal comes back is its own question.
-    pub latencies_by_code: BTreeMap<String, Histogram<u64>>,
     /// Wall time from the first request to the last response.
     pub elapsed: Duration,
 }
@@ -37,10 +34,8 @@ pub struct Recording {
 impl Recording {
     pub fn new() -> Self {
         Self {
-            latencies: latency_histogram(),
-            status_codes: BTreeMap::new(),
-            errors: BTreeMap::new(),
             latencies_by_code: BTreeMap::new(),
+            errors: BTreeMap::new(),
             elapsed: Duration::ZERO,
         }
     }
@@ -48,14 +43,7 @@ impl Recording {
     /// One completed call with the status code name `code`, `nanos` after it started;
     /// latencies beyond the histogram's hour saturate at its top rather than being lost.
     pub fn record(&mut self, code: &str, nanos: u64) {
-        self.latencies.saturating_record(nanos);
         // Look up before inserting: a call should not allocate a key it already has.
-        match self.status_codes.get_mut(code) {
-            Some(n) => *n += 1,
-            None => {
-                self.status_codes.insert(code.to_owned(), 1);
-            }
-        }
         match self.latencies_by_code.get_mut(code) {
             Some(h) => h.saturating_record(nanos),
             None => {
@@ -68,23 +56,26 @@ impl Recording {
 
     /// Adds the calls of another worker (elapsed is set once by the driver).
     pub fn merge(&mut self, other: &Recording) {
-        // Same bounds on both sides, so adding cannot fail.
-        self.latencies
-            .add(&other.latencies)
-            .expect("histograms share bounds");
-        for (code, n) in &other.status_codes {
-            *self.status_codes.entry(code.clone()).or_default() += n;
-        }
-        for (error, n) in &other.errors {
-            *self.errors.entry(error.clone()).or_default() += n;
-        }
         for (code, h) in &other.latencies_by_code {
+            // Same bounds on both sides, so adding cannot fail.
             self.latencies_by_code
                 .entry(code.clone())
                 .or_insert_with(latency_histogram)
                 .add(h)
                 .expect("histograms share bounds");
         }
+        for (error, n) in &other.errors {
+            *self.errors.entry(error.clone()).or_default() += n;
+        }
+    }
+
+    /// Every call's latency, whatever its code.
+    fn latencies(&self) -> Histogram<u64> {
+        let mut all = latency_histogram();
+        for h in self.latencies_by_code.values() {
+            all.add(h).expect("histograms share bounds");
+        }
+        all
     }
 }
 
@@ -182,7 +173,7 @@ fn ms(nanos: f64) -> f64 {
 
 impl Summary {
     pub fn new(run: RunInfo, recording: &Recording) -> Self {
-        let h = &recording.latencies;
+        let h = &recording.latencies();
         let count = h.len();
         let total_s = recording.elapsed.as_secs_f64();
         let rate = |n: f64| if total_s > 0.0 { n / total_s } else { 0.0 };
@@ -191,7 +182,12 @@ impl Summary {
         } else {
             (h.min(), h.max())
         };
-        let ok = recording.status_codes.get("OK").copied().unwrap_or(0);
+        let status_codes: BTreeMap<String, u64> = recording
+            .latencies_by_code
+            .iter()
+            .map(|(code, h)| (code.clone(), h.len()))
+            .collect();
+        let ok = status_codes.get("OK").copied().unwrap_or(0);
         let items = run.items.as_ref().map(|(item, per_request)| Throughput {
             item: item.clone(),
             per_request: *per_request,
@@ -211,7 +207,7 @@ impl Summary {
                 .map(|(code, h)| (code.clone(), Percentiles::of(h)))
                 .collect(),
             histogram: buckets(h),
-            status_codes: recording.status_codes.clone(),
+            status_codes,
             errors: recording.errors.clone(),
             items,
             run,

@@ -7,6 +7,8 @@ use std::time::Duration;
 use metrics::{counter, gauge, histogram};
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder};
 
+use crate::proto::clamp_v1::planner_service_server::SERVICE_NAME;
+
 pub const REQUESTS: &str = "clamp_requests_total";
 pub const REQUEST_DURATION: &str = "clamp_request_duration_seconds";
 pub const IN_FLIGHT: &str = "clamp_requests_in_flight";
@@ -51,7 +53,7 @@ pub fn install(addr: SocketAddr) -> Result<(), MetricsError> {
 /// Every counter and gauge at 0 from the start, so that a rate or an alert on, say, load
 /// shedding has a series to read before the first shed rather than "no data".
 fn zero_series() {
-    for rpc in ["PredictConnectivity", "PlanFollowers"] {
+    for rpc in PLANNER_RPCS {
         counter!(LOAD_SHED, "rpc" => rpc).absolute(0);
         gauge!(IN_FLIGHT, "rpc" => rpc).set(0.0);
     }
@@ -87,16 +89,20 @@ fn describe() {
 /// The `rpc` label of a request path, for PlannerService methods only (health and reflection
 /// are not counted).
 pub fn planner_rpc(path: &str) -> Option<&'static str> {
-    let method = path.strip_prefix(PLANNER_PREFIX)?;
-    Some(match method {
-        "PredictConnectivity" => "PredictConnectivity",
-        "PlanFollowers" => "PlanFollowers",
-        _ => "unknown",
-    })
+    let method = path
+        .strip_prefix('/')?
+        .strip_prefix(SERVICE_NAME)?
+        .strip_prefix('/')?;
+    Some(
+        PLANNER_RPCS
+            .into_iter()
+            .find(|rpc| *rpc == method)
+            .unwrap_or("unknown"),
+    )
 }
 
-/// The path prefix of PlannerService's methods.
-pub const PLANNER_PREFIX: &str = "/clamp.v1.PlannerService/";
+/// PlannerService's methods, the values of the `rpc` label.
+const PLANNER_RPCS: [&str; 2] = ["PredictConnectivity", "PlanFollowers"];
 
 /// One finished request.
 pub fn record_request(rpc: &'static str, code: tonic::Code, duration: Duration) {
