@@ -54,6 +54,10 @@ spec:
               value: "0.0.0.0:9090"
             - name: CLAMP_DRAIN_GRACE
               value: "10s"
+            # GOAWAY every 5 min: clients balancing over the headless Service re-resolve and
+            # find the replicas the HPA added since they connected.
+            - name: CLAMP_MAX_CONNECTION_AGE
+              value: "5m"
             - name: CLAMP_LOG_FORMAT
               value: json
           ports:

@@ -20,7 +20,8 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run the gRPC server (clamp.v1.PlannerService, health, reflection).
-    Serve(serve::ServeArgs),
+    // Boxed: the server's configuration is most of the enum's size.
+    Serve(Box<serve::ServeArgs>),
     /// Check a server's health (grpc.health.v1.Health/Check); exit code 0 iff SERVING.
     Health(health::HealthArgs),
     /// Run a simulated CLAMP-LF scenario, planning in process or through a server.
@@ -34,7 +35,7 @@ pub enum Command {
 /// Runs the parsed command line.
 pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
-        Command::Serve(args) => serve::run(args),
+        Command::Serve(args) => serve::run(*args),
         Command::Health(args) => health::run(args),
         Command::Simulate(args) => simulate::run(args),
         Command::Reproduce(args) => reproduce::run(args),

@@ -7,7 +7,11 @@
 //! transport (HTTP/2 flow control holds the sender), so neither waiting nor rejected requests
 //! are decoded, and memory stays flat however many arrive. The permit travels with the
 //! request (an extension) to the handler, which holds it until the computation really ends.
-//! Health and reflection are never limited.
+//! An admitted request's message arrives under its permit, so that upload is bounded too: by
+//! the request's deadline, which covers the whole call from arrival to answer, and by
+//! `body_idle_timeout` between two of its frames (a robot whose radio link dropped mid-upload
+//! frees its permit within that, not at its deadline). Health and reflection are never
+//! limited.
 //!
 //! Two bounds because a count alone bounds the wrong thing for latency: 32 queued paper-team
 //! plans wait ~1 ms, 32 queued 10,000-link batches ~250 ms. The count bounds the unread bytes
@@ -22,10 +26,12 @@ use std::sync::{Arc, Mutex};
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
+use http_body_util::BodyExt;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 use tonic::body::Body;
 use tonic::codegen::http;
 use tower::{Layer, Service};
+use tower_http::timeout::{TimeoutBody, TimeoutError};
 
 use super::config::ServeConfig;
 use super::deadline;
@@ -97,6 +103,8 @@ pub struct Permits {
     pub max_queue_wait: Duration,
     /// Deadline of a request that sends no `grpc-timeout`.
     pub default_timeout: Duration,
+    /// Longest an admitted request's body may go without a frame.
+    pub body_idle_timeout: Duration,
 }
 
 /// `ahead + 1` requests served `limit` at a time, each holding a permit for `hold`;
@@ -125,6 +133,7 @@ impl Permits {
             queue_limit: config.max_queued_requests,
             max_queue_wait: config.max_queue_wait,
             default_timeout: config.default_timeout,
+            body_idle_timeout: config.connections.body_idle_timeout,
         }
     }
 
@@ -218,17 +227,49 @@ pub struct Admission<S> {
     permits: Permits,
 }
 
-fn admit<B>(request: &mut http::Request<B>, permit: Permit) {
+/// Hands `permit` to the handler with the request, and bounds the upload it now waits for:
+/// the permit is held while the message arrives, so a body that goes silent for
+/// `body_idle_timeout` ends the call (DEADLINE_EXCEEDED) instead of holding the permit until
+/// the deadline. The timer runs only while the body is read, so it never fires in the queue.
+fn admit(request: http::Request<Body>, permit: Permit, idle: Duration) -> http::Request<Body> {
+    let mut request = request.map(|body| {
+        Body::new(TimeoutBody::new(idle, body).map_err(move |error| {
+            if error.is::<TimeoutError>() {
+                tonic::Status::from(ServiceError::BodyStalled {
+                    idle_ms: idle.as_millis(),
+                })
+            } else {
+                tonic::Status::from_error(error)
+            }
+        }))
+    });
     request
         .extensions_mut()
         .insert(Admitted(Arc::new(Mutex::new(Some(permit)))));
+    request
 }
 
-impl<S, B> Service<http::Request<B>> for Admission<S>
+/// An admitted call, bounded by its deadline from arrival to answer: the handler enforces
+/// the deadline on the computation, this covers the upload and decoding before it (a client
+/// that stalls mid-message would otherwise keep its permit past its own deadline).
+async fn within_deadline<F, E>(
+    call: F,
+    until: Instant,
+    exceeded: impl FnOnce() -> ServiceError,
+) -> Result<http::Response<Body>, E>
 where
-    S: Service<http::Request<B>, Response = http::Response<Body>> + Clone + Send + 'static,
+    F: Future<Output = Result<http::Response<Body>, E>>,
+{
+    match tokio::time::timeout_at(until.into(), call).await {
+        Ok(response) => response,
+        Err(_elapsed) => Ok(tonic::Status::from(exceeded()).into_http()),
+    }
+}
+
+impl<S> Service<http::Request<Body>> for Admission<S>
+where
+    S: Service<http::Request<Body>, Response = http::Response<Body>> + Clone + Send + 'static,
     S::Future: Send + 'static,
-    B: Send + 'static,
 {
     type Response = http::Response<Body>;
     type Error = S::Error;
@@ -238,14 +279,22 @@ where
         self.inner.poll_ready(cx)
     }
 
-    fn call(&mut self, mut request: http::Request<B>) -> Self::Future {
+    fn call(&mut self, request: http::Request<Body>) -> Self::Future {
         let path = request.uri().path();
         let Some(rpc) = metrics::planner_rpc(path) else {
             return Box::pin(self.inner.call(request));
         };
+        let start = deadline::arrival(request.extensions()).unwrap_or_else(Instant::now);
+        let timeout = deadline::request_timeout(request.extensions(), self.permits.default_timeout);
+        let until = deadline::deadline(start, timeout);
+        let exceeded = move || ServiceError::DeadlineExceeded {
+            elapsed_ms: start.elapsed().as_millis(),
+            deadline_ms: timeout.as_millis(),
+        };
+        let idle = self.permits.body_idle_timeout;
         if let Some(permit) = self.permits.try_acquire() {
-            admit(&mut request, permit);
-            return Box::pin(self.inner.call(request));
+            let call = self.inner.call(admit(request, permit, idle));
+            return Box::pin(within_deadline(call, until, exceeded));
         }
         let place = match self.permits.queue_place() {
             Ok(place) => place,
@@ -261,9 +310,6 @@ where
         let clone = self.inner.clone();
         let mut inner = std::mem::replace(&mut self.inner, clone);
         let permits = self.permits.clone();
-        let start = deadline::arrival(request.extensions()).unwrap_or_else(Instant::now);
-        let timeout = deadline::request_timeout(request.extensions(), self.permits.default_timeout);
-        let until = deadline::deadline(start, timeout);
         let queue_until = Instant::now().checked_add(self.permits.max_queue_wait);
         let wait_until = queue_until.map_or(until, |q| q.min(until));
         Box::pin(async move {
@@ -273,8 +319,8 @@ where
             drop(place);
             let error = match waited {
                 Ok(Ok(permit)) => {
-                    admit(&mut request, permits.timed(permit));
-                    return inner.call(request).await;
+                    let call = inner.call(admit(request, permits.timed(permit), idle));
+                    return within_deadline(call, until, exceeded).await;
                 }
                 // The expected wait was wrong (the first requests of a heavier workload): a
                 // request waits at most `max_queue_wait`, then it is shed like one refused at
@@ -284,10 +330,7 @@ where
                     permits.refused(Refusal::QueueTimeout)
                 }
                 // The deadline; the semaphore is never closed, but treat that alike.
-                Ok(Err(_)) | Err(_) => ServiceError::DeadlineExceeded {
-                    elapsed_ms: start.elapsed().as_millis(),
-                    deadline_ms: timeout.as_millis(),
-                },
+                Ok(Err(_)) | Err(_) => exceeded(),
             };
             Ok(tonic::Status::from(error).into_http())
         })

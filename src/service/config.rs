@@ -87,6 +87,46 @@ pub struct TlsOptions {
     pub tls_client_ca: Option<PathBuf>,
 }
 
+/// How the server treats slow, silent and long-lived connections. Robots reach the service
+/// over radio: a client can stall mid-upload or vanish without closing its connection, and
+/// neither may hold a compute permit or a connection for long.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::Args)]
+pub struct ConnectionOptions {
+    /// Longest an admitted PlannerService request's message may go without a new frame
+    /// before the call is ended with DEADLINE_EXCEEDED (its compute permit is held while the
+    /// message arrives, so a stalled upload must not keep it until the deadline).
+    #[arg(long, env = "CLAMP_BODY_IDLE_TIMEOUT", default_value = "5s", value_parser = parse_duration)]
+    pub body_idle_timeout: Duration,
+    /// Interval of the server's HTTP/2 PINGs on every connection (0: none); a peer that does
+    /// not answer within `http2_keepalive_timeout` is disconnected.
+    #[arg(long, env = "CLAMP_HTTP2_KEEPALIVE_INTERVAL", default_value = "30s", value_parser = parse_duration)]
+    pub http2_keepalive_interval: Duration,
+    /// How long a PING may go unanswered before the connection is closed.
+    #[arg(long, env = "CLAMP_HTTP2_KEEPALIVE_TIMEOUT", default_value = "10s", value_parser = parse_duration)]
+    pub http2_keepalive_timeout: Duration,
+    /// Age after which a connection is sent GOAWAY (in-flight calls get `drain_grace` to
+    /// finish), so that clients reconnect and re-resolve DNS: without it a client balancing
+    /// over a headless Service never sees the replicas added after it connected. 0: never.
+    #[arg(long, env = "CLAMP_MAX_CONNECTION_AGE", default_value = "0s", value_parser = parse_duration)]
+    pub max_connection_age: Duration,
+}
+
+impl ConnectionOptions {
+    /// The embedded defaults.
+    pub const DEFAULT: ConnectionOptions = ConnectionOptions {
+        body_idle_timeout: Duration::from_secs(5),
+        http2_keepalive_interval: Duration::from_secs(30),
+        http2_keepalive_timeout: Duration::from_secs(10),
+        max_connection_age: Duration::ZERO,
+    };
+}
+
+impl Default for ConnectionOptions {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
+}
+
 /// Everything `clamp-planner serve` needs; [`Default`] equals running with no flags.
 #[derive(Debug, Clone, PartialEq, clap::Args)]
 pub struct ServeConfig {
@@ -116,6 +156,8 @@ pub struct ServeConfig {
     pub drain_grace: Duration,
     #[command(flatten)]
     pub limits: Limits,
+    #[command(flatten)]
+    pub connections: ConnectionOptions,
     #[command(flatten)]
     pub tls: TlsOptions,
     /// Log format.
@@ -151,6 +193,7 @@ impl Default for ServeConfig {
             default_timeout: Duration::from_secs(30),
             drain_grace: Duration::from_secs(10),
             limits: Limits::DEFAULT,
+            connections: ConnectionOptions::DEFAULT,
             tls: TlsOptions::default(),
             log_format: LogFormat::Pretty,
             log_level: "info".to_owned(),

@@ -42,6 +42,13 @@ pub enum ServiceError {
     /// The client's deadline (or the server's default timeout) passed before the answer.
     #[error("deadline exceeded after {elapsed_ms} ms (deadline {deadline_ms} ms)")]
     DeadlineExceeded { elapsed_ms: u128, deadline_ms: u128 },
+    /// An admitted request's message stopped arriving (the client stalled or vanished
+    /// mid-upload) for longer than `body_idle_timeout`.
+    #[error(
+        "the request's message stalled: no data for body_idle_timeout = {idle_ms} ms; the call \
+         was ended to free its compute permit"
+    )]
+    BodyStalled { idle_ms: u128 },
     /// The client went away.
     #[error("request cancelled")]
     Cancelled,
@@ -67,7 +74,7 @@ impl ServiceError {
             | Self::Overloaded { .. }
             | Self::QueueWaitTooLong { .. }
             | Self::QueueTimeout { .. } => Code::ResourceExhausted,
-            Self::DeadlineExceeded { .. } => Code::DeadlineExceeded,
+            Self::DeadlineExceeded { .. } | Self::BodyStalled { .. } => Code::DeadlineExceeded,
             Self::Cancelled => Code::Cancelled,
             Self::Internal(_) => Code::Internal,
         }

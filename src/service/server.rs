@@ -6,6 +6,7 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::pin::Pin;
 use std::task::{Context, Poll};
+use std::time::Duration;
 
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::watch;
@@ -139,10 +140,21 @@ where
 
     let (stream_window, connection_window) =
         flow_control_windows(config.max_concurrent_requests, config.max_queued_requests);
+    let connections = config.connections;
     let mut builder = Server::builder()
         .tcp_nodelay(true)
         .initial_stream_window_size(stream_window)
-        .initial_connection_window_size(connection_window);
+        .initial_connection_window_size(connection_window)
+        // A peer that vanished (a robot out of radio range) is found by its unanswered PING,
+        // not left holding its connection and streams.
+        .http2_keepalive_interval(non_zero(connections.http2_keepalive_interval))
+        .http2_keepalive_timeout(Some(connections.http2_keepalive_timeout));
+    if let Some(age) = non_zero(connections.max_connection_age) {
+        // GOAWAY at `age`; calls in flight finish within their deadlines. Not
+        // `max_connection_age_grace`: in tonic 0.14.9 it replaces the GOAWAY by an abrupt
+        // close at age + grace (docs/service.md, "Connections").
+        builder = builder.max_connection_age(age);
+    }
     if let Some(tls) = tls {
         builder = builder.tls_config(tls)?;
     }
@@ -241,6 +253,11 @@ pub fn flow_control_windows(max_concurrent: usize, max_queued: usize) -> (u32, u
         // The HTTP/2 maximum window size.
         .min((1 << 31) - 1);
     (STREAM_WINDOW, connection)
+}
+
+/// A configured duration, `None` when 0 (off).
+fn non_zero(duration: Duration) -> Option<Duration> {
+    (!duration.is_zero()).then_some(duration)
 }
 
 async fn drained(mut rx: watch::Receiver<bool>) {
