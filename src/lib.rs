@@ -24,3 +24,4 @@ pub mod proto;
 pub mod remote;
 pub mod service;
 pub mod sim;
+pub mod status_code;

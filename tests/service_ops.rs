@@ -356,6 +356,10 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     wait_until_shedding(&server).await;
     holder.await.unwrap().unwrap();
+    // Health/Check is counted too (never limited: it answers while the permit is taken).
+    for _ in 0..2 {
+        assert_eq!(health_status(&server, "").await, ServingStatus::Serving);
+    }
 
     let mut body = String::new();
     for _ in 0..100 {
@@ -372,7 +376,7 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
     assert!(body.starts_with("HTTP/1.1 200"), "{body}");
     assert!(
         body.contains(
-            r#"clamp_requests_total{rpc="PredictConnectivity",code="InvalidArgument"} 1"#
+            r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="INVALID_ARGUMENT"} 1"#
         ),
         "{body}"
     );
@@ -383,7 +387,9 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
     };
     // The first call, the holder, and any probe of wait_until_shedding answered before it:
     // six links each.
-    let ok = sample(r#"clamp_requests_total{rpc="PredictConnectivity",code="Ok"}"#);
+    let ok = sample(
+        r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="OK"}"#,
+    );
     assert!(ok >= 2, "{body}");
     assert_eq!(sample("clamp_links_predicted_total"), 6 * ok);
     let shed = sample(r#"clamp_load_shed_total{rpc="PredictConnectivity"}"#);
@@ -392,12 +398,14 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
     assert_eq!(sample(r#"clamp_load_shed_total{rpc="PlanFollowers"}"#), 0);
     assert_eq!(sample("clamp_planner_states_evaluated_total"), 0);
     assert_eq!(
-        sample(r#"clamp_requests_total{rpc="PredictConnectivity",code="ResourceExhausted"}"#),
+        sample(
+            r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="RESOURCE_EXHAUSTED"}"#
+        ),
         shed
     );
     assert_eq!(
         sample(
-            r#"clamp_request_duration_seconds_count{rpc="PredictConnectivity",code="ResourceExhausted"}"#
+            r#"clamp_request_duration_seconds_count{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="RESOURCE_EXHAUSTED"}"#
         ),
         shed
     );
@@ -406,6 +414,10 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
         "{body}"
     );
     assert!(body.contains("clamp_requests_in_flight"), "{body}");
+    assert_eq!(
+        sample(r#"clamp_requests_total{service="grpc.health.v1.Health",rpc="Check",code="OK"}"#),
+        2
+    );
     server.stop().await;
 }
 
@@ -510,6 +522,10 @@ async fn a_request_whose_expected_wait_is_too_long_is_shed_at_once() {
         .unwrap()
         .expect("the teaching request completes");
     let holder = spawn_holder(&server, Duration::from_secs(2));
+    // Let it be admitted before the probes start: a probe holding the permit when the holder
+    // arrives would get the holder itself shed (its expected wait is a second), and nothing
+    // would hold the permit afterwards.
+    tokio::time::sleep(Duration::from_millis(300)).await;
     let started = std::time::Instant::now();
     let shed = wait_until_shedding(&server).await;
     assert_shed_naming(

@@ -18,10 +18,11 @@ use tonic::transport::{Channel, Endpoint};
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_client::HealthClient;
 
-use super::summary::{Recording, RunInfo, Summary, code_name};
+use super::summary::{Recording, RunInfo, Summary};
 use super::wire::{PreEncoded, encode_all};
 use super::workload::Workload;
 use crate::proto::clamp_v1::{PlanFollowersResponse, PredictConnectivityResponse};
+use crate::status_code::canonical_name;
 
 /// The longest run the generator accepts (a duration, or a request count at a paced rate):
 /// every run must end, and a day bounds the arithmetic on instants as well.
@@ -341,12 +342,12 @@ async fn worker(
             Ok(()) => tonic::Code::Ok,
             Err(status) => status.code(),
         };
-        recording.record(code_name(code), nanos);
+        recording.record(canonical_name(code), nanos);
         if let Err(status) = result {
-            let mut key = format!("{}: {}", code_name(code), status.message());
+            let mut key = format!("{}: {}", canonical_name(code), status.message());
             if recording.errors.len() >= MAX_DISTINCT_ERRORS && !recording.errors.contains_key(&key)
             {
-                key = format!("{}: (other messages)", code_name(code));
+                key = format!("{}: (other messages)", canonical_name(code));
             }
             *recording.errors.entry(key).or_default() += 1;
         }

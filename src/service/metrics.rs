@@ -8,6 +8,8 @@ use metrics::{counter, gauge, histogram};
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder};
 
 use crate::proto::clamp_v1::planner_service_server::SERVICE_NAME;
+use crate::status_code::canonical_name;
+use tonic_health::pb::health_server::SERVICE_NAME as HEALTH_SERVICE;
 
 pub const REQUESTS: &str = "clamp_requests_total";
 pub const REQUEST_DURATION: &str = "clamp_request_duration_seconds";
@@ -65,12 +67,13 @@ fn zero_series() {
 fn describe() {
     metrics::describe_counter!(
         REQUESTS,
-        "PlannerService requests by rpc and gRPC status code"
+        "unary gRPC calls (PlannerService, Health/Check) by service, rpc and status code"
     );
     metrics::describe_histogram!(
         REQUEST_DURATION,
         metrics::Unit::Seconds,
-        "PlannerService request latency by rpc and gRPC status code"
+        "latency of unary gRPC calls (PlannerService, Health/Check) by service, rpc and status \
+         code"
     );
     metrics::describe_gauge!(IN_FLIGHT, "PlannerService requests being computed");
     metrics::describe_counter!(
@@ -86,13 +89,9 @@ fn describe() {
     );
 }
 
-/// The `rpc` label of a request path, for PlannerService methods only (health and reflection
-/// are not counted).
+/// The `rpc` label of a PlannerService request path (what admission limits).
 pub fn planner_rpc(path: &str) -> Option<&'static str> {
-    let method = path
-        .strip_prefix('/')?
-        .strip_prefix(SERVICE_NAME)?
-        .strip_prefix('/')?;
+    let method = method_of(path, SERVICE_NAME)?;
     Some(
         PLANNER_RPCS
             .into_iter()
@@ -104,36 +103,36 @@ pub fn planner_rpc(path: &str) -> Option<&'static str> {
 /// PlannerService's methods, the values of the `rpc` label.
 const PLANNER_RPCS: [&str; 2] = ["PredictConnectivity", "PlanFollowers"];
 
-/// One finished request.
-pub fn record_request(rpc: &'static str, code: tonic::Code, duration: Duration) {
-    let code = code_label(code);
-    counter!(REQUESTS, "rpc" => rpc, "code" => code).increment(1);
-    histogram!(REQUEST_DURATION, "rpc" => rpc, "code" => code).record(duration.as_secs_f64());
+/// The `service` and `rpc` labels of a call counted in the request metrics: the unary RPCs,
+/// PlannerService's and `grpc.health.v1.Health/Check` (the probes' and the empty-RPC
+/// baseline's). Streams (`Health/Watch`, reflection) are not counted: their response headers
+/// come when the stream opens, so a latency to them would measure nothing.
+pub fn counted_rpc(path: &str) -> Option<(&'static str, &'static str)> {
+    if let Some(rpc) = planner_rpc(path) {
+        return Some((SERVICE_NAME, rpc));
+    }
+    (method_of(path, HEALTH_SERVICE)? == "Check").then_some((HEALTH_SERVICE, "Check"))
 }
 
-/// The label of a status code: its Rust name (`Ok`, `ResourceExhausted`, ...), static so that
-/// recording a request allocates nothing.
-fn code_label(code: tonic::Code) -> &'static str {
-    use tonic::Code;
-    match code {
-        Code::Ok => "Ok",
-        Code::Cancelled => "Cancelled",
-        Code::Unknown => "Unknown",
-        Code::InvalidArgument => "InvalidArgument",
-        Code::DeadlineExceeded => "DeadlineExceeded",
-        Code::NotFound => "NotFound",
-        Code::AlreadyExists => "AlreadyExists",
-        Code::PermissionDenied => "PermissionDenied",
-        Code::ResourceExhausted => "ResourceExhausted",
-        Code::FailedPrecondition => "FailedPrecondition",
-        Code::Aborted => "Aborted",
-        Code::OutOfRange => "OutOfRange",
-        Code::Unimplemented => "Unimplemented",
-        Code::Internal => "Internal",
-        Code::Unavailable => "Unavailable",
-        Code::DataLoss => "DataLoss",
-        Code::Unauthenticated => "Unauthenticated",
-    }
+/// The method of `/service/method`, if the path is `service`'s.
+fn method_of<'a>(path: &'a str, service: &str) -> Option<&'a str> {
+    path.strip_prefix('/')?
+        .strip_prefix(service)?
+        .strip_prefix('/')
+}
+
+/// One finished request, its code labelled by its canonical name (`OK`, `RESOURCE_EXHAUSTED`),
+/// as the load generator prints it.
+pub fn record_request(
+    service: &'static str,
+    rpc: &'static str,
+    code: tonic::Code,
+    duration: Duration,
+) {
+    let code = canonical_name(code);
+    counter!(REQUESTS, "service" => service, "rpc" => rpc, "code" => code).increment(1);
+    histogram!(REQUEST_DURATION, "service" => service, "rpc" => rpc, "code" => code)
+        .record(duration.as_secs_f64());
 }
 
 pub fn record_load_shed(rpc: &'static str) {
@@ -162,17 +161,5 @@ impl InFlight {
 impl Drop for InFlight {
     fn drop(&mut self) {
         gauge!(IN_FLIGHT, "rpc" => self.0).decrement(1.0);
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn code_labels_are_the_codes_rust_names() {
-        for code in (0..=16).map(tonic::Code::from_i32) {
-            assert_eq!(code_label(code), format!("{code:?}"));
-        }
     }
 }

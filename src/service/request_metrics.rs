@@ -1,7 +1,7 @@
-//! `clamp_requests_total` and `clamp_request_duration_seconds` for every PlannerService call,
-//! recorded around the whole stack: calls shed by admission, over-size or undecodable
-//! messages and deadlines spent in the queue end before the handler runs, and they are
-//! exactly the ones an operator's error rate must not miss.
+//! `clamp_requests_total` and `clamp_request_duration_seconds` for every unary call
+//! (PlannerService's and `Health/Check`), recorded around the whole stack: calls shed by
+//! admission, over-size or undecodable messages and deadlines spent in the queue end before
+//! the handler runs, and they are exactly the ones an operator's error rate must not miss.
 
 use std::future::Future;
 use std::pin::Pin;
@@ -45,10 +45,11 @@ where
     }
 
     fn call(&mut self, request: http::Request<B>) -> Self::Future {
-        let Some(rpc) = metrics::planner_rpc(request.uri().path()) else {
+        let Some((service, rpc)) = metrics::counted_rpc(request.uri().path()) else {
             return Box::pin(self.inner.call(request));
         };
         let mut outcome = Outcome {
+            service,
             rpc,
             start: Instant::now(),
             recorded: false,
@@ -69,6 +70,7 @@ where
 /// One call's labels and start; a call dropped before its response (the client cancelled or
 /// disconnected) counts as `Cancelled`, as the client saw it.
 struct Outcome {
+    service: &'static str,
     rpc: &'static str,
     start: Instant,
     recorded: bool,
@@ -76,7 +78,7 @@ struct Outcome {
 
 impl Outcome {
     fn record(&mut self, code: tonic::Code) {
-        metrics::record_request(self.rpc, code, self.start.elapsed());
+        metrics::record_request(self.service, self.rpc, code, self.start.elapsed());
         self.recorded = true;
     }
 }
@@ -103,9 +105,9 @@ mod tests {
             "/clamp.v1.PlannerService/PredictConnectivity" => {
                 Ok(Status::resource_exhausted("server overloaded").into_http())
             }
-            "/clamp.v1.PlannerService/PlanFollowers" | "/grpc.health.v1.Health/Check" => {
-                Ok(http::Response::new(Body::empty()))
-            }
+            "/clamp.v1.PlannerService/PlanFollowers"
+            | "/grpc.health.v1.Health/Check"
+            | "/grpc.health.v1.Health/Watch" => Ok(http::Response::new(Body::empty())),
             _ => std::future::pending().await,
         }
     }
@@ -115,7 +117,7 @@ mod tests {
     }
 
     #[test]
-    fn every_planner_call_is_counted_with_the_code_its_client_saw() {
+    fn every_unary_call_is_counted_with_the_code_its_client_saw() {
         let recorder = PrometheusBuilder::new().build_recorder();
         let handle = recorder.handle();
         let runtime = tokio::runtime::Builder::new_current_thread()
@@ -130,6 +132,7 @@ mod tests {
                     "/clamp.v1.PlannerService/PlanFollowers",
                     "/clamp.v1.PlannerService/PlanFollowers",
                     "/grpc.health.v1.Health/Check",
+                    "/grpc.health.v1.Health/Watch",
                 ] {
                     service.call(request(path)).await.unwrap();
                 }
@@ -144,14 +147,15 @@ mod tests {
         });
         let text = handle.render();
         for line in [
-            r#"clamp_requests_total{rpc="PredictConnectivity",code="ResourceExhausted"} 1"#,
-            r#"clamp_requests_total{rpc="PlanFollowers",code="Ok"} 2"#,
-            r#"clamp_requests_total{rpc="unknown",code="Cancelled"} 1"#,
-            r#"clamp_request_duration_seconds_count{rpc="PlanFollowers",code="Ok"} 2"#,
+            r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="RESOURCE_EXHAUSTED"} 1"#,
+            r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="PlanFollowers",code="OK"} 2"#,
+            r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="unknown",code="CANCELLED"} 1"#,
+            r#"clamp_request_duration_seconds_count{service="clamp.v1.PlannerService",rpc="PlanFollowers",code="OK"} 2"#,
+            r#"clamp_requests_total{service="grpc.health.v1.Health",rpc="Check",code="OK"} 1"#,
         ] {
             assert!(text.lines().any(|l| l == line), "no `{line}` in\n{text}");
         }
-        // Health is not a PlannerService call.
-        assert!(!text.contains("Check"), "{text}");
+        // A stream is not a call with one latency.
+        assert!(!text.contains("Watch"), "{text}");
     }
 }
