@@ -51,7 +51,11 @@ fn small_request() -> pb::PredictConnectivityRequest {
 
 /// Small requests until one is shed, for at most `within`: the stalled call holds the only
 /// permit.
-async fn assert_the_permit_is_taken(server: &TestServer, within: Duration) {
+async fn assert_the_permit_is_taken(
+    server: &TestServer,
+    within: Duration,
+    stalled: &mut tokio::task::JoinHandle<Result<pb::PredictConnectivityResponse, tonic::Status>>,
+) {
     let mut client = server.client.clone();
     let started = Instant::now();
     while started.elapsed() < within {
@@ -60,7 +64,12 @@ async fn assert_the_permit_is_taken(server: &TestServer, within: Duration) {
             _ => tokio::time::sleep(Duration::from_millis(5)).await,
         }
     }
-    panic!("the stalled call did not take the permit within {within:?}");
+    let stalled = if stalled.is_finished() {
+        format!("{:?}", stalled.await)
+    } else {
+        "still running".to_owned()
+    };
+    panic!("the stalled call did not take the permit within {within:?}: {stalled:?}");
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -72,8 +81,11 @@ async fn a_stalled_upload_ends_after_the_body_idle_timeout_and_frees_its_permit(
     .await;
     // No client deadline: before the idle timeout, the server's 30 s default was not even
     // applied to the upload, and the permit was held for as long as the connection lived.
-    let stalled = tokio::spawn(stalled_call(server.channel().await));
-    assert_the_permit_is_taken(&server, Duration::from_secs(2)).await;
+    let mut stalled = tokio::spawn(stalled_call(server.channel().await));
+    // Admitted before the probes start (arriving while a probe holds the permit, it would be
+    // shed itself).
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_the_permit_is_taken(&server, Duration::from_secs(2), &mut stalled).await;
     let status = tokio::time::timeout(Duration::from_secs(10), stalled)
         .await
         .expect("the stalled call is ended")
@@ -105,8 +117,11 @@ async fn a_stalled_upload_ends_at_its_deadline_however_long_the_idle_timeout() {
     })
     .await;
     let started = Instant::now();
-    let stalled = tokio::spawn(stalled_call(server.channel().await));
-    assert_the_permit_is_taken(&server, Duration::from_secs(2)).await;
+    let mut stalled = tokio::spawn(stalled_call(server.channel().await));
+    // Admitted before the probes start (arriving while a probe holds the permit, it would be
+    // shed itself).
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_the_permit_is_taken(&server, Duration::from_secs(2), &mut stalled).await;
     let status = tokio::time::timeout(Duration::from_secs(10), stalled)
         .await
         .expect("the stalled call ends at its deadline")
