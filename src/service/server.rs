@@ -162,7 +162,7 @@ where
         .layer(
             tower::ServiceBuilder::new()
                 // Outermost: it sees the final status of every call, shed ones included.
-                .layer(RequestMetricsLayer)
+                .layer(RequestMetricsLayer::new(config.metrics_addr.is_some()))
                 .map_response(message_limit::over_size_as_resource_exhausted(
                     max_message_bytes,
                 ))
