@@ -31,15 +31,34 @@ fn one_permit(connections: ConnectionOptions) -> ServeConfig {
 /// A PredictConnectivity call whose client sends the headers and then no message: the upload
 /// of a robot whose radio link dropped. It is admitted (it takes the permit) from its headers.
 async fn stalled_call(channel: Channel) -> Result<pb::PredictConnectivityResponse, tonic::Status> {
+    streamed_call(channel, "PredictConnectivity", tokio_stream::pending()).await
+}
+
+/// A call to `method` whose request body is the messages of `messages`, sent as they come.
+async fn streamed_call(
+    channel: Channel,
+    method: &str,
+    messages: impl tokio_stream::Stream<Item = pb::PredictConnectivityRequest> + Send + 'static,
+) -> Result<pb::PredictConnectivityResponse, tonic::Status> {
     let mut grpc = tonic::client::Grpc::new(channel);
     grpc.ready().await.expect("the connection is ready");
-    let silent = tonic::Request::new(tokio_stream::pending::<pb::PredictConnectivityRequest>());
-    let path = tonic::codegen::http::uri::PathAndQuery::from_static(
-        "/clamp.v1.PlannerService/PredictConnectivity",
-    );
-    grpc.client_streaming(silent, path, tonic_prost::ProstCodec::default())
-        .await
-        .map(tonic::Response::into_inner)
+    let path = format!("/clamp.v1.PlannerService/{method}");
+    grpc.client_streaming(
+        tonic::Request::new(messages),
+        path.parse().unwrap(),
+        tonic_prost::ProstCodec::default(),
+    )
+    .await
+    .map(tonic::Response::into_inner)
+}
+
+/// A body that never ends: a message every `interval`, each frame resetting the idle timer
+/// (the server reads a unary call's body to its end before the handler runs).
+fn dripping(
+    interval: Duration,
+) -> impl tokio_stream::Stream<Item = pb::PredictConnectivityRequest> {
+    let ticks = tokio_stream::wrappers::IntervalStream::new(tokio::time::interval(interval));
+    tokio_stream::StreamExt::map(ticks, |_| small_request())
 }
 
 fn small_request() -> pb::PredictConnectivityRequest {
@@ -220,5 +239,167 @@ async fn an_old_connection_gets_goaway_and_its_call_in_flight_completes() {
     drop(peer);
     let answer = holder.await.unwrap().expect("the call in flight completes");
     assert_eq!(answer.into_inner().links.len(), 6);
+    server.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dripping_upload_ends_at_max_upload_time_although_each_frame_comes_in_time() {
+    let server = TestServer::start_with(one_permit(ConnectionOptions {
+        body_idle_timeout: Duration::from_secs(1),
+        max_upload_time: Duration::from_secs(3),
+        ..ConnectionOptions::DEFAULT
+    }))
+    .await;
+    let started = Instant::now();
+    let mut dripping = tokio::spawn(streamed_call(
+        server.channel().await,
+        "PredictConnectivity",
+        dripping(Duration::from_millis(200)),
+    ));
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_the_permit_is_taken(&server, Duration::from_secs(2), &mut dripping).await;
+    let status = tokio::time::timeout(Duration::from_secs(10), dripping)
+        .await
+        .expect("the dripping call is ended")
+        .unwrap()
+        .unwrap_err();
+    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+    assert!(
+        status.message().contains("max_upload_time = 3000 ms"),
+        "{}",
+        status.message()
+    );
+    assert!(started.elapsed() >= Duration::from_millis(2900));
+    let mut client = server.client.clone();
+    client
+        .predict_connectivity(small_request())
+        .await
+        .expect("the permit is free");
+    server.stop().await;
+}
+
+/// The only metrics test of this process (one exporter per process): a client that goes
+/// away mid-upload is CANCELLED in the request metrics, not a server error.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_gone_mid_upload_is_cancelled_and_an_unknown_method_is_never_shed() {
+    let metrics_port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let metrics_addr: SocketAddr = ([127, 0, 0, 1], metrics_port).into();
+    let server = TestServer::start_with(ServeConfig {
+        metrics_addr: Some(metrics_addr),
+        ..one_permit(ConnectionOptions::DEFAULT)
+    })
+    .await;
+    // A client resets its call mid-upload; another closes its connection mid-upload.
+    let (reset, _connection) = partial_upload(server.addr).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // While the permit is taken, an unknown method is still UNIMPLEMENTED: only
+    // PlannerService's own methods are admitted (and shed).
+    let unknown = streamed_call(
+        server.channel().await,
+        "NoSuchMethod",
+        tokio_stream::iter([small_request()]),
+    )
+    .await
+    .unwrap_err();
+    assert_eq!(unknown.code(), Code::Unimplemented, "{unknown:?}");
+    let mut reset = reset;
+    reset.send_reset(h2::Reason::CANCEL);
+    wait_for_metric(metrics_addr, "CANCELLED", 1).await;
+    let (_upload, connection) = partial_upload(server.addr).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    connection.abort();
+    let body = wait_for_metric(metrics_addr, "CANCELLED", 2).await;
+    assert!(!body.contains(r#"code="INTERNAL""#), "{body}");
+    assert!(!body.contains(r#"code="UNKNOWN""#), "{body}");
+    server.stop().await;
+}
+
+/// A PredictConnectivity call over a raw HTTP/2 connection whose message is announced as
+/// 100 bytes and stops after 3: its stream, to reset, and its connection's task, to abort.
+async fn partial_upload(
+    addr: SocketAddr,
+) -> (
+    h2::SendStream<prost::bytes::Bytes>,
+    tokio::task::JoinHandle<()>,
+) {
+    let tcp = TcpStream::connect(addr).await.unwrap();
+    let (client, connection) = h2::client::handshake(tcp).await.unwrap();
+    let connection = tokio::spawn(async move {
+        let _ = connection.await;
+    });
+    let mut client = client.ready().await.unwrap();
+    let request = tonic::codegen::http::Request::post(format!(
+        "http://{addr}/clamp.v1.PlannerService/PredictConnectivity"
+    ))
+    .header("content-type", "application/grpc")
+    .header("te", "trailers")
+    .body(())
+    .unwrap();
+    let (_response, mut body) = client.send_request(request, false).unwrap();
+    // Not compressed, 100 bytes long; then 3 of them.
+    body.send_data(
+        prost::bytes::Bytes::from_static(&[0, 0, 0, 0, 100, 10, 1, 2]),
+        false,
+    )
+    .unwrap();
+    (body, connection)
+}
+
+/// Scrapes until PredictConnectivity's `code` count reaches `count`; the last scrape.
+async fn wait_for_metric(addr: SocketAddr, code: &str, count: u64) -> String {
+    let line = format!(
+        r#"clamp_requests_total{{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="{code}"}} {count}"#
+    );
+    let mut body = String::new();
+    for _ in 0..200 {
+        body = scrape(addr).await;
+        if body.lines().any(|l| l == line) {
+            return body;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    panic!("no `{line}` in\n{body}");
+}
+
+/// One GET of the exporter's text.
+async fn scrape(addr: SocketAddr) -> String {
+    let mut body = String::new();
+    if let Ok(mut stream) = TcpStream::connect(addr).await {
+        stream
+            .write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")
+            .await
+            .unwrap();
+        stream.read_to_string(&mut body).await.unwrap();
+    }
+    body
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_zero_body_idle_timeout_means_no_idle_bound() {
+    let server = TestServer::start_with(one_permit(ConnectionOptions {
+        body_idle_timeout: Duration::ZERO,
+        ..ConnectionOptions::DEFAULT
+    }))
+    .await;
+    // About 200 kB: a message that spans many frames and reads (a zero timer failed these).
+    let request = predict_request(
+        paper_links(PAPER_CONTROLS)
+            .into_iter()
+            .cycle()
+            .take(3000)
+            .collect(),
+        pb::PredictionMethod::MeanDistance,
+    );
+    let answer = server
+        .client
+        .clone()
+        .predict_connectivity(request)
+        .await
+        .expect("answered");
+    assert_eq!(answer.into_inner().links.len(), 3000);
     server.stop().await;
 }

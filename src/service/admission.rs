@@ -22,7 +22,7 @@
 use std::future::Future;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::task::{Context, Poll};
 use std::time::{Duration, Instant};
 
@@ -33,7 +33,7 @@ use tonic::codegen::http;
 use tower::{Layer, Service};
 use tower_http::timeout::{TimeoutBody, TimeoutError};
 
-use super::config::ServeConfig;
+use super::config::{MAX_SETTING, ServeConfig};
 use super::deadline;
 use super::errors::ServiceError;
 use super::metrics;
@@ -87,6 +87,12 @@ impl Admitted {
     pub fn take(&self) -> Option<Permit> {
         self.0.lock().ok()?.take()
     }
+
+    /// Whether the handler took the permit: it runs once the message has arrived and been
+    /// decoded, so this marks the end of the upload.
+    fn taken(&self) -> bool {
+        self.0.lock().map_or(true, |permit| permit.is_none())
+    }
 }
 
 /// The compute permits and the wait queue, shared by the layer and the service's own check.
@@ -103,8 +109,10 @@ pub struct Permits {
     pub max_queue_wait: Duration,
     /// Deadline of a request that sends no `grpc-timeout`.
     pub default_timeout: Duration,
-    /// Longest an admitted request's body may go without a frame.
+    /// Longest an admitted request's body may go without a frame (0: no bound).
     pub body_idle_timeout: Duration,
+    /// Longest an admitted request's message may take to arrive (0: no bound).
+    pub max_upload_time: Duration,
 }
 
 /// `ahead + 1` requests served `limit` at a time, each holding a permit for `hold`;
@@ -134,6 +142,7 @@ impl Permits {
             max_queue_wait: config.max_queue_wait,
             default_timeout: config.default_timeout,
             body_idle_timeout: config.connections.body_idle_timeout,
+            max_upload_time: config.connections.max_upload_time,
         }
     }
 
@@ -227,40 +236,110 @@ pub struct Admission<S> {
     permits: Permits,
 }
 
+/// How long an admitted call may take: its deadline, and its upload's bounds.
+#[derive(Debug, Clone, Copy)]
+struct CallBounds {
+    /// The request's deadline (arrival + timeout − margin).
+    until: Instant,
+    /// The longest silence between two frames of its message (zero: none).
+    body_idle: Duration,
+    /// The longest its message may take to arrive after admission (zero: none).
+    max_upload: Duration,
+}
+
 /// Hands `permit` to the handler with the request, and bounds the upload it now waits for:
 /// the permit is held while the message arrives, so a body that goes silent for
 /// `body_idle_timeout` ends the call (DEADLINE_EXCEEDED) instead of holding the permit until
 /// the deadline. The timer runs only while the body is read, so it never fires in the queue.
-fn admit(request: http::Request<Body>, permit: Permit, idle: Duration) -> http::Request<Body> {
+/// A body that fails otherwise failed because its client went away (reset the stream, closed
+/// the connection, stopped answering PINGs): that is noted in `gone`, because tonic turns a
+/// cancelled request body into an ended one and then answers INTERNAL ("Missing request
+/// message"), which would count a client's disconnect as a server error.
+fn admit(
+    request: http::Request<Body>,
+    permit: Permit,
+    bounds: CallBounds,
+) -> (http::Request<Body>, Admitted, ClientGone) {
+    let gone = ClientGone::default();
+    let noted = gone.clone();
+    let idle = bounds.body_idle;
+    // No idle bound: a timer that never fires in practice (the deadline ends the call).
+    let timer = if idle.is_zero() { MAX_SETTING } else { idle };
     let mut request = request.map(|body| {
-        Body::new(TimeoutBody::new(idle, body).map_err(move |error| {
-            if error.is::<TimeoutError>() {
-                tonic::Status::from(ServiceError::BodyStalled {
+        let body = TimeoutBody::new(timer, body).map_err(move |error| {
+            if !idle.is_zero() && error.is::<TimeoutError>() {
+                return tonic::Status::from(ServiceError::BodyStalled {
                     idle_ms: idle.as_millis(),
-                })
-            } else {
-                tonic::Status::from_error(error)
+                });
             }
-        }))
+            let _ = noted.0.set(error.to_string());
+            tonic::Status::from_error(error)
+        });
+        Body::new(body)
     });
-    request
-        .extensions_mut()
-        .insert(Admitted(Arc::new(Mutex::new(Some(permit)))));
-    request
+    let admitted = Admitted(Arc::new(Mutex::new(Some(permit))));
+    request.extensions_mut().insert(admitted.clone());
+    (request, admitted, gone)
 }
+
+/// Why an admitted request's body failed, once it has.
+#[derive(Debug, Clone, Default)]
+struct ClientGone(Arc<OnceLock<String>>);
 
 /// An admitted call, bounded by its deadline from arrival to answer: the handler enforces
 /// the deadline on the computation, this covers the upload and decoding before it (a client
-/// that stalls mid-message would otherwise keep its permit past its own deadline).
-async fn within_deadline<F, E>(
+/// that stalls mid-message would otherwise keep its permit past its own deadline). The upload
+/// is bounded by `max_upload_time` as well: the idle bound resets on every frame, so a client
+/// dripping a byte at a time, with a long deadline of its own, would hold the permit for that
+/// long.
+async fn admitted_call<F, E>(
     call: F,
-    until: Instant,
+    (admitted, gone): (Admitted, ClientGone),
+    bounds: CallBounds,
     exceeded: impl FnOnce() -> ServiceError,
 ) -> Result<http::Response<Body>, E>
 where
     F: Future<Output = Result<http::Response<Body>, E>>,
 {
-    match tokio::time::timeout_at(until.into(), call).await {
+    let response = bounded_call(call, &admitted, bounds, exceeded).await?;
+    // Nobody reads this answer any more; it is what the metrics and the log record.
+    Ok(match gone.0.get() {
+        Some(reason) => tonic::Status::from(ServiceError::ClientGone {
+            reason: reason.clone(),
+        })
+        .into_http(),
+        None => response,
+    })
+}
+
+async fn bounded_call<F, E>(
+    call: F,
+    admitted: &Admitted,
+    bounds: CallBounds,
+    exceeded: impl FnOnce() -> ServiceError,
+) -> Result<http::Response<Body>, E>
+where
+    F: Future<Output = Result<http::Response<Body>, E>>,
+{
+    tokio::pin!(call);
+    let upload_until = (!bounds.max_upload.is_zero())
+        .then(|| Instant::now().checked_add(bounds.max_upload))
+        .flatten()
+        .filter(|upload_until| *upload_until < bounds.until);
+    if let Some(upload_until) = upload_until {
+        tokio::select! {
+            response = &mut call => return response,
+            () = tokio::time::sleep_until(upload_until.into()) => {
+                if !admitted.taken() {
+                    let error = ServiceError::UploadTooSlow {
+                        max_ms: bounds.max_upload.as_millis(),
+                    };
+                    return Ok(tonic::Status::from(error).into_http());
+                }
+            }
+        }
+    }
+    match tokio::time::timeout_at(bounds.until.into(), call).await {
         Ok(response) => response,
         Err(_elapsed) => Ok(tonic::Status::from(exceeded()).into_http()),
     }
@@ -280,8 +359,8 @@ where
     }
 
     fn call(&mut self, request: http::Request<Body>) -> Self::Future {
-        let path = request.uri().path();
-        let Some(rpc) = metrics::planner_rpc(path) else {
+        // PlannerService's methods only: an unknown one is UNIMPLEMENTED, never shed.
+        let Some(rpc) = metrics::planner_method(request.uri().path()) else {
             return Box::pin(self.inner.call(request));
         };
         let start = deadline::arrival(request.extensions()).unwrap_or_else(Instant::now);
@@ -291,10 +370,15 @@ where
             elapsed_ms: start.elapsed().as_millis(),
             deadline_ms: timeout.as_millis(),
         };
-        let idle = self.permits.body_idle_timeout;
+        let bounds = CallBounds {
+            until,
+            body_idle: self.permits.body_idle_timeout,
+            max_upload: self.permits.max_upload_time,
+        };
         if let Some(permit) = self.permits.try_acquire() {
-            let call = self.inner.call(admit(request, permit, idle));
-            return Box::pin(within_deadline(call, until, exceeded));
+            let (request, admitted, gone) = admit(request, permit, bounds);
+            let call = self.inner.call(request);
+            return Box::pin(admitted_call(call, (admitted, gone), bounds, exceeded));
         }
         let place = match self.permits.queue_place() {
             Ok(place) => place,
@@ -319,8 +403,9 @@ where
             drop(place);
             let error = match waited {
                 Ok(Ok(permit)) => {
-                    let call = inner.call(admit(request, permits.timed(permit), idle));
-                    return within_deadline(call, until, exceeded).await;
+                    let (request, admitted, gone) = admit(request, permits.timed(permit), bounds);
+                    let call = inner.call(request);
+                    return admitted_call(call, (admitted, gone), bounds, exceeded).await;
                 }
                 // The expected wait was wrong (the first requests of a heavier workload): a
                 // request waits at most `max_queue_wait`, then it is shed like one refused at

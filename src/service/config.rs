@@ -94,18 +94,23 @@ pub struct TlsOptions {
 pub struct ConnectionOptions {
     /// Longest an admitted PlannerService request's message may go without a new frame
     /// before the call is ended with DEADLINE_EXCEEDED (its compute permit is held while the
-    /// message arrives, so a stalled upload must not keep it until the deadline).
+    /// message arrives, so a stalled upload must not keep it until the deadline). 0: no bound.
     #[arg(long, env = "CLAMP_BODY_IDLE_TIMEOUT", default_value = "5s", value_parser = parse_duration)]
     pub body_idle_timeout: Duration,
+    /// Longest an admitted PlannerService request's message may take to arrive, however
+    /// steadily its bytes come, before the call is ended with DEADLINE_EXCEEDED (16 MiB at
+    /// 20 Mbit/s take 7 s). 0: no bound.
+    #[arg(long, env = "CLAMP_MAX_UPLOAD_TIME", default_value = "10s", value_parser = parse_duration)]
+    pub max_upload_time: Duration,
     /// Interval of the server's HTTP/2 PINGs on every connection (0: none); a peer that does
     /// not answer within `http2_keepalive_timeout` is disconnected.
     #[arg(long, env = "CLAMP_HTTP2_KEEPALIVE_INTERVAL", default_value = "30s", value_parser = parse_duration)]
     pub http2_keepalive_interval: Duration,
-    /// How long a PING may go unanswered before the connection is closed.
-    #[arg(long, env = "CLAMP_HTTP2_KEEPALIVE_TIMEOUT", default_value = "10s", value_parser = parse_duration)]
+    /// How long a PING may go unanswered before the connection is closed (> 0).
+    #[arg(long, env = "CLAMP_HTTP2_KEEPALIVE_TIMEOUT", default_value = "10s", value_parser = parse_positive_duration)]
     pub http2_keepalive_timeout: Duration,
-    /// Age after which a connection is sent GOAWAY (in-flight calls get `drain_grace` to
-    /// finish), so that clients reconnect and re-resolve DNS: without it a client balancing
+    /// Age after which a connection is sent GOAWAY (calls in flight finish, within their
+    /// deadlines), so that clients reconnect and re-resolve DNS: without it a client balancing
     /// over a headless Service never sees the replicas added after it connected. 0: never.
     #[arg(long, env = "CLAMP_MAX_CONNECTION_AGE", default_value = "0s", value_parser = parse_duration)]
     pub max_connection_age: Duration,
@@ -115,6 +120,7 @@ impl ConnectionOptions {
     /// The embedded defaults.
     pub const DEFAULT: ConnectionOptions = ConnectionOptions {
         body_idle_timeout: Duration::from_secs(5),
+        max_upload_time: Duration::from_secs(10),
         http2_keepalive_interval: Duration::from_secs(30),
         http2_keepalive_timeout: Duration::from_secs(10),
         max_connection_age: Duration::ZERO,
@@ -137,7 +143,7 @@ pub struct ServeConfig {
     #[arg(long, env = "CLAMP_METRICS_ADDR")]
     pub metrics_addr: Option<SocketAddr>,
     /// PlannerService requests computed at once; more wait in the queue.
-    #[arg(long, env = "CLAMP_MAX_CONCURRENT_REQUESTS", default_value_t = default_concurrency())]
+    #[arg(long, env = "CLAMP_MAX_CONCURRENT_REQUESTS", default_value_t = default_concurrency(), value_parser = parse_positive_count)]
     pub max_concurrent_requests: usize,
     /// PlannerService requests waiting (unread, within their deadline) for a compute permit;
     /// past them requests are shed at once with RESOURCE_EXHAUSTED. 0: no queue.
@@ -201,7 +207,30 @@ impl Default for ServeConfig {
     }
 }
 
-/// Parses `250ms`, `10s`, `2m`, `1h` (a bare number means seconds).
+/// The longest duration a setting takes: far beyond any sensible timeout, and far enough
+/// from `Instant`'s range that adding it to now cannot overflow (a value near `u64::MAX`
+/// seconds made every connection task panic).
+pub const MAX_SETTING: Duration = Duration::from_secs(365 * 24 * 3600);
+
+/// A count of at least 1.
+pub fn parse_positive_count(text: &str) -> Result<usize, String> {
+    match text.trim().parse::<usize>() {
+        Ok(0) => Err("must be at least 1".to_owned()),
+        Ok(n) => Ok(n),
+        Err(error) => Err(format!("invalid count {text:?}: {error}")),
+    }
+}
+
+/// A duration of more than 0.
+pub fn parse_positive_duration(text: &str) -> Result<Duration, String> {
+    let duration = parse_duration(text)?;
+    if duration.is_zero() {
+        return Err(format!("invalid duration {text:?}: must be more than 0"));
+    }
+    Ok(duration)
+}
+
+/// Parses `250ms`, `10s`, `2m`, `1h` (a bare number means seconds), at most 365 days.
 pub fn parse_duration(text: &str) -> Result<Duration, String> {
     let text = text.trim();
     let split = text
@@ -222,7 +251,12 @@ pub fn parse_duration(text: &str) -> Result<Duration, String> {
             ));
         }
     };
-    Duration::try_from_secs_f64(seconds).map_err(|e| format!("invalid duration {text:?}: {e}"))
+    let duration = Duration::try_from_secs_f64(seconds)
+        .map_err(|e| format!("invalid duration {text:?}: {e}"))?;
+    if duration > MAX_SETTING {
+        return Err(format!("invalid duration {text:?}: at most 365 days"));
+    }
+    Ok(duration)
 }
 
 #[cfg(test)]
@@ -230,7 +264,7 @@ mod tests {
     use super::*;
     use clap::Parser;
 
-    #[derive(Parser)]
+    #[derive(Debug, Parser)]
     struct Wrapper {
         #[command(flatten)]
         config: ServeConfig,
@@ -252,5 +286,42 @@ mod tests {
         assert_eq!(parse_duration("3"), Ok(Duration::from_secs(3)));
         assert!(parse_duration("ten").is_err());
         assert!(parse_duration("5 parsecs").is_err());
+        assert_eq!(
+            parse_duration("8760h"),
+            Ok(Duration::from_secs(365 * 24 * 3600))
+        );
+        let huge = parse_duration("5000000000000000h").unwrap_err();
+        assert!(huge.contains("at most 365 days"), "{huge}");
+    }
+
+    #[test]
+    fn settings_that_cannot_be_zero_are_refused_at_zero() {
+        assert!(
+            Wrapper::try_parse_from(["serve", "--http2-keepalive-timeout", "0s"])
+                .unwrap_err()
+                .to_string()
+                .contains("must be more than 0")
+        );
+        assert!(
+            Wrapper::try_parse_from(["serve", "--max-concurrent-requests", "0"])
+                .unwrap_err()
+                .to_string()
+                .contains("must be at least 1")
+        );
+        // Zero is "off" for these.
+        let off = Wrapper::try_parse_from([
+            "serve",
+            "--body-idle-timeout",
+            "0s",
+            "--max-upload-time",
+            "0",
+            "--http2-keepalive-interval",
+            "0s",
+        ])
+        .unwrap()
+        .config
+        .connections;
+        assert!(off.body_idle_timeout.is_zero() && off.max_upload_time.is_zero());
+        assert!(off.http2_keepalive_interval.is_zero());
     }
 }

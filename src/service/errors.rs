@@ -49,6 +49,17 @@ pub enum ServiceError {
          was ended to free its compute permit"
     )]
     BodyStalled { idle_ms: u128 },
+    /// An admitted request's message had not arrived `max_upload_time` after admission (a
+    /// client dripping its bytes keeps resetting the idle timer).
+    #[error(
+        "the request's message had not arrived within max_upload_time = {max_ms} ms; the call \
+         was ended to free its compute permit"
+    )]
+    UploadTooSlow { max_ms: u128 },
+    /// The client went away (reset the stream, closed the connection, or stopped answering
+    /// PINGs) before its message arrived.
+    #[error("the client went away before its message arrived: {reason}")]
+    ClientGone { reason: String },
     /// The client went away.
     #[error("request cancelled")]
     Cancelled,
@@ -74,7 +85,10 @@ impl ServiceError {
             | Self::Overloaded { .. }
             | Self::QueueWaitTooLong { .. }
             | Self::QueueTimeout { .. } => Code::ResourceExhausted,
-            Self::DeadlineExceeded { .. } | Self::BodyStalled { .. } => Code::DeadlineExceeded,
+            Self::DeadlineExceeded { .. }
+            | Self::BodyStalled { .. }
+            | Self::UploadTooSlow { .. } => Code::DeadlineExceeded,
+            Self::ClientGone { .. } => Code::Cancelled,
             Self::Cancelled => Code::Cancelled,
             Self::Internal(_) => Code::Internal,
         }

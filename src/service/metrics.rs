@@ -100,6 +100,12 @@ pub fn planner_rpc(path: &str) -> Option<&'static str> {
     )
 }
 
+/// A PlannerService method's name, if `path` is one (unknown methods are not admitted:
+/// tonic answers them UNIMPLEMENTED).
+pub fn planner_method(path: &str) -> Option<&'static str> {
+    planner_rpc(path).filter(|rpc| *rpc != "unknown")
+}
+
 /// PlannerService's methods, the values of the `rpc` label.
 const PLANNER_RPCS: [&str; 2] = ["PredictConnectivity", "PlanFollowers"];
 

@@ -159,7 +159,7 @@ fn finish<T>(
         .as_ref()
         .map_or_else(|e| e.code(), |_| tonic::Code::Ok);
     let elapsed = start.elapsed();
-    span.record("code", tracing::field::debug(code));
+    span.record("code", crate::status_code::canonical_name(code));
     span.record("duration_ms", elapsed.as_secs_f64() * 1e3);
     match result {
         Ok(response) => {
