@@ -61,13 +61,6 @@ fn dripping(
     tokio_stream::StreamExt::map(ticks, |_| small_request())
 }
 
-fn small_request() -> pb::PredictConnectivityRequest {
-    predict_request(
-        paper_links(PAPER_CONTROLS),
-        pb::PredictionMethod::MeanDistance,
-    )
-}
-
 /// Small requests until one is shed, for at most `within`: the stalled call holds the only
 /// permit.
 async fn assert_the_permit_is_taken(

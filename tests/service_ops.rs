@@ -1,4 +1,5 @@
-//! Operations: health, reflection, deadlines, load shedding, graceful shutdown, metrics.
+//! Operations: health, reflection, deadlines, load shedding, graceful shutdown (metrics:
+//! `service_metrics.rs`, alone in its process).
 //!
 //! Server and client run on a multi-threaded runtime, as in production: on a current-thread
 //! runtime the deadline answer was seen to arrive after the client had already given up.
@@ -13,18 +14,6 @@ use common::*;
 use tonic::{Code, Request};
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
-
-async fn health_status(server: &TestServer, service: &str) -> ServingStatus {
-    let response = server
-        .health()
-        .await
-        .check(HealthCheckRequest {
-            service: service.to_owned(),
-        })
-        .await
-        .expect("health answers");
-    ServingStatus::try_from(response.into_inner().status).unwrap()
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_is_serving_for_the_server_and_the_planner_service() {
@@ -104,27 +93,6 @@ async fn reflection_v1_and_v1alpha_list_the_planner_service() {
         );
     }
     server.stop().await;
-}
-
-/// Sends small requests until one is shed: proof that the heavy one holds the only permit.
-async fn wait_until_shedding(server: &TestServer) -> tonic::Status {
-    let mut client = server.client.clone();
-    for _ in 0..500 {
-        match client.predict_connectivity(small_request()).await {
-            Err(status) if status.code() == Code::ResourceExhausted => return status,
-            _ => tokio::time::sleep(Duration::from_millis(10)).await,
-        }
-    }
-    panic!("the server never shed load");
-}
-
-/// One compute permit and no queue: a second request is shed at once.
-fn single_permit() -> ServeConfig {
-    ServeConfig {
-        max_concurrent_requests: 1,
-        max_queued_requests: 0,
-        ..ServeConfig::default()
-    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -319,108 +287,6 @@ async fn shutdown_drains_in_flight_requests_and_refuses_new_connections() {
         .expect("clean stop");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let metrics_addr: std::net::SocketAddr = ([127, 0, 0, 1], port).into();
-    let server = TestServer::start_with(ServeConfig {
-        metrics_addr: Some(metrics_addr),
-        limits: HOLDER_LIMITS,
-        ..single_permit()
-    })
-    .await;
-    let mut client = server.client.clone();
-    client
-        .predict_connectivity(predict_request(
-            paper_links(PAPER_CONTROLS),
-            pb::PredictionMethod::MeanDistance,
-        ))
-        .await
-        .unwrap();
-    let bad = client
-        .predict_connectivity(predict_request(
-            vec![pb::LinkQuery::default()],
-            pb::PredictionMethod::MeanDistance,
-        ))
-        .await
-        .unwrap_err();
-    assert_eq!(bad.code(), Code::InvalidArgument);
-    // Shed by the admission layer before any handler runs: still a request with its code.
-    let holder = spawn_holder(&server, Duration::from_millis(1500));
-    // Let it be admitted before the probes start (a probe in flight could make it be shed).
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    wait_until_shedding(&server).await;
-    holder.await.unwrap().unwrap();
-    // Health/Check is counted too (never limited: it answers while the permit is taken).
-    for _ in 0..2 {
-        assert_eq!(health_status(&server, "").await, ServingStatus::Serving);
-    }
-
-    let mut body = String::new();
-    for _ in 0..100 {
-        if let Ok(mut stream) = tokio::net::TcpStream::connect(metrics_addr).await {
-            stream
-                .write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")
-                .await
-                .unwrap();
-            stream.read_to_string(&mut body).await.unwrap();
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    assert!(body.starts_with("HTTP/1.1 200"), "{body}");
-    assert!(
-        body.contains(
-            r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="INVALID_ARGUMENT"} 1"#
-        ),
-        "{body}"
-    );
-    let sample = |name: &str| {
-        body.lines()
-            .find_map(|line| line.strip_prefix(name)?.trim().parse::<u64>().ok())
-            .unwrap_or_else(|| panic!("no {name} in {body}"))
-    };
-    // The first call, the holder, and any probe of wait_until_shedding answered before it:
-    // six links each.
-    let ok = sample(
-        r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="OK"}"#,
-    );
-    assert!(ok >= 2, "{body}");
-    assert_eq!(sample("clamp_links_predicted_total"), 6 * ok);
-    let shed = sample(r#"clamp_load_shed_total{rpc="PredictConnectivity"}"#);
-    assert!(shed >= 1);
-    // Series exist before their first event (no PlanFollowers call was made).
-    assert_eq!(sample(r#"clamp_load_shed_total{rpc="PlanFollowers"}"#), 0);
-    assert_eq!(sample("clamp_planner_states_evaluated_total"), 0);
-    assert_eq!(
-        sample(
-            r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="RESOURCE_EXHAUSTED"}"#
-        ),
-        shed
-    );
-    assert_eq!(
-        sample(
-            r#"clamp_request_duration_seconds_count{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="RESOURCE_EXHAUSTED"}"#
-        ),
-        shed
-    );
-    assert!(
-        body.contains("clamp_request_duration_seconds_bucket"),
-        "{body}"
-    );
-    assert!(body.contains("clamp_requests_in_flight"), "{body}");
-    assert_eq!(
-        sample(r#"clamp_requests_total{service="grpc.health.v1.Health",rpc="Check",code="OK"}"#),
-        2
-    );
-    server.stop().await;
-}
-
 /// Admission happens from the headers, before the message is read: with the only permit
 /// taken, an over-size request is shed as overloaded — had the server decoded it first, the
 /// answer would name `max_message_bytes` instead.
@@ -480,34 +346,12 @@ async fn one_permit_server(queue: usize, max_queue_wait: Duration) -> TestServer
     .await
 }
 
-/// A request that holds the server's permit for about `duration`.
-fn spawn_holder(
-    server: &TestServer,
-    duration: Duration,
-) -> tokio::task::JoinHandle<Result<tonic::Response<pb::PredictConnectivityResponse>, tonic::Status>>
-{
-    let mut client = server.client.clone();
-    tokio::spawn(async move {
-        client
-            .predict_connectivity(monte_carlo_lasting(6, duration))
-            .await
-    })
-}
-
 /// `status` is RESOURCE_EXHAUSTED and its message names every one of `parts`.
 fn assert_shed_naming(status: &tonic::Status, parts: &[&str]) {
     assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
     for part in parts {
         assert!(status.message().contains(part), "{}", status.message());
     }
-}
-
-/// A request that takes microseconds once it has a permit.
-fn small_request() -> pb::PredictConnectivityRequest {
-    predict_request(
-        paper_links(PAPER_CONTROLS),
-        pb::PredictionMethod::MeanDistance,
-    )
 }
 
 /// The queue's wait bound: once a finished request has shown that a permit is held for about

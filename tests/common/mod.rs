@@ -8,7 +8,10 @@ use clamp_planner::proto::clamp_v1 as pb;
 use clamp_planner::service::{self, RunningServer, ServeConfig};
 use pb::planner_service_client::PlannerServiceClient;
 use tokio::sync::oneshot;
+use tonic::Code;
 use tonic::transport::Channel;
+use tonic_health::pb::HealthCheckRequest;
+use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 
 pub struct TestServer {
@@ -224,4 +227,60 @@ pub fn monte_carlo_lasting(links: usize, duration: Duration) -> pb::PredictConne
 /// Work for minutes even in release: 1000 links × 10⁶ samples.
 pub fn heavy_request() -> pb::PredictConnectivityRequest {
     monte_carlo_request(1000, 1_000_000)
+}
+
+/// The server's health status for `service` (`""`: the whole server).
+pub async fn health_status(server: &TestServer, service: &str) -> ServingStatus {
+    let response = server
+        .health()
+        .await
+        .check(HealthCheckRequest {
+            service: service.to_owned(),
+        })
+        .await
+        .expect("health answers");
+    ServingStatus::try_from(response.into_inner().status).unwrap()
+}
+
+/// Sends small requests until one is shed: proof that the heavy one holds the only permit.
+pub async fn wait_until_shedding(server: &TestServer) -> tonic::Status {
+    let mut client = server.client.clone();
+    for _ in 0..500 {
+        match client.predict_connectivity(small_request()).await {
+            Err(status) if status.code() == Code::ResourceExhausted => return status,
+            _ => tokio::time::sleep(Duration::from_millis(10)).await,
+        }
+    }
+    panic!("the server never shed load");
+}
+
+/// One compute permit and no queue: a second request is shed at once.
+pub fn single_permit() -> ServeConfig {
+    ServeConfig {
+        max_concurrent_requests: 1,
+        max_queued_requests: 0,
+        ..ServeConfig::default()
+    }
+}
+
+/// A request that holds the server's permit for about `duration`.
+pub fn spawn_holder(
+    server: &TestServer,
+    duration: Duration,
+) -> tokio::task::JoinHandle<Result<tonic::Response<pb::PredictConnectivityResponse>, tonic::Status>>
+{
+    let mut client = server.client.clone();
+    tokio::spawn(async move {
+        client
+            .predict_connectivity(monte_carlo_lasting(6, duration))
+            .await
+    })
+}
+
+/// A request that takes microseconds once it has a permit.
+pub fn small_request() -> pb::PredictConnectivityRequest {
+    predict_request(
+        paper_links(PAPER_CONTROLS),
+        pb::PredictionMethod::MeanDistance,
+    )
 }
