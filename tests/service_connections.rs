@@ -5,6 +5,7 @@
 
 mod common;
 
+use std::future::Future;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
@@ -84,6 +85,37 @@ async fn assert_the_permit_is_taken(
     panic!("the stalled call did not take the permit within {within:?}: {stalled:?}");
 }
 
+/// Runs `call`, checks that it takes the only permit, that the server ends it with
+/// DEADLINE_EXCEEDED naming `reason` (within 10 s) and that the permit came back with that
+/// answer (the next request is computed, not shed). How long the call lasted.
+async fn held_until_ended(
+    server: &TestServer,
+    call: impl Future<Output = Result<pb::PredictConnectivityResponse, tonic::Status>> + Send + 'static,
+    reason: &str,
+) -> Duration {
+    let started = Instant::now();
+    let mut call = tokio::spawn(call);
+    // Admitted before the probes start (arriving while a probe holds the permit, it would be
+    // shed itself).
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_the_permit_is_taken(server, Duration::from_secs(2), &mut call).await;
+    let status = tokio::time::timeout(Duration::from_secs(10), call)
+        .await
+        .expect("the server ends the call")
+        .unwrap()
+        .unwrap_err();
+    let elapsed = started.elapsed();
+    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
+    assert!(status.message().contains(reason), "{}", status.message());
+    server
+        .client
+        .clone()
+        .predict_connectivity(small_request())
+        .await
+        .expect("the permit is free");
+    elapsed
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stalled_upload_ends_after_the_body_idle_timeout_and_frees_its_permit() {
     let server = TestServer::start_with(one_permit(ConnectionOptions {
@@ -93,28 +125,8 @@ async fn a_stalled_upload_ends_after_the_body_idle_timeout_and_frees_its_permit(
     .await;
     // No client deadline: before the idle timeout, the server's 30 s default was not even
     // applied to the upload, and the permit was held for as long as the connection lived.
-    let mut stalled = tokio::spawn(stalled_call(server.channel().await));
-    // Admitted before the probes start (arriving while a probe holds the permit, it would be
-    // shed itself).
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    assert_the_permit_is_taken(&server, Duration::from_secs(2), &mut stalled).await;
-    let status = tokio::time::timeout(Duration::from_secs(10), stalled)
-        .await
-        .expect("the stalled call is ended")
-        .unwrap()
-        .unwrap_err();
-    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
-    assert!(
-        status.message().contains("body_idle_timeout = 3000 ms"),
-        "{}",
-        status.message()
-    );
-    // The permit came back with the answer: the next request is computed, not shed.
-    let mut client = server.client.clone();
-    client
-        .predict_connectivity(small_request())
-        .await
-        .expect("the permit is free");
+    let call = stalled_call(server.channel().await);
+    held_until_ended(&server, call, "body_idle_timeout = 3000 ms").await;
     server.stop().await;
 }
 
@@ -128,30 +140,10 @@ async fn a_stalled_upload_ends_at_its_deadline_however_long_the_idle_timeout() {
         })
     })
     .await;
-    let started = Instant::now();
-    let mut stalled = tokio::spawn(stalled_call(server.channel().await));
-    // Admitted before the probes start (arriving while a probe holds the permit, it would be
-    // shed itself).
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    assert_the_permit_is_taken(&server, Duration::from_secs(2), &mut stalled).await;
-    let status = tokio::time::timeout(Duration::from_secs(10), stalled)
-        .await
-        .expect("the stalled call ends at its deadline")
-        .unwrap()
-        .unwrap_err();
-    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
     // The server's own answer (the deadline covers the upload), shortly before the deadline.
-    assert!(
-        status.message().contains("(deadline 3000 ms)"),
-        "{}",
-        status.message()
-    );
-    assert!(started.elapsed() >= Duration::from_millis(2800));
-    let mut client = server.client.clone();
-    client
-        .predict_connectivity(small_request())
-        .await
-        .expect("the permit is free");
+    let call = stalled_call(server.channel().await);
+    let elapsed = held_until_ended(&server, call, "(deadline 3000 ms)").await;
+    assert!(elapsed >= Duration::from_millis(2800), "{elapsed:?}");
     server.stop().await;
 }
 
@@ -243,31 +235,13 @@ async fn a_dripping_upload_ends_at_max_upload_time_although_each_frame_comes_in_
         ..ConnectionOptions::DEFAULT
     }))
     .await;
-    let started = Instant::now();
-    let mut dripping = tokio::spawn(streamed_call(
+    let call = streamed_call(
         server.channel().await,
         "PredictConnectivity",
         dripping(Duration::from_millis(200)),
-    ));
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    assert_the_permit_is_taken(&server, Duration::from_secs(2), &mut dripping).await;
-    let status = tokio::time::timeout(Duration::from_secs(10), dripping)
-        .await
-        .expect("the dripping call is ended")
-        .unwrap()
-        .unwrap_err();
-    assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
-    assert!(
-        status.message().contains("max_upload_time = 3000 ms"),
-        "{}",
-        status.message()
     );
-    assert!(started.elapsed() >= Duration::from_millis(2900));
-    let mut client = server.client.clone();
-    client
-        .predict_connectivity(small_request())
-        .await
-        .expect("the permit is free");
+    let elapsed = held_until_ended(&server, call, "max_upload_time = 3000 ms").await;
+    assert!(elapsed >= Duration::from_millis(2900), "{elapsed:?}");
     server.stop().await;
 }
 
