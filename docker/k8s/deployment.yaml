@@ -96,12 +96,12 @@ spec:
           resources:
             # Planning is CPU-bound and the heap is small: requests sized for the
             # benchmarks' throughput per core (docs/benchmarks.md), limits for bursts.
-            # Memory: RSS after a load run is 56-65 MB and peaks at 127-141 MB under a
+            # Memory: RSS after a load run is 56-67 MB and peaked at 127-162 MB under a
             # flood of 10,000-link calls past the queue; the request covers that peak, the
-            # limit keeps ~3x it.
+            # limit keeps ~2x it.
             requests:
               cpu: 500m
-              memory: 160Mi
+              memory: 192Mi
             limits:
               cpu: "2"
               memory: 384Mi

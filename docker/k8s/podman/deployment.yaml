@@ -43,7 +43,7 @@ spec:
           resources:
             requests:
               cpu: 500m
-              memory: 160Mi
+              memory: 192Mi
             limits:
               cpu: "2"
               memory: 384Mi
