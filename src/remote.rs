@@ -60,20 +60,61 @@ impl RemotePlanner {
     }
 }
 
+/// Attempts per plan. A call its connection lost is sent again: tonic's client does not move
+/// a call to a new connection itself, and loses a few at each GOAWAY of a server's
+/// `--max-connection-age` (docs/service.md, "Connections"). PlanFollowers is pure, so sending
+/// it twice is harmless.
+const ATTEMPTS: u32 = 3;
+
+/// Whether the call failed in this client's transport rather than on the server: a status
+/// the server sent is parsed from its headers and has no source; one raised by the client's
+/// connection (cancelled under it, reset, closed) carries the transport error as its source.
+fn lost_in_transport(status: &tonic::Status) -> bool {
+    use std::error::Error;
+    use tonic::Code;
+    status.code() == Code::Unavailable
+        || (status.source().is_some()
+            && matches!(
+                status.code(),
+                Code::Cancelled | Code::Unknown | Code::Internal
+            ))
+}
+
 impl PlannerBackend for RemotePlanner {
     fn plan(
         &mut self,
         problem: &PlanningProblem,
         options: &PlanOptions,
     ) -> Result<Plan, BackendError> {
-        let mut request = tonic::Request::new(plan_request(problem, options)?);
-        request.set_timeout(self.timeout);
-        let response = self
-            .runtime
-            .block_on(self.client.plan_followers(request))
-            .map_err(|status| {
-                BackendError::Remote(format!("{:?}: {}", status.code(), status.message()))
-            })?;
+        let message = plan_request(problem, options)?;
+        let started = std::time::Instant::now();
+        let mut attempt = 1;
+        let response = loop {
+            // Every attempt within the one deadline: a timed-out call is not retried.
+            let remaining = self.timeout.saturating_sub(started.elapsed());
+            let mut request = tonic::Request::new(message.clone());
+            request.set_timeout(remaining);
+            match self.runtime.block_on(self.client.plan_followers(request)) {
+                Ok(response) => break response,
+                Err(status)
+                    if attempt < ATTEMPTS
+                        && lost_in_transport(&status)
+                        && started.elapsed() < self.timeout =>
+                {
+                    attempt += 1;
+                    // The channel reconnects on the next call; a short pause lets a closing
+                    // connection go first.
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                Err(status) => {
+                    return Err(BackendError::Remote(format!(
+                        "{:?}: {}",
+                        status.code(),
+                        status.message()
+                    )));
+                }
+            }
+        };
         plan_from_response(&problem.team, response.get_ref()).map_err(BackendError::Remote)
     }
 }
@@ -314,6 +355,29 @@ mod tests {
             plan_from_response(&problem.team, &response).unwrap(),
             wire_view(&plan)
         );
+    }
+
+    #[test]
+    fn only_calls_lost_in_the_transport_are_retried() {
+        // Sent by the server: parsed from its headers, no source.
+        for code in [
+            tonic::Code::Cancelled,
+            tonic::Code::Internal,
+            tonic::Code::InvalidArgument,
+        ] {
+            assert!(!lost_in_transport(&tonic::Status::new(
+                code,
+                "from the server"
+            )));
+        }
+        assert!(lost_in_transport(&tonic::Status::unavailable(
+            "server shutting down"
+        )));
+        // Raised by the client's connection: the transport error is its source.
+        let dropped = std::io::Error::new(std::io::ErrorKind::BrokenPipe, "connection closed");
+        let status = tonic::Status::from_error(Box::new(dropped));
+        assert_eq!(status.code(), tonic::Code::Unknown);
+        assert!(lost_in_transport(&status));
     }
 
     #[test]

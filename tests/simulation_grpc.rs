@@ -19,6 +19,10 @@ struct TestServer {
 }
 
 fn start_server() -> TestServer {
+    start_server_with(ServeConfig::default())
+}
+
+fn start_server_with(config: ServeConfig) -> TestServer {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -27,7 +31,7 @@ fn start_server() -> TestServer {
     let (shutdown, stopped) = tokio::sync::oneshot::channel::<()>();
     let server = runtime.block_on(async {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        start(ServeConfig::default(), listener, async {
+        start(config, listener, async {
             let _ = stopped.await;
         })
         .await
@@ -118,4 +122,25 @@ fn grpc_loop_matches_in_process_plans_and_os_mdp_beats_a_optimality() {
         );
     }
     assert_eq!(backend.plans, 2 * 2 * SEEDS.len() * 20);
+}
+
+/// A server that sends GOAWAY every 20 ms: the remote back end resends the calls the closing
+/// connections lose (tonic's client loses a few per GOAWAY, docs/service.md), so a long
+/// simulation never fails on them.
+#[test]
+fn the_remote_back_end_rides_through_connection_age_goaways() {
+    let server = start_server_with(ServeConfig {
+        connections: clamp_planner::service::config::ConnectionOptions {
+            max_connection_age: Duration::from_millis(20),
+            ..Default::default()
+        },
+        ..ServeConfig::default()
+    });
+    let mut remote = RemotePlanner::connect(&server.url, Duration::from_secs(30)).unwrap();
+    let s = Scenario {
+        steps: 1500,
+        ..scenario(false, Policy::MeanDistance, 21)
+    };
+    let record = run(&s, &mut remote, |_| {}).expect("every plan of the run answered");
+    assert_eq!(record.steps.len(), s.steps + 1);
 }
