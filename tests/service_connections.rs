@@ -53,13 +53,14 @@ async fn streamed_call(
     .map(tonic::Response::into_inner)
 }
 
-/// A body that never ends: a message every `interval`, each frame resetting the idle timer
+/// A body that never ends: `message` every `interval`, each frame resetting the idle timer
 /// (the server reads a unary call's body to its end before the handler runs).
 fn dripping(
     interval: Duration,
+    message: pb::PredictConnectivityRequest,
 ) -> impl tokio_stream::Stream<Item = pb::PredictConnectivityRequest> {
     let ticks = tokio_stream::wrappers::IntervalStream::new(tokio::time::interval(interval));
-    tokio_stream::StreamExt::map(ticks, |_| small_request())
+    tokio_stream::StreamExt::map(ticks, move |_| message.clone())
 }
 
 /// Small requests until one is shed, for at most `within`: the stalled call holds the only
@@ -228,20 +229,55 @@ async fn an_old_connection_gets_goaway_and_its_call_in_flight_completes() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_dripping_upload_ends_at_max_upload_time_although_each_frame_comes_in_time() {
+async fn a_dripping_upload_ends_after_the_grace_although_each_frame_comes_in_time() {
     let server = TestServer::start_with(one_permit(ConnectionOptions {
         body_idle_timeout: Duration::from_secs(1),
-        max_upload_time: Duration::from_secs(3),
+        upload_grace: Duration::from_secs(3),
         ..ConnectionOptions::DEFAULT
     }))
     .await;
+    // A few hundred bytes every 200 ms: far under 64 KiB/s.
     let call = streamed_call(
         server.channel().await,
         "PredictConnectivity",
-        dripping(Duration::from_millis(200)),
+        dripping(Duration::from_millis(200), small_request()),
     );
-    let elapsed = held_until_ended(&server, call, "max_upload_time = 3000 ms").await;
+    let elapsed = held_until_ended(
+        &server,
+        call,
+        "under min_upload_rate = 65536 bytes/s after upload_grace = 3000 ms",
+    )
+    .await;
     assert!(elapsed >= Duration::from_millis(2900), "{elapsed:?}");
+    server.stop().await;
+}
+
+/// The rate bound cuts slow uploads, not long ones: a message stream that keeps arriving
+/// faster than the rate completes well past the grace.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_steady_upload_longer_than_the_grace_completes() {
+    let server = TestServer::start_with(one_permit(ConnectionOptions {
+        upload_grace: Duration::from_millis(500),
+        min_upload_rate: 5_000,
+        ..ConnectionOptions::DEFAULT
+    }))
+    .await;
+    // 60 links (~6 kB) every 100 ms, ~60 kB/s, for 2 s: four times the grace.
+    let batch = predict_request(
+        paper_links(PAPER_CONTROLS)
+            .into_iter()
+            .cycle()
+            .take(60)
+            .collect(),
+        pb::PredictionMethod::MeanDistance,
+    );
+    let messages = tokio_stream::StreamExt::take(dripping(Duration::from_millis(100), batch), 20);
+    let started = Instant::now();
+    let answer = streamed_call(server.channel().await, "PredictConnectivity", messages)
+        .await
+        .expect("a steady upload is not cut");
+    assert!(started.elapsed() >= Duration::from_millis(1800));
+    assert_eq!(answer.links.len(), 60);
     server.stop().await;
 }
 

@@ -111,8 +111,11 @@ pub struct Permits {
     pub default_timeout: Duration,
     /// Longest an admitted request's body may go without a frame (0: no bound).
     pub body_idle_timeout: Duration,
-    /// Longest an admitted request's message may take to arrive (0: no bound).
-    pub max_upload_time: Duration,
+    /// Time an admitted request's message gets before `min_upload_rate` applies.
+    pub upload_grace: Duration,
+    /// Bytes per second an admitted request's message must average after the grace (0: no
+    /// rate bound).
+    pub min_upload_rate: u64,
 }
 
 /// `ahead + 1` requests served `limit` at a time, each holding a permit for `hold`;
@@ -142,7 +145,8 @@ impl Permits {
             max_queue_wait: config.max_queue_wait,
             default_timeout: config.default_timeout,
             body_idle_timeout: config.connections.body_idle_timeout,
-            max_upload_time: config.connections.max_upload_time,
+            upload_grace: config.connections.upload_grace,
+            min_upload_rate: config.connections.min_upload_rate,
         }
     }
 
@@ -243,68 +247,81 @@ struct CallBounds {
     until: Instant,
     /// The longest silence between two frames of its message (zero: none).
     body_idle: Duration,
-    /// The longest its message may take to arrive after admission (zero: none).
-    max_upload: Duration,
+    /// The time its message gets before the rate bound applies.
+    upload_grace: Duration,
+    /// The average bytes per second its message must arrive at after the grace (0: none).
+    min_upload_rate: u64,
 }
 
-/// Hands `permit` to the handler with the request, and bounds the upload it now waits for:
+/// An admitted request's upload as the body wrapper sees it: the bytes received so far, and
+/// why its stream failed, once it has.
+#[derive(Debug, Default)]
+struct Upload {
+    received: AtomicU64,
+    failed: OnceLock<String>,
+}
+
+/// Hands `permit` to the handler with the request, and watches the upload it now waits for:
 /// the permit is held while the message arrives, so a body that goes silent for
 /// `body_idle_timeout` ends the call (DEADLINE_EXCEEDED) instead of holding the permit until
 /// the deadline. The timer runs only while the body is read, so it never fires in the queue.
-/// A body that fails otherwise failed because its client went away (reset the stream, closed
-/// the connection, stopped answering PINGs): that is noted in `gone`, because tonic turns a
+/// The bytes received are counted for the rate bound ([`bounded_call`]). A body that fails
+/// otherwise failed in its stream (the client reset it, its connection closed or stopped
+/// answering PINGs, or it broke the protocol): that is noted, because tonic turns a
 /// cancelled request body into an ended one and then answers INTERNAL ("Missing request
 /// message"), which would count a client's disconnect as a server error.
 fn admit(
     request: http::Request<Body>,
     permit: Permit,
     bounds: CallBounds,
-) -> (http::Request<Body>, Admitted, ClientGone) {
-    let gone = ClientGone::default();
-    let noted = gone.clone();
+) -> (http::Request<Body>, Admitted, Arc<Upload>) {
+    let upload = Arc::new(Upload::default());
+    let (counted, noted) = (upload.clone(), upload.clone());
     let idle = bounds.body_idle;
     // No idle bound: a timer that never fires in practice (the deadline ends the call).
     let timer = if idle.is_zero() { MAX_SETTING } else { idle };
     let mut request = request.map(|body| {
-        let body = TimeoutBody::new(timer, body).map_err(move |error| {
-            if !idle.is_zero() && error.is::<TimeoutError>() {
-                return tonic::Status::from(ServiceError::BodyStalled {
-                    idle_ms: idle.as_millis(),
-                });
-            }
-            let _ = noted.0.set(error.to_string());
-            tonic::Status::from_error(error)
-        });
+        let body = TimeoutBody::new(timer, body)
+            .map_frame(move |frame| {
+                if let Some(data) = frame.data_ref() {
+                    counted
+                        .received
+                        .fetch_add(data.len() as u64, Ordering::Relaxed);
+                }
+                frame
+            })
+            .map_err(move |error| {
+                if !idle.is_zero() && error.is::<TimeoutError>() {
+                    return tonic::Status::from(ServiceError::BodyStalled {
+                        idle_ms: idle.as_millis(),
+                    });
+                }
+                let _ = noted.failed.set(error.to_string());
+                tonic::Status::from_error(error)
+            });
         Body::new(body)
     });
     let admitted = Admitted(Arc::new(Mutex::new(Some(permit))));
     request.extensions_mut().insert(admitted.clone());
-    (request, admitted, gone)
+    (request, admitted, upload)
 }
-
-/// Why an admitted request's body failed, once it has.
-#[derive(Debug, Clone, Default)]
-struct ClientGone(Arc<OnceLock<String>>);
 
 /// An admitted call, bounded by its deadline from arrival to answer: the handler enforces
 /// the deadline on the computation, this covers the upload and decoding before it (a client
-/// that stalls mid-message would otherwise keep its permit past its own deadline). The upload
-/// is bounded by `max_upload_time` as well: the idle bound resets on every frame, so a client
-/// dripping a byte at a time, with a long deadline of its own, would hold the permit for that
-/// long.
+/// that stalls mid-message would otherwise keep its permit past its own deadline).
 async fn admitted_call<F, E>(
     call: F,
-    (admitted, gone): (Admitted, ClientGone),
+    (admitted, upload): (Admitted, Arc<Upload>),
     bounds: CallBounds,
     exceeded: impl FnOnce() -> ServiceError,
 ) -> Result<http::Response<Body>, E>
 where
     F: Future<Output = Result<http::Response<Body>, E>>,
 {
-    let response = bounded_call(call, &admitted, bounds, exceeded).await?;
+    let response = bounded_call(call, &admitted, &upload, bounds, exceeded).await?;
     // Nobody reads this answer any more; it is what the metrics and the log record.
-    Ok(match gone.0.get() {
-        Some(reason) => tonic::Status::from(ServiceError::ClientGone {
+    Ok(match upload.failed.get() {
+        Some(reason) => tonic::Status::from(ServiceError::StreamFailed {
             reason: reason.clone(),
         })
         .into_http(),
@@ -312,9 +329,17 @@ where
     })
 }
 
+/// The call within its deadline, and its upload at `min_upload_rate` once `upload_grace` has
+/// passed: the idle bound resets on every frame, so a client dripping a byte at a time, with
+/// a long deadline of its own, would hold the permit for all of it. A rate rather than a total
+/// time: a review found a fixed 10 s cutting 15 MB messages that shared one connection four
+/// ways at 40 Mbit/s, or crossed a 200 ms round trip (one stream moves its 256 kB window per
+/// round trip), messages that arrived in 13–17 s without the bound. The upload ends when the
+/// handler takes the permit, after the message was decoded.
 async fn bounded_call<F, E>(
     call: F,
     admitted: &Admitted,
+    upload: &Upload,
     bounds: CallBounds,
     exceeded: impl FnOnce() -> ServiceError,
 ) -> Result<http::Response<Body>, E>
@@ -322,21 +347,32 @@ where
     F: Future<Output = Result<http::Response<Body>, E>>,
 {
     tokio::pin!(call);
-    let upload_until = (!bounds.max_upload.is_zero())
-        .then(|| Instant::now().checked_add(bounds.max_upload))
-        .flatten()
-        .filter(|upload_until| *upload_until < bounds.until);
-    if let Some(upload_until) = upload_until {
+    let admitted_at = Instant::now();
+    while bounds.min_upload_rate > 0 && !admitted.taken() {
+        let received = upload.received.load(Ordering::Relaxed);
+        let allowed = Duration::try_from_secs_f64(received as f64 / bounds.min_upload_rate as f64)
+            .ok()
+            .and_then(|earned| {
+                admitted_at
+                    .checked_add(bounds.upload_grace)?
+                    .checked_add(earned)
+            });
+        // The deadline comes first (or the bound is out of reach): it alone bounds the call.
+        let Some(allowed) = allowed.filter(|allowed| *allowed < bounds.until) else {
+            break;
+        };
+        if Instant::now() >= allowed {
+            let error = ServiceError::UploadTooSlow {
+                received,
+                elapsed_ms: admitted_at.elapsed().as_millis(),
+                rate: bounds.min_upload_rate,
+                grace_ms: bounds.upload_grace.as_millis(),
+            };
+            return Ok(tonic::Status::from(error).into_http());
+        }
         tokio::select! {
             response = &mut call => return response,
-            () = tokio::time::sleep_until(upload_until.into()) => {
-                if !admitted.taken() {
-                    let error = ServiceError::UploadTooSlow {
-                        max_ms: bounds.max_upload.as_millis(),
-                    };
-                    return Ok(tonic::Status::from(error).into_http());
-                }
-            }
+            () = tokio::time::sleep_until(allowed.into()) => {}
         }
     }
     match tokio::time::timeout_at(bounds.until.into(), call).await {
@@ -373,12 +409,13 @@ where
         let bounds = CallBounds {
             until,
             body_idle: self.permits.body_idle_timeout,
-            max_upload: self.permits.max_upload_time,
+            upload_grace: self.permits.upload_grace,
+            min_upload_rate: self.permits.min_upload_rate,
         };
         if let Some(permit) = self.permits.try_acquire() {
-            let (request, admitted, gone) = admit(request, permit, bounds);
+            let (request, admitted, upload) = admit(request, permit, bounds);
             let call = self.inner.call(request);
-            return Box::pin(admitted_call(call, (admitted, gone), bounds, exceeded));
+            return Box::pin(admitted_call(call, (admitted, upload), bounds, exceeded));
         }
         let place = match self.permits.queue_place() {
             Ok(place) => place,
@@ -403,9 +440,9 @@ where
             drop(place);
             let error = match waited {
                 Ok(Ok(permit)) => {
-                    let (request, admitted, gone) = admit(request, permits.timed(permit), bounds);
+                    let (request, admitted, upload) = admit(request, permits.timed(permit), bounds);
                     let call = inner.call(request);
-                    return admitted_call(call, (admitted, gone), bounds, exceeded).await;
+                    return admitted_call(call, (admitted, upload), bounds, exceeded).await;
                 }
                 // The expected wait was wrong (the first requests of a heavier workload): a
                 // request waits at most `max_queue_wait`, then it is shed like one refused at

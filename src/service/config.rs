@@ -97,11 +97,17 @@ pub struct ConnectionOptions {
     /// message arrives, so a stalled upload must not keep it until the deadline). 0: no bound.
     #[arg(long, env = "CLAMP_BODY_IDLE_TIMEOUT", default_value = "5s", value_parser = parse_duration)]
     pub body_idle_timeout: Duration,
-    /// Longest an admitted PlannerService request's message may take to arrive, however
-    /// steadily its bytes come, before the call is ended with DEADLINE_EXCEEDED (16 MiB at
-    /// 20 Mbit/s take 7 s). 0: no bound.
-    #[arg(long, env = "CLAMP_MAX_UPLOAD_TIME", default_value = "10s", value_parser = parse_duration)]
-    pub max_upload_time: Duration,
+    /// Time an admitted PlannerService request's message gets to arrive before
+    /// `min_upload_rate` applies.
+    #[arg(long, env = "CLAMP_UPLOAD_GRACE", default_value = "10s", value_parser = parse_duration)]
+    pub upload_grace: Duration,
+    /// Once `upload_grace` has passed, an admitted request's message must be arriving at
+    /// this many bytes per second on average since its admission, else the call is ended
+    /// with DEADLINE_EXCEEDED: a client dripping its message keeps resetting the idle timer.
+    /// A rate, not a total time, so that large messages sharing a connection or crossing a
+    /// long round trip are not cut. 0: no rate bound.
+    #[arg(long, env = "CLAMP_MIN_UPLOAD_RATE", default_value_t = ConnectionOptions::DEFAULT.min_upload_rate)]
+    pub min_upload_rate: u64,
     /// Interval of the server's HTTP/2 PINGs on every connection (0: none); a peer that does
     /// not answer within `http2_keepalive_timeout` is disconnected.
     #[arg(long, env = "CLAMP_HTTP2_KEEPALIVE_INTERVAL", default_value = "30s", value_parser = parse_duration)]
@@ -120,7 +126,10 @@ impl ConnectionOptions {
     /// The embedded defaults.
     pub const DEFAULT: ConnectionOptions = ConnectionOptions {
         body_idle_timeout: Duration::from_secs(5),
-        max_upload_time: Duration::from_secs(10),
+        upload_grace: Duration::from_secs(10),
+        // 64 KiB/s (512 kbit/s): a 16 MiB message (the size limit) may take 266 s, a robot's
+        // kilobyte plan request the grace; a byte every half second fails after the grace.
+        min_upload_rate: 64 * 1024,
         http2_keepalive_interval: Duration::from_secs(30),
         http2_keepalive_timeout: Duration::from_secs(10),
         max_connection_age: Duration::ZERO,
@@ -313,7 +322,7 @@ mod tests {
             "serve",
             "--body-idle-timeout",
             "0s",
-            "--max-upload-time",
+            "--min-upload-rate",
             "0",
             "--http2-keepalive-interval",
             "0s",
@@ -321,7 +330,7 @@ mod tests {
         .unwrap()
         .config
         .connections;
-        assert!(off.body_idle_timeout.is_zero() && off.max_upload_time.is_zero());
+        assert!(off.body_idle_timeout.is_zero() && off.min_upload_rate == 0);
         assert!(off.http2_keepalive_interval.is_zero());
     }
 }

@@ -49,17 +49,23 @@ pub enum ServiceError {
          was ended to free its compute permit"
     )]
     BodyStalled { idle_ms: u128 },
-    /// An admitted request's message had not arrived `max_upload_time` after admission (a
-    /// client dripping its bytes keeps resetting the idle timer).
+    /// An admitted request's message arrived slower than `min_upload_rate` once
+    /// `upload_grace` had passed (a client dripping its bytes keeps resetting the idle timer).
     #[error(
-        "the request's message had not arrived within max_upload_time = {max_ms} ms; the call \
-         was ended to free its compute permit"
+        "the request's message arrived too slowly: {received} bytes in {elapsed_ms} ms, under \
+         min_upload_rate = {rate} bytes/s after upload_grace = {grace_ms} ms; the call was \
+         ended to free its compute permit"
     )]
-    UploadTooSlow { max_ms: u128 },
-    /// The client went away (reset the stream, closed the connection, or stopped answering
-    /// PINGs) before its message arrived.
-    #[error("the client went away before its message arrived: {reason}")]
-    ClientGone { reason: String },
+    UploadTooSlow {
+        received: u64,
+        elapsed_ms: u128,
+        rate: u64,
+        grace_ms: u128,
+    },
+    /// The request's stream failed before its message arrived: the client reset it, its
+    /// connection closed or stopped answering PINGs, or it broke the protocol.
+    #[error("the request's stream failed before its message arrived: {reason}")]
+    StreamFailed { reason: String },
     /// The client went away.
     #[error("request cancelled")]
     Cancelled,
@@ -88,7 +94,7 @@ impl ServiceError {
             Self::DeadlineExceeded { .. }
             | Self::BodyStalled { .. }
             | Self::UploadTooSlow { .. } => Code::DeadlineExceeded,
-            Self::ClientGone { .. } => Code::Cancelled,
+            Self::StreamFailed { .. } => Code::Cancelled,
             Self::Cancelled => Code::Cancelled,
             Self::Internal(_) => Code::Internal,
         }
