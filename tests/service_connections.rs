@@ -263,14 +263,7 @@ async fn a_steady_upload_longer_than_the_grace_completes() {
     }))
     .await;
     // 60 links (~6 kB) every 100 ms, ~60 kB/s, for 2 s: four times the grace.
-    let batch = predict_request(
-        paper_links(PAPER_CONTROLS)
-            .into_iter()
-            .cycle()
-            .take(60)
-            .collect(),
-        pb::PredictionMethod::MeanDistance,
-    );
+    let batch = mean_distance_request(60);
     let messages = tokio_stream::StreamExt::take(dripping(Duration::from_millis(100), batch), 20);
     let started = Instant::now();
     let answer = streamed_call(server.channel().await, "PredictConnectivity", messages)
@@ -389,14 +382,7 @@ async fn a_zero_body_idle_timeout_means_no_idle_bound() {
     }))
     .await;
     // About 200 kB: a message that spans many frames and reads (a zero timer failed these).
-    let request = predict_request(
-        paper_links(PAPER_CONTROLS)
-            .into_iter()
-            .cycle()
-            .take(3000)
-            .collect(),
-        pb::PredictionMethod::MeanDistance,
-    );
+    let request = mean_distance_request(3000);
     let answer = server
         .client
         .clone()

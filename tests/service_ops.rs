@@ -310,14 +310,7 @@ async fn overload_is_decided_before_the_message_is_decoded() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     wait_until_shedding(&server).await;
 
-    let oversized = predict_request(
-        paper_links(PAPER_CONTROLS)
-            .into_iter()
-            .cycle()
-            .take(60)
-            .collect(),
-        pb::PredictionMethod::MeanDistance,
-    );
+    let oversized = mean_distance_request(60);
     let status = server
         .client
         .clone()

@@ -184,17 +184,24 @@ pub fn paper_plan_request() -> pb::PlanFollowersRequest {
     }
 }
 
+/// `links` links: Table I's six after PAPER_CONTROLS, repeated.
+pub fn repeated_links(links: usize) -> Vec<pb::LinkQuery> {
+    paper_links(PAPER_CONTROLS)
+        .into_iter()
+        .cycle()
+        .take(links)
+        .collect()
+}
+
+/// A MeanDistance PredictConnectivity request of `links` links (about 100 bytes each).
+pub fn mean_distance_request(links: usize) -> pb::PredictConnectivityRequest {
+    predict_request(repeated_links(links), pb::PredictionMethod::MeanDistance)
+}
+
 /// A Monte Carlo PredictConnectivity request of `links` links with `samples` samples each
 /// (a million samples take seconds in a debug build, milliseconds in release).
 pub fn monte_carlo_request(links: usize, samples: u32) -> pb::PredictConnectivityRequest {
-    let mut request = predict_request(
-        paper_links(PAPER_CONTROLS)
-            .into_iter()
-            .cycle()
-            .take(links)
-            .collect(),
-        pb::PredictionMethod::MonteCarlo,
-    );
+    let mut request = predict_request(repeated_links(links), pb::PredictionMethod::MonteCarlo);
     request.monte_carlo_samples = samples;
     request
 }
