@@ -8,9 +8,10 @@
 //! are decoded, and memory stays flat however many arrive. The permit travels with the
 //! request (an extension) to the handler, which holds it until the computation really ends.
 //! An admitted request's message arrives under its permit, so that upload is bounded too: by
-//! the request's deadline, which covers the whole call from arrival to answer, and by
+//! the request's deadline, which covers the whole call from arrival to answer, by
 //! `body_idle_timeout` between two of its frames (a robot whose radio link dropped mid-upload
-//! frees its permit within that, not at its deadline). Health and reflection are never
+//! frees its permit within that, not at its deadline), and by `min_upload_rate` once
+//! `upload_grace` has passed (a client dripping its message). Health and reflection are never
 //! limited.
 //!
 //! Two bounds because a count alone bounds the wrong thing for latency: 32 queued paper-team
@@ -33,7 +34,7 @@ use tonic::codegen::http;
 use tower::{Layer, Service};
 use tower_http::timeout::{TimeoutBody, TimeoutError};
 
-use super::config::{MAX_SETTING, ServeConfig};
+use super::config::{ConnectionOptions, MAX_SETTING, ServeConfig};
 use super::deadline;
 use super::errors::ServiceError;
 use super::metrics;
@@ -109,13 +110,8 @@ pub struct Permits {
     pub max_queue_wait: Duration,
     /// Deadline of a request that sends no `grpc-timeout`.
     pub default_timeout: Duration,
-    /// Longest an admitted request's body may go without a frame (0: no bound).
-    pub body_idle_timeout: Duration,
-    /// Time an admitted request's message gets before `min_upload_rate` applies.
-    pub upload_grace: Duration,
-    /// Bytes per second an admitted request's message must average after the grace (0: no
-    /// rate bound).
-    pub min_upload_rate: u64,
+    /// The bounds of an admitted request's upload.
+    pub connections: ConnectionOptions,
 }
 
 /// `ahead + 1` requests served `limit` at a time, each holding a permit for `hold`;
@@ -144,9 +140,7 @@ impl Permits {
             queue_limit: config.max_queued_requests,
             max_queue_wait: config.max_queue_wait,
             default_timeout: config.default_timeout,
-            body_idle_timeout: config.connections.body_idle_timeout,
-            upload_grace: config.connections.upload_grace,
-            min_upload_rate: config.connections.min_upload_rate,
+            connections: config.connections,
         }
     }
 
@@ -311,7 +305,8 @@ fn admit(
 /// that stalls mid-message would otherwise keep its permit past its own deadline).
 async fn admitted_call<F, E>(
     call: F,
-    (admitted, upload): (Admitted, Arc<Upload>),
+    admitted: Admitted,
+    upload: Arc<Upload>,
     bounds: CallBounds,
     exceeded: impl FnOnce() -> ServiceError,
 ) -> Result<http::Response<Body>, E>
@@ -406,16 +401,17 @@ where
             elapsed_ms: start.elapsed().as_millis(),
             deadline_ms: timeout.as_millis(),
         };
+        let connections = &self.permits.connections;
         let bounds = CallBounds {
             until,
-            body_idle: self.permits.body_idle_timeout,
-            upload_grace: self.permits.upload_grace,
-            min_upload_rate: self.permits.min_upload_rate,
+            body_idle: connections.body_idle_timeout,
+            upload_grace: connections.upload_grace,
+            min_upload_rate: connections.min_upload_rate,
         };
         if let Some(permit) = self.permits.try_acquire() {
             let (request, admitted, upload) = admit(request, permit, bounds);
             let call = self.inner.call(request);
-            return Box::pin(admitted_call(call, (admitted, upload), bounds, exceeded));
+            return Box::pin(admitted_call(call, admitted, upload, bounds, exceeded));
         }
         let place = match self.permits.queue_place() {
             Ok(place) => place,
@@ -442,7 +438,7 @@ where
                 Ok(Ok(permit)) => {
                     let (request, admitted, upload) = admit(request, permits.timed(permit), bounds);
                     let call = inner.call(request);
-                    return admitted_call(call, (admitted, upload), bounds, exceeded).await;
+                    return admitted_call(call, admitted, upload, bounds, exceeded).await;
                 }
                 // The expected wait was wrong (the first requests of a heavier workload): a
                 // request waits at most `max_queue_wait`, then it is shed like one refused at

@@ -6,10 +6,10 @@ use std::time::Duration;
 
 use metrics::{counter, gauge, histogram};
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder};
+use tonic_health::pb::health_server::SERVICE_NAME as HEALTH_SERVICE;
 
 use crate::proto::clamp_v1::planner_service_server::SERVICE_NAME;
 use crate::status_code::canonical_name;
-use tonic_health::pb::health_server::SERVICE_NAME as HEALTH_SERVICE;
 
 pub const REQUESTS: &str = "clamp_requests_total";
 pub const REQUEST_DURATION: &str = "clamp_request_duration_seconds";
