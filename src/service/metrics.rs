@@ -89,21 +89,20 @@ fn describe() {
     );
 }
 
-/// The `rpc` label of a PlannerService request path (what admission limits).
+/// The `rpc` label of a PlannerService request path: its method, or `unknown`.
 pub fn planner_rpc(path: &str) -> Option<&'static str> {
     let method = method_of(path, SERVICE_NAME)?;
-    Some(
-        PLANNER_RPCS
-            .into_iter()
-            .find(|rpc| *rpc == method)
-            .unwrap_or("unknown"),
-    )
+    Some(known_method(method).unwrap_or("unknown"))
 }
 
-/// A PlannerService method's name, if `path` is one (unknown methods are not admitted:
-/// tonic answers them UNIMPLEMENTED).
+/// A PlannerService method's name, if `path` is one (what admission limits; unknown methods
+/// are not admitted: tonic answers them UNIMPLEMENTED).
 pub fn planner_method(path: &str) -> Option<&'static str> {
-    planner_rpc(path).filter(|rpc| *rpc != "unknown")
+    known_method(method_of(path, SERVICE_NAME)?)
+}
+
+fn known_method(method: &str) -> Option<&'static str> {
+    PLANNER_RPCS.into_iter().find(|rpc| *rpc == method)
 }
 
 /// PlannerService's methods, the values of the `rpc` label.

@@ -135,36 +135,38 @@ mod tests {
         http::Request::builder().uri(path).body(()).unwrap()
     }
 
-    #[test]
-    fn every_unary_call_is_counted_with_the_code_its_client_saw() {
+    /// The metrics text after `drive` ran on a local recorder.
+    fn rendered<F: Future<Output = ()>>(drive: impl FnOnce() -> F) -> String {
         let recorder = PrometheusBuilder::new().build_recorder();
-        let handle = recorder.handle();
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_time()
             .build()
             .unwrap();
-        ::metrics::with_local_recorder(&recorder, || {
-            runtime.block_on(async {
-                let mut service = RequestMetricsLayer::new(true).layer(tower::service_fn(stack));
-                for path in [
-                    "/clamp.v1.PlannerService/PredictConnectivity",
-                    "/clamp.v1.PlannerService/PlanFollowers",
-                    "/clamp.v1.PlannerService/PlanFollowers",
-                    "/grpc.health.v1.Health/Check",
-                    "/grpc.health.v1.Health/Watch",
-                ] {
-                    service.call(request(path)).await.unwrap();
-                }
-                // A call whose client goes away before the answer.
-                let pending = service.call(request("/clamp.v1.PlannerService/Unanswered"));
-                assert!(
-                    tokio::time::timeout(std::time::Duration::from_millis(10), pending)
-                        .await
-                        .is_err()
-                );
-            })
+        ::metrics::with_local_recorder(&recorder, || runtime.block_on(drive()));
+        recorder.handle().render()
+    }
+
+    #[test]
+    fn every_unary_call_is_counted_with_the_code_its_client_saw() {
+        let text = rendered(|| async {
+            let mut service = RequestMetricsLayer::new(true).layer(tower::service_fn(stack));
+            for path in [
+                "/clamp.v1.PlannerService/PredictConnectivity",
+                "/clamp.v1.PlannerService/PlanFollowers",
+                "/clamp.v1.PlannerService/PlanFollowers",
+                "/grpc.health.v1.Health/Check",
+                "/grpc.health.v1.Health/Watch",
+            ] {
+                service.call(request(path)).await.unwrap();
+            }
+            // A call whose client goes away before the answer.
+            let pending = service.call(request("/clamp.v1.PlannerService/Unanswered"));
+            assert!(
+                tokio::time::timeout(std::time::Duration::from_millis(10), pending)
+                    .await
+                    .is_err()
+            );
         });
-        let text = handle.render();
         for line in [
             r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="RESOURCE_EXHAUSTED"} 1"#,
             r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="PlanFollowers",code="OK"} 2"#,
@@ -180,20 +182,13 @@ mod tests {
 
     #[test]
     fn a_disabled_layer_records_nothing() {
-        let recorder = PrometheusBuilder::new().build_recorder();
-        let handle = recorder.handle();
-        let runtime = tokio::runtime::Builder::new_current_thread()
-            .build()
-            .unwrap();
-        ::metrics::with_local_recorder(&recorder, || {
-            runtime.block_on(async {
-                let mut service = RequestMetricsLayer::new(false).layer(tower::service_fn(stack));
-                service
-                    .call(request("/clamp.v1.PlannerService/PlanFollowers"))
-                    .await
-                    .unwrap();
-            })
+        let text = rendered(|| async {
+            let mut service = RequestMetricsLayer::new(false).layer(tower::service_fn(stack));
+            service
+                .call(request("/clamp.v1.PlannerService/PlanFollowers"))
+                .await
+                .unwrap();
         });
-        assert!(!handle.render().contains("clamp_requests_total"));
+        assert!(!text.contains("clamp_requests_total"), "{text}");
     }
 }
