@@ -47,17 +47,20 @@ say "image size: $(podman image inspect --format '{{.Size}}' "$image") bytes"
 # shellcheck source=scripts/lib.sh
 source "$root/scripts/lib.sh"
 
+demo_steps=3
+load_calls=50
 exercise() { # PORT: the Python demo loop and a short load run against the container
   if ! "$root/.venv/bin/python" -c 'import clamp_planner' 2>/dev/null; then
     [ -x "$root/.venv/bin/python" ] || python3 -m venv "$root/.venv"
     "$root/.venv/bin/python" -m pip install --quiet -e "$root/clients/python"
   fi
-  say "python demo loop, 3 steps"
-  "$root/.venv/bin/python" -m clamp_planner.demo --target "127.0.0.1:$1" --steps 3 | sed 's/^/    /'
-  say "load generator, 50 PlanFollowers calls on the paper team"
+  say "python demo loop, $demo_steps steps"
+  "$root/.venv/bin/python" -m clamp_planner.demo --target "127.0.0.1:$1" --steps "$demo_steps" \
+    | sed 's/^/    /'
+  say "load generator, $load_calls PlanFollowers calls on the paper team"
   "$binary" load --target "http://127.0.0.1:$1" --rpc plan-followers --concurrency 4 \
-    --requests 50 --format json >"$work/load.json"
-  grep -q '"OK": 50' "$work/load.json" || { cat "$work/load.json"; fail "load run had failures"; }
+    --requests "$load_calls" --format json >"$work/load.json"
+  grep -q "\"OK\": $load_calls" "$work/load.json" || { cat "$work/load.json"; fail "load run had failures"; }
 }
 
 # --- podman run ---------------------------------------------------------------------------
@@ -82,19 +85,38 @@ stop_cleanly "$name"
 podman rm "$name" >/dev/null
 
 # --- podman kube play ---------------------------------------------------------------------
+# The Deployment Kubernetes runs, changed only where one podman host needs it (host network on
+# 127.0.0.1, one replica, this image; docker/k8s/kube-play.py says what and why).
 port="$(free_port)"
-sed -e "s|__IMAGE__|$image|" -e "s|__PORT__|$port|" docker/k8s/podman/deployment.yaml >"$work/kube.yaml"
-say "podman kube play (hostNetwork) on 127.0.0.1:$port"
+metrics_port="$(free_port)"
+"$root/.venv/bin/python" docker/k8s/kube-play.py docker/k8s/deployment.yaml "$image" "$port" \
+  "$metrics_port" >"$work/kube.yaml"
+say "podman kube play docker/k8s/deployment.yaml (hostNetwork) on 127.0.0.1:$port"
 podman kube play --replace "$work/kube.yaml" >/dev/null
 # podman 4.3 names a Deployment's pod `<name>-pod-<replica>` and its containers
-# `<pod>-<container>`: clamp-planner-pod-0-planner.
-container="$(podman ps --format '{{.Names}}' | grep -E '^clamp-planner-pod(-[0-9]+)?-planner$' | head -1)"
+# `<pod>-<container>`: clamp-planner-pod-0-clamp-planner.
+container="$(podman ps --format '{{.Names}}' | grep -E '^clamp-planner-pod(-[0-9]+)?-clamp-planner$' | head -1)"
 [ -n "$container" ] || { podman ps -a; fail "kube play: no planner container"; }
 wait_serving "$binary" "$port" 150 || { podman logs "$container" 2>&1 | tail -20; fail "kube play: no SERVING"; }
-# The command a Kubernetes exec probe would run, inside the container (podman's own probe
-# conversion needs a shell; see docker/k8s/podman/deployment.yaml).
-say "kube play: $container SERVING; inside it, clamp-planner health: $(podman exec "$container" /clamp-planner health)"
+# What podman made of the Deployment's pod and container security contexts and limits.
+applied="$(podman inspect --format '{{.Config.User}} {{.HostConfig.ReadonlyRootfs}} {{.HostConfig.SecurityOpt}} {{.HostConfig.Memory}} {{.HostConfig.NanoCpus}}' "$container")"
+[ "$applied" = "65532:65532 true [no-new-privileges] 402653184 2000000000" ] \
+  || fail "kube play: user, read-only root, no-new-privileges, limits: got '$applied'"
+podman inspect --format '{{.HostConfig.CapDrop}}' "$container" | grep -q CAP_NET_BIND_SERVICE \
+  || fail "kube play: capabilities not dropped"
+say "kube play: $container SERVING as 65532, read-only, no capabilities, limits 384Mi and 2 CPUs"
+# podman runs no `grpc:` probe (nor the image's HEALTHCHECK under kube play): the probe's
+# check, run inside the container by the image's own binary.
+say "kube play: inside it, clamp-planner health: $(podman exec "$container" /clamp-planner health)"
 exercise "$port"
+# The Deployment's CLAMP_METRICS_ADDR: the demo's plans (one a step) and the load run's.
+"$root/.venv/bin/python" -c 'import sys, urllib.request
+sys.stdout.write(urllib.request.urlopen(sys.argv[1], timeout=5).read().decode())' \
+  "http://127.0.0.1:$metrics_port/metrics" >"$work/kube-metrics.txt" || fail "kube play: no /metrics on 127.0.0.1:$metrics_port"
+plans=$((demo_steps + load_calls))
+grep -q "^clamp_requests_total{service=\"clamp.v1.PlannerService\",rpc=\"PlanFollowers\",code=\"OK\"} $plans\$" \
+  "$work/kube-metrics.txt" || { grep clamp_requests_total "$work/kube-metrics.txt"; fail "kube play: metrics"; }
+say "kube play: /metrics on 127.0.0.1:$metrics_port counts the $plans plans"
 stop_cleanly "$container" "kube play: "
 podman kube down "$work/kube.yaml" >/dev/null
 

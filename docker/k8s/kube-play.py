@@ -1,0 +1,63 @@
+"""Writes docker/k8s/deployment.yaml, the Deployment Kubernetes runs, as `podman kube play`
+runs it on this one host (docker/smoke-test.sh), changed only where one host with podman 4.3
+needs it:
+
+- one replica (the HorizontalPodAutoscaler owns the count in Kubernetes; podman runs one pod);
+- the host's network, every port on 127.0.0.1 (no bridge network, no private address range),
+  so CLAMP_LISTEN, CLAMP_METRICS_ADDR and the probes name the ports given, and the container
+  declares no ports (podman would publish them, which it refuses on the host's network);
+- the image given, never pulled.
+
+Everything else (args, the rest of the env, resources, security contexts, grace period,
+probes, preStop) is the Deployment's own; docs/deployment.md says which of them podman acts on.
+
+    python docker/k8s/kube-play.py DEPLOYMENT IMAGE GRPC_PORT METRICS_PORT > kube.yaml
+"""
+
+import sys
+
+import yaml
+
+LOOPBACK = "127.0.0.1"
+
+
+def for_kube_play(deployment, image, grpc_port, metrics_port):
+    deployment["spec"]["replicas"] = 1
+    pod = deployment["spec"]["template"]["spec"]
+    pod["hostNetwork"] = True
+    (container,) = pod["containers"]
+    container["image"] = image
+    container["imagePullPolicy"] = "Never"
+    del container["ports"]
+    addresses = {
+        "CLAMP_LISTEN": f"{LOOPBACK}:{grpc_port}",
+        "CLAMP_METRICS_ADDR": f"{LOOPBACK}:{metrics_port}",
+    }
+    env = container["env"]
+    missing = set(addresses) - {var["name"] for var in env}
+    if missing:
+        sys.exit(f"the Deployment sets no {', '.join(sorted(missing))}: update kube-play.py")
+    for var in env:
+        var["value"] = addresses.get(var["name"], var["value"])
+    # The image's `clamp-planner health` (its HEALTHCHECK) calls CLAMP_HEALTH_ADDR.
+    env.append({"name": "CLAMP_HEALTH_ADDR", "value": addresses["CLAMP_LISTEN"]})
+    # The probes name the gRPC port; on the host's network it is the one given.
+    for probe in ("startupProbe", "readinessProbe", "livenessProbe"):
+        if "grpc" in container.get(probe, {}):
+            container[probe]["grpc"]["port"] = grpc_port
+    return deployment
+
+
+def main():
+    path, image, grpc_port, metrics_port = sys.argv[1:5]
+    with open(path) as f:
+        deployment = yaml.safe_load(f)
+    yaml.safe_dump(
+        for_kube_play(deployment, image, int(grpc_port), int(metrics_port)),
+        sys.stdout,
+        sort_keys=False,
+    )
+
+
+if __name__ == "__main__":
+    main()
