@@ -10,12 +10,16 @@
 # elsewhere, use docker/Dockerfile.build; see docs/deployment.md.
 FROM scratch
 
+# VERSION: Cargo.toml's; REVISION: the commit built (`git rev-parse HEAD`). The repository's
+# address is the publisher's: add it at build time with
+# `--label org.opencontainers.image.source=URL`.
 ARG VERSION=0.1.0
+ARG REVISION=unknown
 LABEL org.opencontainers.image.title="clamp-planner" \
       org.opencontainers.image.description="Stateless gRPC planning service: connectivity prediction and CLAMP-LF follower planning" \
       org.opencontainers.image.version="${VERSION}" \
-      org.opencontainers.image.licenses="MIT OR Apache-2.0" \
-      org.opencontainers.image.source="https://example.invalid/clamp-planner"
+      org.opencontainers.image.revision="${REVISION}" \
+      org.opencontainers.image.licenses="MIT OR Apache-2.0"
 
 COPY clamp-planner /clamp-planner
 

@@ -1,7 +1,8 @@
 # One planner next to a fleet manager, here the Python client's simulated CLAMP-LF loop.
 #   docker compose -f docker/compose.yaml up --build
-# CLAMP_PORT (50051), CLAMP_METRICS_PORT (9464), CLAMP_FLEET_STEPS (50) and CLAMP_RUST_IMAGE
-# (the planner's build image, rust:1.88-bookworm) may be set in the environment;
+# CLAMP_PORT (50051), CLAMP_METRICS_PORT (9464), CLAMP_FLEET_STEPS (50), and for the planner's
+# build CLAMP_RUST_IMAGE (rust:1.88-bookworm), CLAMP_BUILD_PROFILE (release) and
+# CLAMP_REVISION (the commit, for the image's label) may be set in the environment;
 # docker/smoke-test.sh runs this file with podman-compose on free ports, and
 # docker/source-build-test.sh builds its planner.
 # Both use the host's network (the planner listens on 127.0.0.1 only), so no bridge network
@@ -16,6 +17,8 @@ services:
       dockerfile: docker/Dockerfile.build
       args:
         RUST_IMAGE: ${CLAMP_RUST_IMAGE:-rust:1.88-bookworm}
+        PROFILE: ${CLAMP_BUILD_PROFILE:-release}
+        REVISION: ${CLAMP_REVISION:-unknown}
     image: localhost/clamp-planner:0.1.0
     network_mode: host
     environment:

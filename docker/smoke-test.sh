@@ -38,22 +38,36 @@ fi
 strip -o "$root/target/image/clamp-planner" "$binary"
 
 image=localhost/clamp-planner:0.1.0
-say "building $image"
-podman build --quiet --format docker -f docker/Dockerfile -t "$image" "$root/target/image" >/dev/null
+version="$("$binary" --version | cut -d' ' -f2)"
+revision="$(git -C "$root" rev-parse HEAD 2>/dev/null || echo unknown)"
+say "building $image (version $version, revision $revision)"
+podman build --quiet --format docker --build-arg VERSION="$version" --build-arg REVISION="$revision" \
+  -f docker/Dockerfile -t "$image" "$root/target/image" >/dev/null
+# The tag's earlier image, untagged now.
+podman image prune -f >/dev/null
 say "image size: $(podman image inspect --format '{{.Size}}' "$image") bytes"
 [ "$(podman image inspect --format '{{.Config.User}}' "$image")" = "65532:65532" ] || fail "image runs as root"
+label() { podman image inspect --format "{{index .Config.Labels \"org.opencontainers.image.$1\"}}" "$image"; }
+[ "$(label version) $(label revision)" = "$version $revision" ] \
+  || fail "OCI labels: version '$(label version)', revision '$(label revision)'"
 
 # free_port, wait_serving BIN PORT [TRIES] (0.2 s apart).
 # shellcheck source=scripts/lib.sh
 source "$root/scripts/lib.sh"
 
+# The project venv: the Python client (the demo loop), and docker/requirements-tools.txt
+# (kube-play.py's PyYAML, podman-compose); scripts/test has installed both already.
+[ -x "$root/.venv/bin/python" ] || python3 -m venv "$root/.venv"
+if ! "$root/.venv/bin/python" -c 'import clamp_planner' 2>/dev/null; then
+  "$root/.venv/bin/python" -m pip install --quiet -e "$root/clients/python"
+fi
+if [ ! -x "$root/.venv/bin/podman-compose" ] || ! "$root/.venv/bin/python" -c 'import yaml' 2>/dev/null; then
+  "$root/.venv/bin/python" -m pip install --quiet -r "$root/docker/requirements-tools.txt"
+fi
+
 demo_steps=3
 load_calls=50
 exercise() { # PORT: the Python demo loop and a short load run against the container
-  if ! "$root/.venv/bin/python" -c 'import clamp_planner' 2>/dev/null; then
-    [ -x "$root/.venv/bin/python" ] || python3 -m venv "$root/.venv"
-    "$root/.venv/bin/python" -m pip install --quiet -e "$root/clients/python"
-  fi
   say "python demo loop, $demo_steps steps"
   "$root/.venv/bin/python" -m clamp_planner.demo --target "127.0.0.1:$1" --steps "$demo_steps" \
     | sed 's/^/    /'
@@ -127,10 +141,6 @@ podman kube down "$work/kube.yaml" >/dev/null
 # image can be pulled: a minimal Debian with python3 and pip (debootstrap from Debian's
 # packages, imported into podman once), the client and its dependencies installed from a
 # wheelhouse downloaded on the host (which reaches PyPI) for that base's Python 3.11.
-if [ ! -x "$root/.venv/bin/podman-compose" ]; then
-  [ -x "$root/.venv/bin/python" ] || python3 -m venv "$root/.venv"
-  "$root/.venv/bin/python" -m pip install --quiet -r "$root/docker/requirements-tools.txt"
-fi
 python_base=localhost/clamp-python-base:bookworm
 # Like the official python images, pip may install into the system Python (no PEP 668 lock).
 unlock_pip() { rm -f "$1"/usr/lib/python3*/EXTERNALLY-MANAGED; }

@@ -1,14 +1,14 @@
 #!/usr/bin/env bash
 # The from-source path a user elsewhere takes, run here: docker/compose.yaml's planner `build`
-# (docker/Dockerfile.build: a release build in a Rust image, then `scratch`) through
+# (docker/Dockerfile.build: a static build in a Rust image, then `scratch`) through
 # podman-compose, then the image it made: static, non-root, health SERVING on 127.0.0.1 with
 # host networking, its own load generator, a clean exit on SIGTERM.
 #   docker/source-build-test.sh
 # No image can be pulled here, so the Rust image is made locally: Debian bookworm (debootstrap,
 # with gcc, libc6-dev and binutils, as in rust:*-bookworm) plus this machine's own toolchain
-# (`rustc --print sysroot`) and trust store, passed as RUST_IMAGE. Crates come from crates.io over the host's
-# network. Not run by scripts/test: the release build from nothing takes minutes
-# (docs/deployment.md gives the measured time).
+# (`rustc --print sysroot`) and trust store, passed as RUST_IMAGE. Crates come from crates.io
+# over the host's network. CLAMP_BUILD_PROFILE: release (the default) or container, which
+# scripts/test (and so CI) uses for its shorter build (docs/deployment.md gives both times).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root="$PWD"
@@ -42,8 +42,10 @@ debian_image "$rust_image" gcc,libc6-dev,binutils,ca-certificates add_toolchain 
   'ENV CARGO_HOME=/usr/local/cargo'
 
 image=localhost/clamp-planner:0.1.0
-export CLAMP_RUST_IMAGE="$rust_image"
-say "podman-compose build planner (docker/Dockerfile.build on $rust_image)"
+export CLAMP_RUST_IMAGE="$rust_image" CLAMP_BUILD_PROFILE="${CLAMP_BUILD_PROFILE:-release}"
+CLAMP_REVISION="$(git rev-parse HEAD 2>/dev/null || echo unknown)"
+export CLAMP_REVISION
+say "podman-compose build planner (docker/Dockerfile.build on $rust_image, profile $CLAMP_BUILD_PROFILE)"
 start=$SECONDS
 # podman-compose does not pass compose's build.network on, and a bridge network is not an
 # option here: the build's RUN steps use the host's network. podman builds OCI images unless
@@ -55,8 +57,9 @@ start=$SECONDS
 podman image prune -f >/dev/null
 say "built in $((SECONDS - start)) s; image size $(podman image inspect --format '{{.Size}}' "$image") bytes"
 [ "$(podman image inspect --format '{{.Config.User}}' "$image")" = "65532:65532" ] || fail "image runs as root"
-[ "$(podman image inspect --format '{{index .Config.Labels "org.opencontainers.image.title"}}' "$image")" = clamp-planner ] \
-  || fail "OCI labels missing"
+label() { podman image inspect --format "{{index .Config.Labels \"org.opencontainers.image.$1\"}}" "$image"; }
+[ "$(label title) $(label revision)" = "clamp-planner $CLAMP_REVISION" ] \
+  || fail "OCI labels: title '$(label title)', revision '$(label revision)'"
 podman image inspect --format '{{.Config.Healthcheck.Test}}' "$image" | grep -q 'clamp-planner health' \
   || fail "the image has no HEALTHCHECK"
 # Only the binary is in the image: a `scratch` image with a dynamic binary would not start.
