@@ -33,30 +33,74 @@ pub struct RemotePlanner {
     runtime: tokio::runtime::Runtime,
     client: PlannerServiceClient<Channel>,
     timeout: Duration,
+    resent: u64,
 }
 
 impl RemotePlanner {
     /// Connects to `url` (e.g. `http://127.0.0.1:50051`); each plan is sent with a
     /// `grpc-timeout` of `timeout`.
     pub fn connect(url: &str, timeout: Duration) -> Result<Self, RemoteError> {
+        Self::connect_balanced(&[url], timeout)
+    }
+
+    /// Connects to every one of `urls`, replicas of one service, and sends each plan to one
+    /// of them: tonic's balanced channel (power of two choices by pending calls), as a Rust
+    /// client of the headless Service would (docs/deployment.md). An unreachable replica is
+    /// left out at the start; an error only if none can be reached. With one URL, a plain
+    /// channel.
+    pub fn connect_balanced<S: AsRef<str>>(
+        urls: &[S],
+        timeout: Duration,
+    ) -> Result<Self, RemoteError> {
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()?;
-        let endpoint = Endpoint::from_shared(url.to_owned()).map_err(|e| RemoteError::Address {
-            url: url.into(),
-            reason: e.to_string(),
-        })?;
-        let channel = runtime
-            .block_on(endpoint.connect())
-            .map_err(|e| RemoteError::Connect {
-                url: url.into(),
-                reason: e.to_string(),
-            })?;
+        let mut reachable = Vec::new();
+        let mut first_failure = None;
+        for url in urls.iter().map(AsRef::as_ref) {
+            let endpoint =
+                Endpoint::from_shared(url.to_owned()).map_err(|e| RemoteError::Address {
+                    url: url.into(),
+                    reason: e.to_string(),
+                })?;
+            match runtime.block_on(endpoint.connect()) {
+                Ok(channel) => reachable.push((endpoint, channel)),
+                Err(e) => {
+                    first_failure.get_or_insert(RemoteError::Connect {
+                        url: url.into(),
+                        reason: e.to_string(),
+                    });
+                }
+            }
+        }
+        let channel = match reachable.len() {
+            0 => {
+                return Err(first_failure.unwrap_or_else(|| RemoteError::Address {
+                    url: String::new(),
+                    reason: "no server address given".into(),
+                }));
+            }
+            1 => reachable.remove(0).1,
+            // The balancer's worker is spawned on this runtime, which runs it while a plan
+            // is awaited.
+            _ => {
+                let _runtime = runtime.enter();
+                Channel::balance_list(reachable.into_iter().map(|(endpoint, _)| endpoint))
+            }
+        };
         Ok(Self {
             runtime,
             client: PlannerServiceClient::new(channel),
             timeout,
+            resent: 0,
         })
+    }
+}
+
+impl RemotePlanner {
+    /// How many calls were sent again because their transport lost them (`ATTEMPTS`).
+    pub fn resent(&self) -> u64 {
+        self.resent
     }
 }
 
@@ -102,6 +146,7 @@ impl PlannerBackend for RemotePlanner {
                         && started.elapsed() < self.timeout =>
                 {
                     attempt += 1;
+                    self.resent += 1;
                     // The channel reconnects on the next call; a short pause lets a closing
                     // connection go first.
                     std::thread::sleep(Duration::from_millis(5));

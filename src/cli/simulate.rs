@@ -14,9 +14,10 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub scenario: PathBuf,
     /// Plan through a running `clamp-planner serve` at this URL (e.g. http://127.0.0.1:50051)
-    /// instead of in process.
-    #[arg(long)]
-    pub server: Option<String>,
+    /// instead of in process; several (comma-separated or repeated) are replicas, balanced
+    /// per plan.
+    #[arg(long, value_delimiter = ',')]
+    pub server: Vec<String>,
     /// Per-request deadline when planning through a server.
     #[arg(long, default_value = "30s", value_parser = crate::service::config::parse_duration)]
     pub timeout: Duration,
@@ -44,9 +45,10 @@ fn describe(record: &StepRecord, ids: &[String]) -> String {
 
 pub fn run(args: SimulateArgs) -> Result<(), Box<dyn std::error::Error>> {
     let scenario = Scenario::from_path(&args.scenario)?;
-    let mut backend: Box<dyn PlannerBackend> = match &args.server {
-        Some(url) => Box::new(RemotePlanner::connect(url, args.timeout)?),
-        None => Box::new(InProcess),
+    let mut backend: Box<dyn PlannerBackend> = if args.server.is_empty() {
+        Box::new(InProcess)
+    } else {
+        Box::new(RemotePlanner::connect_balanced(&args.server, args.timeout)?)
     };
     let ids: Vec<String> = scenario
         .robots()

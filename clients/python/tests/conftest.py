@@ -8,11 +8,15 @@ yet) the server tests are skipped with that reason, unless `CLAMP_PLANNER_REQUIR
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import os
 import socket
 import subprocess
 import tempfile
 import time
+import urllib.request
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -38,8 +42,11 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-@pytest.fixture(scope="session")
-def server_target():
+@contextlib.contextmanager
+def running_server(*serve_args: str, metrics: bool = False) -> Iterator[RunningServer]:
+    """`clamp-planner serve --listen 127.0.0.1:PORT SERVE_ARGS...` (with `metrics`, also
+    `--metrics-addr` on another free port) until SERVING, then yields it; on exit it is sent
+    SIGTERM (and killed if it has not stopped 10 s later)."""
     binary = _binary()
     probe = subprocess.run([str(binary), "serve", "--help"], capture_output=True, text=True)
     if probe.returncode != 0:
@@ -47,23 +54,27 @@ def server_target():
         if os.environ.get("CLAMP_PLANNER_REQUIRE_SERVER") == "1":
             pytest.fail(reason)
         pytest.skip(reason)
-    port = _free_port()
-    target = f"127.0.0.1:{port}"
+    target = f"127.0.0.1:{_free_port()}"
     log = tempfile.NamedTemporaryFile(prefix="clamp-planner-serve-", suffix=".log", delete=False)
-    process = subprocess.Popen([str(binary), "serve", "--listen", target], stdout=log, stderr=subprocess.STDOUT)
+    metrics_addr = f"127.0.0.1:{_free_port()}" if metrics else None
+    command = [str(binary), "serve", "--listen", target, *serve_args]
+    if metrics_addr:
+        command += ["--metrics-addr", metrics_addr]
+    process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
+    server = RunningServer(target, process, Path(log.name), metrics_addr)
     try:
         with PlannerClient(target, timeout=2.0) as client:
             deadline = time.monotonic() + 30.0
             while True:
                 if process.poll() is not None:
-                    raise RuntimeError(f"server exited with {process.returncode}: {Path(log.name).read_text()[-2000:]}")
+                    raise RuntimeError(f"server exited with {process.returncode}: {server.log()}")
                 try:
                     client.wait_until_serving(timeout=1.0)
                     break
                 except PlannerError:
                     if time.monotonic() > deadline:
                         raise
-        yield target
+        yield server
     finally:
         process.terminate()
         try:
@@ -72,6 +83,41 @@ def server_target():
             process.kill()
             process.wait()
         log.close()
+
+
+@dataclasses.dataclass
+class RunningServer:
+    target: str
+    process: subprocess.Popen[bytes]
+    log_path: Path
+    metrics_addr: str | None
+
+    def log(self) -> str:
+        return self.log_path.read_text()[-2000:]
+
+    def requests_total(self, rpc: str, code: str = "OK") -> int:
+        """`clamp_requests_total` of a PlannerService RPC and code, from its /metrics."""
+        assert self.metrics_addr, "started without metrics"
+        with urllib.request.urlopen(f"http://{self.metrics_addr}/metrics", timeout=5) as page:
+            text = page.read().decode()
+        series = f'clamp_requests_total{{service="clamp.v1.PlannerService",rpc="{rpc}",code="{code}"}} '
+        for line in text.splitlines():
+            if line.startswith(series):
+                return int(float(line[len(series) :]))
+        return 0
+
+
+@pytest.fixture
+def start_server() -> Iterator[Callable[..., RunningServer]]:
+    """Starts servers (`running_server`'s arguments) that stop when the test ends."""
+    with contextlib.ExitStack() as servers:
+        yield lambda *args, **kwargs: servers.enter_context(running_server(*args, **kwargs))
+
+
+@pytest.fixture(scope="session")
+def server_target():
+    with running_server() as server:
+        yield server.target
 
 
 @pytest.fixture

@@ -1,0 +1,171 @@
+//! The simulation's gRPC back end over two replicas, as a Rust client of the headless Service
+//! balances (docs/deployment.md): real `clamp-planner serve` processes, each with its own
+//! /metrics to say how many plans it answered. Plans are spread over both, and a replica
+//! drained mid-run (SIGTERM, as at a rolling update) costs the run no plan.
+
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use clamp_planner::planner::Policy;
+use clamp_planner::remote::RemotePlanner;
+use clamp_planner::sim::{MeasurementSpec, Scenario, run};
+
+const BINARY: &str = env!("CARGO_BIN_EXE_clamp-planner");
+
+/// A `clamp-planner serve` process on 127.0.0.1, killed when dropped.
+struct Replica {
+    child: Child,
+    addr: SocketAddr,
+    metrics: SocketAddr,
+}
+
+fn free_addr() -> SocketAddr {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+}
+
+impl Replica {
+    fn start() -> Self {
+        let (addr, metrics) = (free_addr(), free_addr());
+        let child = Command::new(BINARY)
+            .args(["serve", "--listen", &addr.to_string()])
+            .args(["--metrics-addr", &metrics.to_string()])
+            .env("CLAMP_LOG_LEVEL", "warn")
+            .stdout(Stdio::null())
+            .spawn()
+            .expect("serve starts");
+        let replica = Self {
+            child,
+            addr,
+            metrics,
+        };
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !replica.serving() {
+            assert!(Instant::now() < deadline, "{addr} not SERVING within 30 s");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        replica
+    }
+
+    fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    fn serving(&self) -> bool {
+        Command::new(BINARY)
+            .args(["health", "--addr", &self.addr.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|status| status.success())
+    }
+
+    /// `clamp_requests_total` of OK PlanFollowers calls, read from its /metrics.
+    fn plans_answered(&self) -> u64 {
+        let mut stream = TcpStream::connect(self.metrics).expect("metrics port");
+        stream
+            .write_all(b"GET /metrics HTTP/1.0\r\nHost: localhost\r\n\r\n")
+            .unwrap();
+        let mut page = String::new();
+        stream.read_to_string(&mut page).unwrap();
+        let series = "clamp_requests_total{service=\"clamp.v1.PlannerService\",\
+                      rpc=\"PlanFollowers\",code=\"OK\"} ";
+        page.lines()
+            .find_map(|line| line.strip_prefix(series))
+            .map_or(0, |count| count.trim().parse().expect("a count"))
+    }
+
+    /// SIGTERM: the server turns NOT_SERVING, sends GOAWAY and drains.
+    fn begin_drain(&self) {
+        let pid = self.child.id().to_string();
+        let sent = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        assert!(sent.success(), "kill -TERM {pid}");
+    }
+
+    /// Its exit code, once it has exited.
+    fn exit_code(&mut self) -> Option<i32> {
+        let status = self.child.try_wait().unwrap()?;
+        Some(status.code().expect("exited, not killed by a signal"))
+    }
+}
+
+impl Drop for Replica {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn scenario(steps: usize) -> Scenario {
+    Scenario {
+        steps,
+        seed: 31,
+        policy: Policy::MeanDistance,
+        ..Scenario::table_one(MeasurementSpec::RelativePosition {
+            noise: [[0.01, 0.0], [0.0, 0.01]],
+        })
+    }
+}
+
+fn balanced(replicas: &[&Replica]) -> RemotePlanner {
+    let urls: Vec<String> = replicas.iter().map(|r| r.url()).collect();
+    RemotePlanner::connect_balanced(&urls, Duration::from_secs(30)).unwrap()
+}
+
+#[test]
+fn plans_are_spread_over_every_replica() {
+    let (a, b) = (Replica::start(), Replica::start());
+    let s = scenario(200);
+    let record = run(&s, &mut balanced(&[&a, &b]), |_| {}).expect("every plan answered");
+    let served = [a.plans_answered(), b.plans_answered()];
+    // One plan a step.
+    assert_eq!(served[0] + served[1], s.steps as u64, "{served:?}");
+    // Each call picks one of the two (both idle: a fair coin); 200 tosses under 50 each
+    // side happen with probability ~1e-13.
+    assert!(served.iter().all(|&n| n >= 50), "{served:?}");
+    assert_eq!(record.steps.len(), s.steps + 1);
+}
+
+#[test]
+fn a_replica_drained_mid_run_costs_the_run_no_plan() {
+    let (mut leaving, staying) = (Replica::start(), Replica::start());
+    let s = scenario(600);
+    let drain_at = 100;
+    let mut remote = balanced(&[&leaving, &staying]);
+    // The step after which the leaving replica was seen exited, and the staying one's count
+    // then. The client must keep calling meanwhile: the server's HTTP/2 graceful shutdown
+    // waits for the client to acknowledge its GOAWAY (a PING), which a client runtime not
+    // being driven would not do before the drain's grace ran out.
+    let mut exited = None;
+    let record = run(&s, &mut remote, |step| {
+        if step.step == drain_at {
+            assert!(
+                leaving.plans_answered() > 0,
+                "no plan went to the leaving replica"
+            );
+            leaving.begin_drain();
+        }
+        if step.step >= drain_at
+            && exited.is_none()
+            && let Some(code) = leaving.exit_code()
+        {
+            assert_eq!(code, 0, "the drained replica's exit code");
+            exited = Some((step.step, staying.plans_answered()));
+        }
+    })
+    .expect("every plan answered");
+    assert_eq!(record.steps.len(), s.steps + 1);
+    let (exit_step, staying_then) = exited.expect("the leaving replica exited during the run");
+    eprintln!(
+        "the leaving replica exited {} steps after SIGTERM; {} calls sent again",
+        exit_step - drain_at,
+        remote.resent()
+    );
+    // Once it has exited, every plan is the staying one's.
+    let after = staying.plans_answered() - staying_then;
+    assert_eq!(after, (s.steps - exit_step) as u64);
+}
