@@ -1,7 +1,8 @@
 //! The simulation's gRPC back end over two replicas, as a Rust client of the headless Service
 //! balances (docs/deployment.md): real `clamp-planner serve` processes, each with its own
-//! /metrics to say how many plans it answered. Plans are spread over both, and a replica
-//! drained mid-run (SIGTERM, as at a rolling update) costs the run no plan.
+//! /metrics to say how many plans it answered. Plans are spread over both; a replica drained
+//! mid-run (SIGTERM, as at a rolling update) costs the run no plan and gets none after it
+//! left; one that comes up mid-run gets plans from then on.
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
@@ -30,7 +31,12 @@ fn free_addr() -> SocketAddr {
 
 impl Replica {
     fn start() -> Self {
-        let (addr, metrics) = (free_addr(), free_addr());
+        Self::start_on(free_addr())
+    }
+
+    /// A replica listening on `addr`.
+    fn start_on(addr: SocketAddr) -> Self {
+        let metrics = free_addr();
         let child = Command::new(BINARY)
             .args(["serve", "--listen", &addr.to_string()])
             .args(["--metrics-addr", &metrics.to_string()])
@@ -165,7 +171,38 @@ fn a_replica_drained_mid_run_costs_the_run_no_plan() {
         exit_step - drain_at,
         remote.resent()
     );
+    // Its health watch took it out of the balancer as it turned NOT_SERVING. A static
+    // `balance_list` kept picking it: 232-243 of these ~500 calls failed their first
+    // attempt with `tcp connect error` (docs/deployment.md).
+    assert!(remote.resent() <= 5, "{} calls sent again", remote.resent());
     // Once it has exited, every plan is the staying one's.
     let after = staying.plans_answered() - staying_then;
     assert_eq!(after, (s.steps - exit_step) as u64);
+}
+
+#[test]
+fn a_replica_that_comes_up_mid_run_gets_plans() {
+    let staying = Replica::start();
+    let later = free_addr();
+    let urls = [format!("http://{later}"), staying.url()];
+    // Nothing listens on `later` yet; the other replica answers.
+    let mut remote = RemotePlanner::connect_balanced(&urls, Duration::from_secs(30)).unwrap();
+    let s = scenario(400);
+    let mut joined = None;
+    let record = run(&s, &mut remote, |step| {
+        if step.step == 100 {
+            joined = Some(Replica::start_on(later));
+        }
+    })
+    .expect("every plan answered");
+    assert_eq!(record.steps.len(), s.steps + 1);
+    let joined = joined.expect("the run reached step 100");
+    let served = [staying.plans_answered(), joined.plans_answered()];
+    eprintln!(
+        "plans answered by the replica there from the start and the one that joined: {served:?}"
+    );
+    assert_eq!(served[0] + served[1], s.steps as u64, "{served:?}");
+    // 300 plans after it joined; it is in the balancer once its health watch says SERVING
+    // (a retry every 250 ms while it was down).
+    assert!(served[1] >= 50, "{served:?}");
 }

@@ -16,6 +16,8 @@ use crate::proto::clamp_v1 as pb;
 use crate::proto::clamp_v1::planner_service_client::PlannerServiceClient;
 use crate::sim::{BackendError, PlannerBackend};
 
+mod replicas;
+
 /// Why the remote back end could not be used.
 #[derive(Debug, thiserror::Error)]
 pub enum RemoteError {
@@ -44,10 +46,11 @@ impl RemotePlanner {
     }
 
     /// Connects to every one of `urls`, replicas of one service, and sends each plan to one
-    /// of them: tonic's balanced channel (power of two choices by pending calls), as a Rust
-    /// client of the headless Service would (docs/deployment.md). An unreachable replica is
-    /// left out at the start; an error only if none can be reached. With one URL, a plain
-    /// channel.
+    /// of them: tonic's balanced channel (power of two choices by pending calls) over the
+    /// replicas whose health watch says SERVING ([`replicas`]), as a Rust client of the
+    /// headless Service would (docs/deployment.md): a replica that is not up yet, or has
+    /// left, gets plans once it answers SERVING. An error if none can be reached at the
+    /// start. With one URL, a plain channel.
     pub fn connect_balanced<S: AsRef<str>>(
         urls: &[S],
         timeout: Duration,
@@ -55,38 +58,47 @@ impl RemotePlanner {
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
             .build()?;
-        let mut reachable = Vec::new();
-        let mut first_failure = None;
-        for url in urls.iter().map(AsRef::as_ref) {
-            let endpoint =
+        let endpoints = urls
+            .iter()
+            .map(|url| {
+                let url = url.as_ref();
                 Endpoint::from_shared(url.to_owned()).map_err(|e| RemoteError::Address {
                     url: url.into(),
                     reason: e.to_string(),
-                })?;
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        // At least one must answer now, or the address list is most likely wrong.
+        let mut connected = None;
+        let mut first_failure = None;
+        for (endpoint, url) in endpoints.iter().zip(urls) {
             match runtime.block_on(endpoint.connect()) {
-                Ok(channel) => reachable.push((endpoint, channel)),
+                Ok(channel) => {
+                    connected = Some(channel);
+                    break;
+                }
                 Err(e) => {
                     first_failure.get_or_insert(RemoteError::Connect {
-                        url: url.into(),
+                        url: url.as_ref().into(),
                         reason: e.to_string(),
                     });
                 }
             }
         }
-        let channel = match reachable.len() {
-            0 => {
-                return Err(first_failure.unwrap_or_else(|| RemoteError::Address {
-                    url: String::new(),
-                    reason: "no server address given".into(),
-                }));
-            }
-            1 => reachable.remove(0).1,
-            // The balancer's worker is spawned on this runtime, which runs it while a plan
-            // is awaited.
-            _ => {
-                let _runtime = runtime.enter();
-                Channel::balance_list(reachable.into_iter().map(|(endpoint, _)| endpoint))
-            }
+        let Some(connected) = connected else {
+            return Err(first_failure.unwrap_or_else(|| RemoteError::Address {
+                url: String::new(),
+                reason: "no server address given".into(),
+            }));
+        };
+        let channel = if endpoints.len() == 1 {
+            connected
+        } else {
+            // The balancer and the replicas' health watches are spawned on this runtime,
+            // which runs them while a plan is awaited. Every replica is watched, those not
+            // up yet too.
+            let _runtime = runtime.enter();
+            replicas::balanced_by_health(endpoints)
         };
         Ok(Self {
             runtime,
