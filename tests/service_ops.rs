@@ -287,6 +287,47 @@ async fn shutdown_drains_in_flight_requests_and_refuses_new_connections() {
         .expect("clean stop");
 }
 
+/// A client watching health (gRPC client-side health checking, a balanced client) sees the
+/// drain's NOT_SERVING, then its watch ends with OK; it does not hold the drain. The grace
+/// here is 60 s and `stop` allows 20: a watch left open, as tonic-health's own are, would
+/// keep the server up for the whole grace and fail this.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_health_watch_sees_not_serving_then_ends_without_holding_the_drain() {
+    let mut server = TestServer::start_with(ServeConfig {
+        drain_grace: Duration::from_secs(60),
+        ..ServeConfig::default()
+    })
+    .await;
+    let mut health = server.health().await;
+    let mut statuses = health
+        .watch(HealthCheckRequest {
+            service: pb::planner_service_server::SERVICE_NAME.into(),
+        })
+        .await
+        .expect("watch opens")
+        .into_inner();
+    let status = |update: Option<tonic_health::pb::HealthCheckResponse>| {
+        ServingStatus::try_from(update.expect("an update").status).unwrap()
+    };
+    assert_eq!(
+        status(statuses.message().await.unwrap()),
+        ServingStatus::Serving
+    );
+    server.begin_shutdown();
+    assert_eq!(
+        status(statuses.message().await.unwrap()),
+        ServingStatus::NotServing
+    );
+    let end = tokio::time::timeout(Duration::from_secs(20), statuses.message())
+        .await
+        .expect("the watch goes on after NOT_SERVING");
+    assert!(
+        end.expect("ends with OK").is_none(),
+        "another update after NOT_SERVING"
+    );
+    server.stop().await;
+}
+
 /// Admission happens from the headers, before the message is read: with the only permit
 /// taken, an over-size request is shed as overloaded — had the server decoded it first, the
 /// answer would name `max_message_bytes` instead.

@@ -47,7 +47,9 @@ async fn watch(key: usize, endpoint: Endpoint, changes: Sender<Change<usize, End
 
 /// One watch, on a connection of its own, until the replica stops SERVING or the watch
 /// fails. The stream is dropped then: a draining server waits for its open streams, and
-/// this one would never end by itself. Returns whether the replica was left inserted.
+/// another server's watch (tonic-health's own) would not end by itself; this server's ends
+/// after NOT_SERVING anyway (`service::health_watch`). Returns whether the replica was left
+/// inserted.
 async fn watch_once(
     key: usize,
     endpoint: &Endpoint,

@@ -7,6 +7,7 @@
 //! - [`planner_service`]: the thin `clamp.v1.PlannerService` handlers;
 //! - [`message_limit`]: over-size messages → `RESOURCE_EXHAUSTED`;
 //! - [`server`]: startup, health, reflection, TLS and graceful shutdown;
+//! - [`health_watch`]: the health service, whose watches end when the server drains;
 //! - [`telemetry`], [`metrics`], [`request_metrics`]: logs/spans, Prometheus metrics, and the
 //!   layer that counts every PlannerService call.
 
@@ -15,6 +16,7 @@ pub mod config;
 pub mod convert;
 pub mod deadline;
 pub mod errors;
+pub mod health_watch;
 pub mod message_limit;
 pub mod metrics;
 pub mod planner_service;

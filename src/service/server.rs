@@ -22,6 +22,7 @@ use crate::proto::clamp_v1::planner_service_server::{PlannerServiceServer, SERVI
 use super::admission::AdmissionLayer;
 use super::config::ServeConfig;
 use super::deadline;
+use super::health_watch;
 use super::message_limit;
 use super::metrics;
 use super::planner_service::PlannerService;
@@ -123,7 +124,13 @@ where
         metrics::install(addr)?;
     }
 
-    let (health, health_service) = tonic_health::server::health_reporter();
+    let health = HealthReporter::new();
+    // The drain's signal: the sequence below sends `true` once health is NOT_SERVING.
+    let (drain_tx, drain_rx) = watch::channel(false);
+    let watch_drain = drain_rx.clone();
+    let health_service = health_watch::service(health.clone(), move || {
+        Box::pin(drained(watch_drain.clone()))
+    });
     let reflection_v1 = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(crate::proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
@@ -177,7 +184,6 @@ where
         .add_service(planner);
 
     // Drain sequence, driven by `shutdown`.
-    let (drain_tx, drain_rx) = watch::channel(false);
     let drain_health = health.clone();
     tokio::spawn(async move {
         shutdown.await;
