@@ -39,12 +39,17 @@ strip -o "$root/target/image/clamp-planner" "$binary"
 
 image=localhost/clamp-planner:0.1.0
 version="$("$binary" --version | cut -d' ' -f2)"
+# The commit, marked -dirty when tracked files differ from it (the binary is built from them).
 revision="$(git -C "$root" rev-parse HEAD 2>/dev/null || echo unknown)"
+git -C "$root" diff --quiet HEAD -- 2>/dev/null || revision="$revision-dirty"
 say "building $image (version $version, revision $revision)"
+previous="$(podman image inspect --format '{{.Id}}' "$image" 2>/dev/null || true)"
 podman build --quiet --format docker --build-arg VERSION="$version" --build-arg REVISION="$revision" \
   -f docker/Dockerfile -t "$image" "$root/target/image" >/dev/null
-# The tag's earlier image, untagged now.
-podman image prune -f >/dev/null
+# The tag's earlier image, untagged now (unless a container still uses it).
+if [ -n "$previous" ] && [ "$previous" != "$(podman image inspect --format '{{.Id}}' "$image")" ]; then
+  podman rmi "$previous" >/dev/null 2>&1 || true
+fi
 say "image size: $(podman image inspect --format '{{.Size}}' "$image") bytes"
 [ "$(podman image inspect --format '{{.Config.User}}' "$image")" = "65532:65532" ] || fail "image runs as root"
 label() { podman image inspect --format "{{index .Config.Labels \"org.opencontainers.image.$1\"}}" "$image"; }
@@ -91,7 +96,9 @@ cleanup
 port="$(free_port)"
 run_planner "$name" "$image" "$port"
 wait_serving "$binary" "$port" 150 || { podman logs "$name" | tail -20; fail "no SERVING on 127.0.0.1:$port"; }
-say "health SERVING; the image's own HEALTHCHECK: $(podman healthcheck run "$name" && echo healthy)"
+podman healthcheck run "$name" >/dev/null || fail "the image's HEALTHCHECK is not healthy"
+[ "$(podman inspect --format '{{.EffectiveCaps}}' "$name")" = "[]" ] || fail "the container has capabilities"
+say "health SERVING; the image's own HEALTHCHECK: healthy; no capabilities"
 exercise "$port"
 
 say "SIGTERM (podman stop)"
@@ -113,15 +120,15 @@ container="$(podman ps --format '{{.Names}}' | grep -E '^clamp-planner-pod(-[0-9
 [ -n "$container" ] || { podman ps -a; fail "kube play: no planner container"; }
 wait_serving "$binary" "$port" 150 || { podman logs "$container" 2>&1 | tail -20; fail "kube play: no SERVING"; }
 # What podman made of the Deployment's pod and container security contexts and limits.
-applied="$(podman inspect --format '{{.Config.User}} {{.HostConfig.ReadonlyRootfs}} {{.HostConfig.SecurityOpt}} {{.HostConfig.Memory}} {{.HostConfig.NanoCpus}}' "$container")"
-[ "$applied" = "65532:65532 true [no-new-privileges] 402653184 2000000000" ] \
-  || fail "kube play: user, read-only root, no-new-privileges, limits: got '$applied'"
-podman inspect --format '{{.HostConfig.CapDrop}}' "$container" | grep -q CAP_NET_BIND_SERVICE \
-  || fail "kube play: capabilities not dropped"
+applied="$(podman inspect --format '{{.Config.User}} {{.HostConfig.ReadonlyRootfs}} {{.HostConfig.SecurityOpt}} caps={{.EffectiveCaps}} {{.HostConfig.Memory}} {{.HostConfig.NanoCpus}}' "$container")"
+[ "$applied" = "65532:65532 true [no-new-privileges] caps=[] 402653184 2000000000" ] \
+  || fail "kube play: user, read-only root, no-new-privileges, capabilities, limits: got '$applied'"
 say "kube play: $container SERVING as 65532, read-only, no capabilities, limits 384Mi and 2 CPUs"
 # podman runs no `grpc:` probe (nor the image's HEALTHCHECK under kube play): the probe's
 # check, run inside the container by the image's own binary.
-say "kube play: inside it, clamp-planner health: $(podman exec "$container" /clamp-planner health)"
+status="$(podman exec "$container" /clamp-planner health)" || fail "kube play: health inside: $status"
+[ "$status" = SERVING ] || fail "kube play: health inside says $status"
+say "kube play: inside it, clamp-planner health: $status"
 exercise "$port"
 # The Deployment's CLAMP_METRICS_ADDR: the demo's plans (one a step) and the load run's.
 "$root/.venv/bin/python" -c 'import sys, urllib.request
@@ -175,7 +182,8 @@ planner="$(by_service planner)"
 fleet="$(by_service fleet)"
 [ -n "$planner" ] && [ -n "$fleet" ] || { podman ps -a; fail "compose: containers missing"; }
 wait_serving "$binary" "$CLAMP_PORT" 150 || { podman logs "$planner" 2>&1 | tail -20; fail "compose: no SERVING"; }
-say "compose: $planner SERVING; its healthcheck: $(podman healthcheck run "$planner" && echo healthy)"
+podman healthcheck run "$planner" >/dev/null || fail "compose: the planner's healthcheck is not healthy"
+say "compose: $planner SERVING; its healthcheck: healthy"
 code="$(podman wait "$fleet")"
 podman logs "$fleet" 2>&1 | sed 's/^/    /'
 [ "$code" = 0 ] || fail "compose: the fleet client exited with $code"

@@ -43,7 +43,9 @@ debian_image "$rust_image" gcc,libc6-dev,binutils,ca-certificates add_toolchain 
 
 image=localhost/clamp-planner:0.1.0
 export CLAMP_RUST_IMAGE="$rust_image" CLAMP_BUILD_PROFILE="${CLAMP_BUILD_PROFILE:-release}"
+# The commit, marked -dirty when tracked files differ from it (COPY . . takes them).
 CLAMP_REVISION="$(git rev-parse HEAD 2>/dev/null || echo unknown)"
+git diff --quiet HEAD -- 2>/dev/null || CLAMP_REVISION="$CLAMP_REVISION-dirty"
 export CLAMP_REVISION
 say "podman-compose build planner (docker/Dockerfile.build on $rust_image, profile $CLAMP_BUILD_PROFILE)"
 start=$SECONDS
@@ -75,7 +77,9 @@ for _ in $(seq 1 150); do
 done
 status="$(podman exec "$name" /clamp-planner health)" \
   || { podman logs "$name" 2>&1 | tail -20; fail "no SERVING"; }
-say "inside it, clamp-planner health: $status; the image's own HEALTHCHECK: $(podman healthcheck run "$name" && echo healthy)"
+[ "$status" = SERVING ] || fail "clamp-planner health inside says $status"
+podman healthcheck run "$name" >/dev/null || fail "the image's HEALTHCHECK is not healthy"
+say "inside it, clamp-planner health: $status; the image's own HEALTHCHECK: healthy"
 say "its own load generator, 200 PlanFollowers calls on the paper team"
 podman exec "$name" /clamp-planner load --target "http://127.0.0.1:$port" --rpc plan-followers \
   --concurrency 4 --requests 200 --format json >"$work/load.json"

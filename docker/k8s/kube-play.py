@@ -37,10 +37,10 @@ def for_kube_play(deployment, image, grpc_port, metrics_port):
     missing = set(addresses) - {var["name"] for var in env}
     if missing:
         sys.exit(f"the Deployment sets no {', '.join(sorted(missing))}: update kube-play.py")
-    for var in env:
-        var["value"] = addresses.get(var["name"], var["value"])
     # The image's `clamp-planner health` (its HEALTHCHECK) calls CLAMP_HEALTH_ADDR.
-    env.append({"name": "CLAMP_HEALTH_ADDR", "value": addresses["CLAMP_LISTEN"]})
+    addresses["CLAMP_HEALTH_ADDR"] = addresses["CLAMP_LISTEN"]
+    env[:] = [var for var in env if var["name"] not in addresses]
+    env += [{"name": name, "value": value} for name, value in addresses.items()]
     # The probes name the gRPC port; on the host's network it is the one given.
     for probe in ("startupProbe", "readinessProbe", "livenessProbe"):
         if "grpc" in container.get(probe, {}):

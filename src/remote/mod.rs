@@ -62,10 +62,12 @@ impl RemotePlanner {
             .iter()
             .map(|url| {
                 let url = url.as_ref();
-                Endpoint::from_shared(url.to_owned()).map_err(|e| RemoteError::Address {
-                    url: url.into(),
-                    reason: e.to_string(),
-                })
+                Endpoint::from_shared(url.to_owned())
+                    .map(with_liveness)
+                    .map_err(|e| RemoteError::Address {
+                        url: url.into(),
+                        reason: e.to_string(),
+                    })
             })
             .collect::<Result<Vec<_>, _>>()?;
         // At least one must answer now, or the address list is most likely wrong.
@@ -109,6 +111,22 @@ impl RemotePlanner {
     }
 }
 
+/// Bounds on a replica that went silent without closing its connections (a partition, a
+/// dead node): a connection attempt gives up after `CONNECT_TIMEOUT`, and an open
+/// connection whose PINGs go unanswered for `KEEPALIVE_TIMEOUT` is closed (which also ends
+/// its health watch, so the replica leaves the balancer).
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
+const KEEPALIVE_INTERVAL: Duration = Duration::from_secs(10);
+const KEEPALIVE_TIMEOUT: Duration = Duration::from_secs(5);
+
+fn with_liveness(endpoint: Endpoint) -> Endpoint {
+    endpoint
+        .connect_timeout(CONNECT_TIMEOUT)
+        .http2_keep_alive_interval(KEEPALIVE_INTERVAL)
+        .keep_alive_timeout(KEEPALIVE_TIMEOUT)
+        .keep_alive_while_idle(true)
+}
+
 impl RemotePlanner {
     /// How many calls were sent again because their transport lost them (`ATTEMPTS`).
     pub fn resent(&self) -> u64 {
@@ -150,7 +168,18 @@ impl PlannerBackend for RemotePlanner {
             let remaining = self.timeout.saturating_sub(started.elapsed());
             let mut request = tonic::Request::new(message.clone());
             request.set_timeout(remaining);
-            match self.runtime.block_on(self.client.plan_followers(request)) {
+            // The client-side bound too: `set_timeout` is enforced inside a connection, and a
+            // balanced channel with no SERVING replica waits for one without any deadline.
+            let client = &mut self.client;
+            let call =
+                async { tokio::time::timeout(remaining, client.plan_followers(request)).await };
+            let answer = self.runtime.block_on(call).unwrap_or_else(|_| {
+                Err(tonic::Status::deadline_exceeded(format!(
+                    "no answer within the {} ms deadline (no replica SERVING?)",
+                    self.timeout.as_millis()
+                )))
+            });
+            match answer {
                 Ok(response) => break response,
                 Err(status)
                     if attempt < ATTEMPTS
@@ -160,8 +189,10 @@ impl PlannerBackend for RemotePlanner {
                     attempt += 1;
                     self.resent += 1;
                     // The channel reconnects on the next call; a short pause lets a closing
-                    // connection go first.
-                    std::thread::sleep(Duration::from_millis(5));
+                    // connection go first. On the runtime, so that the replicas' health
+                    // watches run meanwhile and a gone one can leave the balancer.
+                    let pause = async { tokio::time::sleep(Duration::from_millis(5)).await };
+                    self.runtime.block_on(pause);
                 }
                 Err(status) => {
                     return Err(BackendError::Remote(format!(

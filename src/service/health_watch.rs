@@ -109,10 +109,10 @@ mod tests {
     use super::*;
 
     fn watching(
-        status: &watch::Sender<ServingStatus>,
+        status: watch::Receiver<ServingStatus>,
         drain: Drain,
     ) -> UntilDrained<impl Stream<Item = Result<HealthCheckResponse, Status>> + Unpin> {
-        let statuses = WatchStream::new(status.subscribe()).map(|status| {
+        let statuses = WatchStream::new(status).map(|status| {
             Ok(HealthCheckResponse {
                 status: status as i32,
             })
@@ -134,7 +134,10 @@ mod tests {
     async fn a_serving_watch_ends_after_the_drains_not_serving() {
         let (status, _) = watch::channel(ServingStatus::Serving);
         let (drain_tx, drain_rx) = tokio::sync::oneshot::channel::<()>();
-        let mut stream = watching(&status, Box::pin(async { drain_rx.await.unwrap() }));
+        let mut stream = watching(
+            status.subscribe(),
+            Box::pin(async { drain_rx.await.unwrap() }),
+        );
         assert_eq!(
             next_status(&mut stream).await,
             Some(ServingStatus::Serving as i32)
@@ -149,9 +152,36 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn a_watch_already_waiting_when_the_drain_begins_ends_after_not_serving() {
+        let (status, _) = watch::channel(ServingStatus::Serving);
+        let (drain_tx, drain_rx) = tokio::sync::oneshot::channel::<()>();
+        let mut stream = watching(
+            status.subscribe(),
+            Box::pin(async { drain_rx.await.unwrap() }),
+        );
+        assert_eq!(
+            next_status(&mut stream).await,
+            Some(ServingStatus::Serving as i32)
+        );
+        // The rest of the stream, read by a task already waiting for its next status.
+        let rest = tokio::spawn(async move {
+            let mut seen = Vec::new();
+            while let Some(status) = next_status(&mut stream).await {
+                seen.push(status);
+            }
+            seen
+        });
+        tokio::task::yield_now().await;
+        drain_tx.send(()).unwrap();
+        tokio::task::yield_now().await;
+        status.send(ServingStatus::NotServing).unwrap();
+        assert_eq!(rest.await.unwrap(), [ServingStatus::NotServing as i32]);
+    }
+
+    #[tokio::test]
     async fn a_watch_opened_while_draining_gets_not_serving_first() {
         let (status, _) = watch::channel(ServingStatus::NotServing);
-        let mut stream = watching(&status, Box::pin(std::future::ready(())));
+        let mut stream = watching(status.subscribe(), Box::pin(std::future::ready(())));
         assert_eq!(
             next_status(&mut stream).await,
             Some(ServingStatus::NotServing as i32)
@@ -162,7 +192,7 @@ mod tests {
     #[tokio::test]
     async fn without_a_drain_a_not_serving_watch_goes_on() {
         let (status, _) = watch::channel(ServingStatus::NotServing);
-        let mut stream = watching(&status, Box::pin(std::future::pending()));
+        let mut stream = watching(status.subscribe(), Box::pin(std::future::pending()));
         assert_eq!(
             next_status(&mut stream).await,
             Some(ServingStatus::NotServing as i32)
