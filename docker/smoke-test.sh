@@ -44,8 +44,11 @@ revision="$(git -C "$root" rev-parse HEAD 2>/dev/null || echo unknown)"
 git -C "$root" diff --quiet HEAD -- 2>/dev/null || revision="$revision-dirty"
 say "building $image (version $version, revision $revision)"
 previous="$(podman image inspect --format '{{.Id}}' "$image" 2>/dev/null || true)"
-podman build --quiet --format docker --build-arg VERSION="$version" --build-arg REVISION="$revision" \
-  -f docker/Dockerfile -t "$image" "$root/target/image" >/dev/null
+# --no-cache: buildah 1.28 reuses a cached LABEL step whatever its build args, so the image
+# kept the revision of the first build (caught by the label check below); the layers here are
+# one COPY of the binary, so nothing is lost.
+podman build --quiet --no-cache --format docker --build-arg VERSION="$version" \
+  --build-arg REVISION="$revision" -f docker/Dockerfile -t "$image" "$root/target/image" >/dev/null
 # The tag's earlier image, untagged now (unless a container still uses it).
 if [ -n "$previous" ] && [ "$previous" != "$(podman image inspect --format '{{.Id}}' "$image")" ]; then
   podman rmi "$previous" >/dev/null 2>&1 || true

@@ -51,9 +51,11 @@ say "podman-compose build planner (docker/Dockerfile.build on $rust_image, profi
 start=$SECONDS
 # podman-compose does not pass compose's build.network on, and a bridge network is not an
 # option here: the build's RUN steps use the host's network. podman builds OCI images unless
-# told otherwise, and OCI images have no HEALTHCHECK.
+# told otherwise, and OCI images have no HEALTHCHECK. --no-cache: buildah 1.28 reuses a cached
+# LABEL step whatever its build args (a stale revision label); the cache mounts still keep the
+# crates and compiled dependencies, so only the crate itself is compiled again.
 "$root/.venv/bin/podman-compose" -f docker/compose.yaml \
-  --podman-build-args='--network host --format docker' build planner >"$work/build.log" 2>&1 \
+  --podman-build-args='--network host --format docker --no-cache' build planner >"$work/build.log" 2>&1 \
   || { tail -30 "$work/build.log"; fail "compose build"; }
 # The build stage of an earlier run (gigabytes): its cache mounts hold what a rebuild reuses.
 podman image prune -f >/dev/null
