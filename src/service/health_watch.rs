@@ -130,8 +130,12 @@ mod tests {
         stream.next().await.map(|item| item.unwrap().status)
     }
 
-    #[tokio::test]
-    async fn a_serving_watch_ends_after_the_drains_not_serving() {
+    /// A watch that has sent SERVING, the sender of its statuses, and its drain's trigger.
+    async fn serving_watch() -> (
+        watch::Sender<ServingStatus>,
+        tokio::sync::oneshot::Sender<()>,
+        UntilDrained<impl Stream<Item = Result<HealthCheckResponse, Status>> + Unpin>,
+    ) {
         let (status, _) = watch::channel(ServingStatus::Serving);
         let (drain_tx, drain_rx) = tokio::sync::oneshot::channel::<()>();
         let mut stream = watching(
@@ -142,6 +146,12 @@ mod tests {
             next_status(&mut stream).await,
             Some(ServingStatus::Serving as i32)
         );
+        (status, drain_tx, stream)
+    }
+
+    #[tokio::test]
+    async fn a_serving_watch_ends_after_the_drains_not_serving() {
+        let (status, drain_tx, mut stream) = serving_watch().await;
         status.send(ServingStatus::NotServing).unwrap();
         drain_tx.send(()).unwrap();
         assert_eq!(
@@ -153,16 +163,7 @@ mod tests {
 
     #[tokio::test]
     async fn a_watch_already_waiting_when_the_drain_begins_ends_after_not_serving() {
-        let (status, _) = watch::channel(ServingStatus::Serving);
-        let (drain_tx, drain_rx) = tokio::sync::oneshot::channel::<()>();
-        let mut stream = watching(
-            status.subscribe(),
-            Box::pin(async { drain_rx.await.unwrap() }),
-        );
-        assert_eq!(
-            next_status(&mut stream).await,
-            Some(ServingStatus::Serving as i32)
-        );
+        let (status, drain_tx, mut stream) = serving_watch().await;
         // The rest of the stream, read by a task already waiting for its next status.
         let rest = tokio::spawn(async move {
             let mut seen = Vec::new();
