@@ -36,7 +36,7 @@ use tower_http::timeout::{TimeoutBody, TimeoutError};
 
 use super::config::{ConnectionOptions, MAX_SETTING, ServeConfig};
 use super::deadline;
-use super::errors::ServiceError;
+use super::errors::{Millis, ServiceError};
 use super::metrics;
 
 /// A compute permit. Its release records how long it was held, for the expected wait.
@@ -196,11 +196,11 @@ impl Permits {
             Refusal::QueueFull => self.overloaded(),
             Refusal::WaitTooLong => ServiceError::QueueWaitTooLong {
                 limit: self.limit,
-                max_ms: self.max_queue_wait.as_millis(),
+                max: Millis(self.max_queue_wait),
             },
             Refusal::QueueTimeout => ServiceError::QueueTimeout {
                 limit: self.limit,
-                max_ms: self.max_queue_wait.as_millis(),
+                max: Millis(self.max_queue_wait),
             },
         }
     }
@@ -286,9 +286,7 @@ fn admit(
             })
             .map_err(move |error| {
                 if !idle.is_zero() && error.is::<TimeoutError>() {
-                    return tonic::Status::from(ServiceError::BodyStalled {
-                        idle_ms: idle.as_millis(),
-                    });
+                    return tonic::Status::from(ServiceError::BodyStalled { idle: Millis(idle) });
                 }
                 let _ = noted.failed.set(error.to_string());
                 tonic::Status::from_error(error)
@@ -359,9 +357,9 @@ where
         if Instant::now() >= allowed {
             let error = ServiceError::UploadTooSlow {
                 received,
-                elapsed_ms: admitted_at.elapsed().as_millis(),
+                elapsed: Millis(admitted_at.elapsed()),
                 rate: bounds.min_upload_rate,
-                grace_ms: bounds.upload_grace.as_millis(),
+                grace: Millis(bounds.upload_grace),
             };
             return Ok(tonic::Status::from(error).into_http());
         }
@@ -398,8 +396,8 @@ where
         let timeout = deadline::request_timeout(request.extensions(), self.permits.default_timeout);
         let until = deadline::deadline(start, timeout);
         let exceeded = move || ServiceError::DeadlineExceeded {
-            elapsed_ms: start.elapsed().as_millis(),
-            deadline_ms: timeout.as_millis(),
+            elapsed: Millis(start.elapsed()),
+            deadline: Millis(timeout),
         };
         let connections = &self.permits.connections;
         let bounds = CallBounds {

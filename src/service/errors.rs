@@ -1,5 +1,8 @@
 //! The one place where failures become gRPC statuses (no handler builds a `Status` itself).
 
+use std::fmt;
+use std::time::Duration;
+
 use tonic::{Code, Status};
 
 use crate::cancel::Interrupted;
@@ -30,37 +33,37 @@ pub enum ServiceError {
     /// clients and dashboards can group them.
     #[error(
         "server overloaded: limit max_concurrent_requests = {limit} reached and the expected \
-         wait for a permit exceeds max_queue_wait = {max_ms} ms; retry with backoff"
+         wait for a permit exceeds max_queue_wait = {max}; retry with backoff"
     )]
-    QueueWaitTooLong { limit: usize, max_ms: u128 },
+    QueueWaitTooLong { limit: usize, max: Millis },
     /// Queued, and no compute permit came within `max_queue_wait`.
     #[error(
         "server overloaded: limit max_concurrent_requests = {limit} reached and no permit \
-         freed within max_queue_wait = {max_ms} ms; retry with backoff"
+         freed within max_queue_wait = {max}; retry with backoff"
     )]
-    QueueTimeout { limit: usize, max_ms: u128 },
+    QueueTimeout { limit: usize, max: Millis },
     /// The client's deadline (or the server's default timeout) passed before the answer.
-    #[error("deadline exceeded after {elapsed_ms} ms (deadline {deadline_ms} ms)")]
-    DeadlineExceeded { elapsed_ms: u128, deadline_ms: u128 },
+    #[error("deadline exceeded after {elapsed} (deadline {deadline})")]
+    DeadlineExceeded { elapsed: Millis, deadline: Millis },
     /// An admitted request's message stopped arriving (the client stalled or vanished
     /// mid-upload) for longer than `body_idle_timeout`.
     #[error(
-        "the request's message stalled: no data for body_idle_timeout = {idle_ms} ms; the call \
-         was ended to free its compute permit"
+        "the request's message stalled: no data for body_idle_timeout = {idle}; the call was \
+         ended to free its compute permit"
     )]
-    BodyStalled { idle_ms: u128 },
+    BodyStalled { idle: Millis },
     /// An admitted request's message arrived slower than `min_upload_rate` once
     /// `upload_grace` had passed (a client dripping its bytes keeps resetting the idle timer).
     #[error(
-        "the request's message arrived too slowly: {received} bytes in {elapsed_ms} ms, under \
-         min_upload_rate = {rate} bytes/s after upload_grace = {grace_ms} ms; the call was \
-         ended to free its compute permit"
+        "the request's message arrived too slowly: {received} bytes in {elapsed}, under \
+         min_upload_rate = {rate} bytes/s after upload_grace = {grace}; the call was ended to \
+         free its compute permit"
     )]
     UploadTooSlow {
         received: u64,
-        elapsed_ms: u128,
+        elapsed: Millis,
         rate: u64,
-        grace_ms: u128,
+        grace: Millis,
     },
     /// The request's stream failed before its message arrived: the client reset it, its
     /// connection closed or stopped answering PINGs, or it broke the protocol.
@@ -72,6 +75,24 @@ pub enum ServiceError {
     /// A bug: a panic in the computation, caught so the server stays up.
     #[error("internal error: {0}")]
     Internal(String),
+}
+
+/// A duration in a message, in milliseconds to the microsecond: `50 ms`, `0.5 ms`,
+/// `10001.234 ms`. Whole milliseconds alone would print a configured 500 µs bound as "0 ms".
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Millis(pub Duration);
+
+impl fmt::Display for Millis {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let micros = self.0.as_micros();
+        let (whole, fraction) = (micros / 1000, micros % 1000);
+        if fraction == 0 {
+            write!(f, "{whole} ms")
+        } else {
+            let digits = format!("{fraction:03}");
+            write!(f, "{whole}.{} ms", digits.trim_end_matches('0'))
+        }
+    }
 }
 
 impl ServiceError {
@@ -109,7 +130,7 @@ impl From<ServiceError> for Status {
 
 /// Maps a planner failure. Validation has already ruled out `NoLeader`/`NoFollower`/`NoActions`,
 /// but they are still mapped to `INVALID_ARGUMENT` rather than trusted away.
-pub fn from_plan_error(error: PlanError, elapsed_ms: u128, deadline_ms: u128) -> ServiceError {
+pub fn from_plan_error(error: PlanError, elapsed: Duration, deadline: Duration) -> ServiceError {
     match error {
         PlanError::NoLeader => {
             ServiceError::invalid("robots", "no leader (at least one robot needs ROLE_LEADER)")
@@ -122,22 +143,20 @@ pub fn from_plan_error(error: PlanError, elapsed_ms: u128, deadline_ms: u128) ->
         // Conversion validates every field first, so what reaches here is the planner's own
         // numerical refusal (e.g. a singular predicted covariance): about the request as a whole.
         PlanError::InvalidProblem(reason) => ServiceError::invalid("request", reason),
-        PlanError::Interrupted(interrupted) => {
-            from_interrupted(interrupted, elapsed_ms, deadline_ms)
-        }
+        PlanError::Interrupted(interrupted) => from_interrupted(interrupted, elapsed, deadline),
     }
 }
 
 /// Maps a cooperative cancellation.
 pub fn from_interrupted(
     interrupted: Interrupted,
-    elapsed_ms: u128,
-    deadline_ms: u128,
+    elapsed: Duration,
+    deadline: Duration,
 ) -> ServiceError {
     match interrupted {
         Interrupted::DeadlineExceeded => ServiceError::DeadlineExceeded {
-            elapsed_ms,
-            deadline_ms,
+            elapsed: Millis(elapsed),
+            deadline: Millis(deadline),
         },
         Interrupted::Cancelled => ServiceError::Cancelled,
     }
@@ -186,13 +205,45 @@ mod tests {
 
     #[test]
     fn interruptions_map_to_deadline_and_cancelled() {
+        let (elapsed, deadline) = (Duration::from_millis(5), Duration::from_millis(4));
+        let exceeded = from_plan_error(
+            PlanError::Interrupted(Interrupted::DeadlineExceeded),
+            elapsed,
+            deadline,
+        );
+        assert_eq!(exceeded.code(), Code::DeadlineExceeded);
         assert_eq!(
-            from_plan_error(PlanError::Interrupted(Interrupted::DeadlineExceeded), 5, 4).code(),
-            Code::DeadlineExceeded
+            exceeded.to_string(),
+            "deadline exceeded after 5 ms (deadline 4 ms)"
         );
         assert_eq!(
-            from_interrupted(Interrupted::Cancelled, 0, 0).code(),
+            from_interrupted(Interrupted::Cancelled, Duration::ZERO, Duration::ZERO).code(),
             Code::Cancelled
+        );
+    }
+
+    #[test]
+    fn durations_print_in_milliseconds_to_the_microsecond() {
+        let ms = |micros| Millis(Duration::from_micros(micros)).to_string();
+        assert_eq!(ms(50_000), "50 ms");
+        assert_eq!(ms(500), "0.5 ms");
+        assert_eq!(ms(1_250), "1.25 ms");
+        assert_eq!(ms(10_001_234), "10001.234 ms");
+        assert_eq!(ms(7), "0.007 ms");
+        assert_eq!(ms(0), "0 ms");
+        // Nanoseconds are below the messages' resolution.
+        assert_eq!(Millis(Duration::from_nanos(400)).to_string(), "0 ms");
+    }
+
+    #[test]
+    fn a_sub_millisecond_bound_is_named_as_configured() {
+        let shed = ServiceError::QueueTimeout {
+            limit: 4,
+            max: Millis(Duration::from_micros(500)),
+        };
+        assert!(
+            shed.to_string().contains("max_queue_wait = 0.5 ms"),
+            "{shed}"
         );
     }
 }

@@ -19,7 +19,7 @@ use super::admission::Permits;
 use super::config::{Limits, ServeConfig};
 use super::convert;
 use super::deadline;
-use super::errors::{self, ServiceError};
+use super::errors::{self, Millis, ServiceError};
 use super::metrics;
 
 /// How often (in links) PredictConnectivity checks its deadline: a check costs a clock read,
@@ -94,8 +94,8 @@ impl PlannerService {
         let timeout = deadline::request_timeout(extensions, self.default_timeout);
         let deadline = deadline::deadline(start, timeout);
         let exceeded = || ServiceError::DeadlineExceeded {
-            elapsed_ms: start.elapsed().as_millis(),
-            deadline_ms: timeout.as_millis(),
+            elapsed: Millis(start.elapsed()),
+            deadline: Millis(timeout),
         };
         if placement == Placement::Inline {
             let _permit = permit;
@@ -366,7 +366,7 @@ impl pb::planner_service_server::PlannerService for PlannerService {
                 let threads = spare_threads(cores, permits.in_use());
                 let input = convert::predict_input(&message, &limits)?;
                 let predictions = predict_links(&input.queries, input.method, cancel, threads)
-                    .map_err(|i| errors::from_interrupted(i, 0, 0))?;
+                    .map_err(|i| errors::from_interrupted(i, Duration::ZERO, Duration::ZERO))?;
                 metrics::record_links_predicted(predictions.len());
                 Ok(convert::predict_response(
                     &predictions,
@@ -400,7 +400,7 @@ impl pb::planner_service_server::PlannerService for PlannerService {
             .run(RPC, &extensions, placement, move |cancel| {
                 let input = convert::plan_input(&message, &limits)?;
                 let plan = planner::plan(&input.problem, &input.options, cancel)
-                    .map_err(|e| errors::from_plan_error(e, 0, 0))?;
+                    .map_err(|e| errors::from_plan_error(e, Duration::ZERO, Duration::ZERO))?;
                 metrics::record_planner_work(plan.states_evaluated, plan.actions_evaluated);
                 Ok(convert::plan_response(&input.problem.team, &plan))
             })
