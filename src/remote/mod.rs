@@ -109,6 +109,11 @@ impl RemotePlanner {
             resent: 0,
         })
     }
+
+    /// How many calls were sent again because their transport lost them (`ATTEMPTS`).
+    pub fn resent(&self) -> u64 {
+        self.resent
+    }
 }
 
 /// Bounds on a replica that went silent without closing its connections (a partition, a
@@ -125,13 +130,6 @@ fn with_liveness(endpoint: Endpoint) -> Endpoint {
         .http2_keep_alive_interval(KEEPALIVE_INTERVAL)
         .keep_alive_timeout(KEEPALIVE_TIMEOUT)
         .keep_alive_while_idle(true)
-}
-
-impl RemotePlanner {
-    /// How many calls were sent again because their transport lost them (`ATTEMPTS`).
-    pub fn resent(&self) -> u64 {
-        self.resent
-    }
 }
 
 /// Attempts per plan. A call its connection lost is sent again: tonic's client does not move

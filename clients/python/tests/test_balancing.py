@@ -8,28 +8,13 @@ Retries are off (`max_attempts=1`): a call that a replica's drain cost would fai
 
 from __future__ import annotations
 
-import numpy as np
-
-from clamp_planner import Anchor, PlannerClient, Robot, Team
+from clamp_planner import PlannerClient
+from teams import table_one_team
 
 # The channel's authority is by default its target; a list of addresses is no valid
 # `:authority` (the server's HTTP/2 stack resets such streams with PROTOCOL_ERROR), so name
 # the service, as the headless Service's DNS name does.
 BALANCED = [("grpc.lb_policy_name", "round_robin"), ("grpc.default_authority", "clamp-planner:50051")]
-
-
-def _paper_team() -> Team:
-    q = 0.04 * np.eye(2)
-    return Team(
-        robots=[
-            Robot("r1", "leader", (0.0, 3.0), motion_noise=q, control=(0.6, 0.8)),
-            Robot("r2", "follower", (3.0, 5.0), motion_noise=q),
-            Robot("r3", "follower", (4.0, 2.0), motion_noise=q),
-        ],
-        anchors=[Anchor("A", (0.0, 0.0))],
-        covariance=0.1 * np.eye(6),
-        range=5.0,
-    )
 
 
 def _balanced_client(*targets: str) -> PlannerClient:
@@ -39,7 +24,7 @@ def _balanced_client(*targets: str) -> PlannerClient:
 
 def test_round_robin_spreads_the_calls_over_every_replica(start_server):
     replicas = [start_server(metrics=True) for _ in range(2)]
-    team = _paper_team()
+    team = table_one_team()
     calls = 40
     with _balanced_client(*(r.target for r in replicas)) as client:
         client.wait_until_serving()
@@ -57,7 +42,7 @@ def test_a_draining_replica_loses_no_call_of_a_balanced_client(start_server):
     # The draining server sends GOAWAY and closes its listener; the channel stops picking
     # it and the calls go to the other replica, none failing.
     leaving, staying = start_server(metrics=True), start_server(metrics=True)
-    team = _paper_team()
+    team = table_one_team()
     before, after = 40, 200
     with _balanced_client(leaving.target, staying.target) as client:
         client.wait_until_serving()

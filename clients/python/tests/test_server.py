@@ -14,9 +14,9 @@ import pytest
 from clamp_planner import SERVICE_NAME, Anchor, Method, PlannerError, Robot, Team
 from clamp_planner.loop import ClampLoop
 from clamp_planner.world import Layout
+from teams import Q, table_one_team
 
 ACTIONS = [np.array(a, dtype=float) for a in ((0, 1), (0, -1), (1, 0), (-1, 0), (0, 0))]
-Q = np.diag([0.04, 0.04])
 R = 0.01 * np.eye(2)
 
 
@@ -30,21 +30,6 @@ def _ncx2_cdf_df2(y: float, noncentrality: float) -> float:
         tail = math.exp(-half_y) * sum(math.exp(i * math.log(half_y) - math.lgamma(i + 1)) for i in range(j + 1)) if half_y > 0 else 1.0
         total += weight * (1.0 - tail)
     return total
-
-
-def _table_one_team(**overrides) -> Team:
-    fields = dict(
-        robots=[
-            Robot("r1", "leader", (0.0, 3.0), motion_noise=Q, control=(0.6, 0.8)),
-            Robot("r2", "follower", (3.0, 5.0), motion_noise=Q),
-            Robot("r3", "follower", (4.0, 2.0), motion_noise=Q),
-        ],
-        anchors=[Anchor("A", (0.0, 0.0))],
-        covariance=np.diag([0.3, 0.2, 0.1, 0.15, 0.05, 0.25]),
-        range=5.0,
-    )
-    fields.update(overrides)
-    return Team(**fields)
 
 
 # --- health -------------------------------------------------------------------------------
@@ -207,7 +192,7 @@ def _expected_cost(client, team: Team, follower_moves: dict[int, np.ndarray]) ->
 
 
 def test_plan_is_the_argmin_of_the_expected_cost_recomputed_in_numpy(client):
-    team = _table_one_team()
+    team = table_one_team()
     plan = client.plan_followers(team)
     assert [c.robot_id for c in plan.commands] == ["r2", "r3"]
     d = plan.diagnostics
@@ -224,7 +209,7 @@ def test_plan_is_the_argmin_of_the_expected_cost_recomputed_in_numpy(client):
 
 
 def test_mean_distance_policy_plans_too(client):
-    plan = client.plan_followers(_table_one_team(policy="mean-distance", model="range"))
+    plan = client.plan_followers(table_one_team(policy="mean-distance", model="range"))
     assert len(plan.commands) == 2
     assert all(any(np.array_equal(c.control, u) for u in ACTIONS) for c in plan.commands)
     assert all(link.probability in (0.0, 1.0) for link in plan.diagnostics.links)
@@ -232,30 +217,30 @@ def test_mean_distance_policy_plans_too(client):
 
 def test_custom_follower_actions_are_used(client):
     actions = [(0.5, 0.5), (-0.5, 0.0)]
-    plan = client.plan_followers(_table_one_team(follower_actions=actions))
+    plan = client.plan_followers(table_one_team(follower_actions=actions))
     for command in plan.commands:
         assert any(np.allclose(command.control, a) for a in actions)
 
 
 def test_nan_robot_mean_is_invalid_argument_with_the_field_path(client):
-    team = _table_one_team()
+    team = table_one_team()
     robots = list(team.robots)
     robots[0] = Robot("r1", "leader", (math.nan, 3.0), motion_noise=Q)
     with pytest.raises(PlannerError) as caught:
-        client.plan_followers(_table_one_team(robots=robots))
+        client.plan_followers(table_one_team(robots=robots))
     assert caught.value.code is grpc.StatusCode.INVALID_ARGUMENT
     assert "robots[0].mean" in caught.value.details
 
 
 def test_wrong_covariance_size_is_invalid_argument(client):
     with pytest.raises(PlannerError) as caught:
-        client.plan_followers(_table_one_team(covariance=np.eye(4)))
+        client.plan_followers(table_one_team(covariance=np.eye(4)))
     assert caught.value.code is grpc.StatusCode.INVALID_ARGUMENT
     assert "covariance" in caught.value.details
 
 
 def test_team_without_follower_is_invalid_argument(client):
-    team = _table_one_team(
+    team = table_one_team(
         robots=[Robot("r1", "leader", (0.0, 3.0), motion_noise=Q)], covariance=0.1 * np.eye(2)
     )
     with pytest.raises(PlannerError) as caught:
@@ -266,14 +251,14 @@ def test_team_without_follower_is_invalid_argument(client):
 
 def test_duplicate_ids_are_invalid_argument(client):
     with pytest.raises(PlannerError) as caught:
-        client.plan_followers(_table_one_team(anchors=[Anchor("r2", (0.0, 0.0))]))
+        client.plan_followers(table_one_team(anchors=[Anchor("r2", (0.0, 0.0))]))
     assert caught.value.code is grpc.StatusCode.INVALID_ARGUMENT
     assert "r2" in caught.value.details
 
 
 def test_deadline_on_a_heavy_plan_is_the_servers_deadline_exceeded(client):
     followers = [Robot(f"f{i}", "follower", (float(i), 1.0), motion_noise=Q) for i in range(5)]
-    team = _table_one_team(
+    team = table_one_team(
         robots=[Robot("r1", "leader", (0.0, 3.0), motion_noise=Q)] + followers,
         covariance=0.1 * np.eye(12),
         method="monte-carlo",
