@@ -1,3 +1,7 @@
+//! `clamp-planner`: serve, check health, simulate, reproduce the paper, load-test.
+
+mod cli;
+
 use clap::Parser;
 
 /// mimalloc instead of glibc's malloc: a request allocates a few hundred small, short-lived
@@ -8,10 +12,10 @@ use clap::Parser;
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> std::process::ExitCode {
-    match clamp_planner::cli::run(clamp_planner::cli::Cli::parse()) {
+    match cli::run(cli::Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(error) => {
-            eprintln!("error: {}", clamp_planner::cli::describe(error.as_ref()));
+            eprintln!("error: {}", cli::describe(error.as_ref()));
             std::process::ExitCode::FAILURE
         }
     }

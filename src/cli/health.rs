@@ -7,10 +7,10 @@ use tonic::transport::Endpoint;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
 
-use crate::service::config::parse_duration;
+use clamp_server::parse_duration;
 
 #[derive(Debug, clap::Args)]
-pub struct HealthArgs {
+pub(crate) struct HealthArgs {
     /// Server address, `HOST:PORT` or a full `http://HOST:PORT` URI.
     #[arg(long, env = "CLAMP_HEALTH_ADDR", default_value = "127.0.0.1:50051")]
     pub addr: String,
@@ -34,7 +34,7 @@ enum HealthError {
     },
 }
 
-pub fn run(args: HealthArgs) -> Result<(), Box<dyn std::error::Error>> {
+pub(super) fn run(args: HealthArgs) -> Result<(), Box<dyn std::error::Error>> {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()?;

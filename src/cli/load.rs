@@ -4,18 +4,18 @@ use std::time::Duration;
 
 use clap::{Args, ValueEnum};
 
-use crate::load::{Bound, LoadConfig, MAX_LINKS, Rpc, Team, Workload};
-use crate::proto::clamp_v1::PredictionMethod;
+use clamp_api::pb::PredictionMethod;
+use clamp_load::{Bound, LoadConfig, MAX_LINKS, Rpc, Team, Workload};
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum RpcArg {
+pub(crate) enum RpcArg {
     PredictConnectivity,
     PlanFollowers,
     Health,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum MethodArg {
+pub(crate) enum MethodArg {
     Exact,
     Paper,
     Series,
@@ -25,7 +25,7 @@ pub enum MethodArg {
 
 /// How PredictConnectivity requests carry their links.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum WireArg {
+pub(crate) enum WireArg {
     /// One `LinkQuery` message per link (`links`).
     Nested,
     /// Packed columns (`link_columns`), answered as `prediction_columns`.
@@ -33,7 +33,7 @@ pub enum WireArg {
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
-pub enum FormatArg {
+pub(crate) enum FormatArg {
     Text,
     Json,
 }
@@ -41,7 +41,7 @@ pub enum FormatArg {
 /// Load-tests a running server: closed loop at a fixed concurrency, bounded in time or count.
 #[derive(Debug, Args)]
 #[command(group(clap::ArgGroup::new("bound").required(true).args(["duration", "requests"])))]
-pub struct LoadArgs {
+pub(crate) struct LoadArgs {
     /// Server address, `http://HOST:PORT` (a bare `HOST:PORT` means http).
     #[arg(long)]
     pub target: String,
@@ -55,7 +55,7 @@ pub struct LoadArgs {
     #[arg(long, default_value_t = 1)]
     pub connections: usize,
     /// Run for this long (`500ms`, `10s`, `2m`; at most 24h): no call starts after it.
-    #[arg(long, value_parser = crate::service::parse_duration)]
+    #[arg(long, value_parser = clamp_server::parse_duration)]
     pub duration: Option<Duration>,
     /// Stop after this many calls.
     #[arg(long)]
@@ -78,7 +78,7 @@ pub struct LoadArgs {
     #[arg(long)]
     pub rate: Option<f64>,
     /// Per-call deadline, sent as grpc-timeout (at most 1h).
-    #[arg(long, value_parser = crate::service::parse_duration, default_value = "20s")]
+    #[arg(long, value_parser = clamp_server::parse_duration, default_value = "20s")]
     pub timeout: Duration,
     /// Seed of the generated requests.
     #[arg(long, default_value_t = 1)]
@@ -90,7 +90,7 @@ pub struct LoadArgs {
 
 impl LoadArgs {
     /// The library configuration these arguments describe.
-    pub fn config(&self) -> LoadConfig {
+    pub(crate) fn config(&self) -> LoadConfig {
         let rpc = match self.rpc {
             RpcArg::PredictConnectivity => Rpc::PredictConnectivity,
             RpcArg::PlanFollowers => Rpc::PlanFollowers,
@@ -140,12 +140,12 @@ fn parse_links(s: &str) -> Result<usize, String> {
 }
 
 /// Runs the load on a fresh multi-threaded runtime and prints the summary.
-pub fn run(args: LoadArgs) -> Result<(), Box<dyn std::error::Error>> {
+pub(crate) fn run(args: LoadArgs) -> Result<(), Box<dyn std::error::Error>> {
     let config = args.config();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
-    let summary = runtime.block_on(crate::load::run(config))?;
+    let summary = runtime.block_on(clamp_load::run(config))?;
     match args.format {
         FormatArg::Text => print!("{}", summary.to_text()),
         FormatArg::Json => println!("{}", summary.to_json()),

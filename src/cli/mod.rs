@@ -7,18 +7,18 @@ mod simulate;
 
 use clap::{Parser, Subcommand};
 
-pub mod load;
+pub(crate) mod load;
 
 /// clamp-planner: connectivity prediction and CLAMP-LF follower planning over gRPC.
 #[derive(Debug, Parser)]
 #[command(name = "clamp-planner", version, about)]
-pub struct Cli {
+pub(crate) struct Cli {
     #[command(subcommand)]
     pub command: Command,
 }
 
 #[derive(Debug, Subcommand)]
-pub enum Command {
+pub(crate) enum Command {
     /// Run the gRPC server (clamp.v1.PlannerService, health, reflection).
     // Boxed: the server's configuration is most of the enum's size.
     Serve(Box<serve::ServeArgs>),
@@ -33,7 +33,7 @@ pub enum Command {
 }
 
 /// Runs the parsed command line.
-pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
+pub(crate) fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
         Command::Serve(args) => serve::run(*args),
         Command::Health(args) => health::run(args),
@@ -46,7 +46,7 @@ pub fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
 /// An error with its chain of causes, `outer: cause: root cause`, each said once: a transport
 /// error alone ("transport error") does not tell a refused port from an unknown host. A cause
 /// whose text the message already holds (an error that prints its source) is not repeated.
-pub fn describe(error: &(dyn std::error::Error + 'static)) -> String {
+pub(crate) fn describe(error: &(dyn std::error::Error + 'static)) -> String {
     let mut message = error.to_string();
     let mut cause = error.source();
     while let Some(inner) = cause {

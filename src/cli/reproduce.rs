@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use crate::sim::reproduce::{Target, reproduce};
+use clamp_sim::reproduce::{Target, reproduce};
 
 /// Which result to regenerate (the command-line mirror of [`Target`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -26,7 +26,7 @@ impl From<TargetArg> for Target {
 }
 
 #[derive(Debug, clap::Args)]
-pub struct ReproduceArgs {
+pub(crate) struct ReproduceArgs {
     /// Which result to regenerate.
     #[arg(value_enum, default_value = "all")]
     pub target: TargetArg,
@@ -38,7 +38,7 @@ pub struct ReproduceArgs {
     pub quick: bool,
 }
 
-pub fn run(args: ReproduceArgs) -> Result<(), Box<dyn std::error::Error>> {
+pub(super) fn run(args: ReproduceArgs) -> Result<(), Box<dyn std::error::Error>> {
     let start = Instant::now();
     let written = reproduce(args.target.into(), &args.out, args.quick)?;
     for path in &written {

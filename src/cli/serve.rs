@@ -1,19 +1,19 @@
 //! `clamp-planner serve`: run the server until SIGTERM/SIGINT, then drain.
 
-use crate::service::{self, ServeConfig, telemetry};
+use clamp_server::{ServeConfig, telemetry};
 
 #[derive(Debug, clap::Args)]
-pub struct ServeArgs {
+pub(crate) struct ServeArgs {
     #[command(flatten)]
     pub config: ServeConfig,
 }
 
-pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error>> {
+pub(super) fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error>> {
     let config = args.config;
     telemetry::init(config.log_format, &config.log_level)?;
-    let runtime = service::runtime(&config)?;
+    let runtime = clamp_server::runtime(&config)?;
     runtime.block_on(async move {
-        let server = service::bind_and_start(config, shutdown_signal()).await?;
+        let server = clamp_server::bind_and_start(config, shutdown_signal()).await?;
         server.wait().await?;
         Ok::<_, Box<dyn std::error::Error>>(())
     })?;

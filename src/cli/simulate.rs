@@ -5,11 +5,11 @@ use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::remote::RemotePlanner;
-use crate::sim::{self, InProcess, PlannerBackend, Scenario, StepRecord};
+use clamp_sim::remote::RemotePlanner;
+use clamp_sim::{InProcess, PlannerBackend, Scenario, StepRecord};
 
 #[derive(Debug, clap::Args)]
-pub struct SimulateArgs {
+pub(crate) struct SimulateArgs {
     /// Scenario file (TOML, or JSON if it ends in .json); see `scenarios/`.
     #[arg(long)]
     pub scenario: PathBuf,
@@ -19,7 +19,7 @@ pub struct SimulateArgs {
     #[arg(long, value_delimiter = ',')]
     pub server: Vec<String>,
     /// Per-request deadline when planning through a server.
-    #[arg(long, default_value = "30s", value_parser = crate::service::config::parse_duration)]
+    #[arg(long, default_value = "30s", value_parser = clamp_server::parse_duration)]
     pub timeout: Duration,
     /// Write the run as CSV here.
     #[arg(long)]
@@ -43,7 +43,7 @@ fn describe(record: &StepRecord, ids: &[String]) -> String {
     )
 }
 
-pub fn run(args: SimulateArgs) -> Result<(), Box<dyn std::error::Error>> {
+pub(super) fn run(args: SimulateArgs) -> Result<(), Box<dyn std::error::Error>> {
     let scenario = Scenario::from_path(&args.scenario)?;
     let mut backend: Box<dyn PlannerBackend> = if args.server.is_empty() {
         Box::new(InProcess)
@@ -63,7 +63,7 @@ pub fn run(args: SimulateArgs) -> Result<(), Box<dyn std::error::Error>> {
                 .unwrap_or_else(|_| ProgressStyle::default_bar()),
         )
     };
-    let record = sim::run(&scenario, backend.as_mut(), |step| {
+    let record = clamp_sim::run(&scenario, backend.as_mut(), |step| {
         if args.lines {
             println!("{}", describe(step, &ids));
         } else {
@@ -84,7 +84,7 @@ pub fn run(args: SimulateArgs) -> Result<(), Box<dyn std::error::Error>> {
     );
     if let Some(path) = &args.out {
         let file = std::fs::File::create(path)?;
-        sim::write_run_csv(&record, std::io::BufWriter::new(file))?;
+        clamp_sim::write_run_csv(&record, std::io::BufWriter::new(file))?;
         println!("wrote {}", path.display());
     }
     Ok(())

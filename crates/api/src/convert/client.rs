@@ -1,0 +1,271 @@
+//! The client side of the contract: domain → request, response → domain. The server side
+//! ([`super`]) validates what these build, so they do not re-validate; the round-trip tests
+//! below hold the two sides to each other.
+
+use nalgebra::Vector2;
+
+use clamp_domain::belief::{Role, TeamBelief};
+use clamp_domain::link::Method;
+use clamp_domain::measurement::MeasurementModel;
+use clamp_domain::planner::{Plan, PlanOptions, PlannedLink, PlanningProblem, Policy, TieBreak};
+
+use crate::pb;
+
+/// A domain request the API cannot carry.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EncodeError {
+    /// The proto has one seed for Monte Carlo and the tie-break.
+    #[error("Monte Carlo and tie-break seeds differ; the API carries one seed")]
+    SeedsDiffer,
+}
+
+pub(crate) fn vec2(v: Vector2<f64>) -> pb::Vec2 {
+    pb::Vec2 { x: v.x, y: v.y }
+}
+
+pub(crate) fn cov2(m: &nalgebra::Matrix2<f64>) -> pb::Cov2 {
+    pb::Cov2 {
+        xx: m[(0, 0)],
+        xy: m[(0, 1)],
+        yy: m[(1, 1)],
+    }
+}
+
+/// The `PlanFollowers` request that carries `problem` and `options` exactly.
+pub fn plan_request(
+    problem: &PlanningProblem,
+    options: &PlanOptions,
+) -> Result<pb::PlanFollowersRequest, EncodeError> {
+    let team = &problem.team;
+    let dim = team.covariance.nrows();
+    let mut request = pb::PlanFollowersRequest {
+        robots: team
+            .robots
+            .iter()
+            .enumerate()
+            .map(|(i, r)| pb::Robot {
+                id: r.id.clone(),
+                role: match r.role {
+                    Role::Leader => pb::Role::Leader,
+                    Role::Follower => pb::Role::Follower,
+                } as i32,
+                mean: Some(vec2(team.position(i))),
+                motion_noise: Some(cov2(&r.motion_noise)),
+                control: Some(vec2(r.control)),
+            })
+            .collect(),
+        anchors: team
+            .anchors
+            .iter()
+            .map(|a| pb::Anchor {
+                id: a.id.clone(),
+                position: Some(vec2(a.position)),
+            })
+            .collect(),
+        // Row-major, as the proto says (nalgebra stores columns).
+        covariance: (0..dim)
+            .flat_map(|r| (0..dim).map(move |c| (r, c)))
+            .map(|(r, c)| team.covariance[(r, c)])
+            .collect(),
+        range: problem.range,
+        follower_actions: problem.follower_actions.iter().map(|&u| vec2(u)).collect(),
+        assume_independent: options.assume_independent,
+        epsilon: Some(options.epsilon),
+        delta: Some(options.delta),
+        state_budget: options.state_budget as u64,
+        action_budget: options.action_budget as u64,
+        policy: match options.policy {
+            Policy::ExpectedCost => pb::PlanningPolicy::ExpectedCost,
+            Policy::MeanDistance => pb::PlanningPolicy::MeanDistance,
+        } as i32,
+        ..Default::default()
+    };
+    match problem.model {
+        MeasurementModel::RelativePosition { noise } => {
+            request.measurement_model = pb::MeasurementModel::RelativePosition as i32;
+            request.relative_position_noise = Some(cov2(&noise));
+        }
+        MeasurementModel::Range { noise_variance } => {
+            request.measurement_model = pb::MeasurementModel::Range as i32;
+            request.range_noise_variance = noise_variance;
+        }
+    }
+    let mut seed = None;
+    request.prediction_method = match options.method {
+        Method::Exact => pb::PredictionMethod::Exact,
+        Method::Paper { degree } => {
+            request.series_degree = degree;
+            pb::PredictionMethod::Paper
+        }
+        Method::Series { degree } => {
+            request.series_degree = degree;
+            pb::PredictionMethod::Series
+        }
+        Method::MonteCarlo { samples, seed: s } => {
+            request.monte_carlo_samples = samples;
+            seed = Some(s);
+            pb::PredictionMethod::MonteCarlo
+        }
+        Method::MeanDistance => pb::PredictionMethod::MeanDistance,
+    } as i32;
+    request.tie_break = match options.tie_break {
+        TieBreak::First => pb::TieBreak::First,
+        TieBreak::Random { seed: s } => {
+            if seed.is_some_and(|m| m != s) {
+                // The proto has one seed for both; refuse rather than plan something else.
+                return Err(EncodeError::SeedsDiffer);
+            }
+            seed = Some(s);
+            pb::TieBreak::Random
+        }
+    } as i32;
+    request.seed = seed.unwrap_or(0);
+    Ok(request)
+}
+
+fn node_index(team: &TeamBelief, id: &str) -> Result<usize, String> {
+    let n = team.robots.len();
+    team.robots
+        .iter()
+        .position(|r| r.id == id)
+        .or_else(|| team.anchors.iter().position(|a| a.id == id).map(|i| n + i))
+        .ok_or_else(|| format!("response names unknown node {id:?}"))
+}
+
+/// The domain plan of a `PlanFollowers` response to a request about `team`. The API does
+/// not carry `unexplored_mass` and `uncertain_links`: they come back as 0 (see
+/// [`wire_view`]).
+pub fn plan_from_response(
+    team: &TeamBelief,
+    response: &pb::PlanFollowersResponse,
+) -> Result<Plan, String> {
+    let vector = |v: &Option<pb::Vec2>| {
+        v.as_ref()
+            .map_or(Vector2::zeros(), |v| Vector2::new(v.x, v.y))
+    };
+    Ok(Plan {
+        follower_controls: response
+            .commands
+            .iter()
+            .map(|c| Ok((node_index(team, &c.robot_id)?, vector(&c.control))))
+            .collect::<Result<_, String>>()?,
+        expected_cost: response.expected_cost,
+        cost_lower: response.expected_cost_lower,
+        cost_upper: response.expected_cost_upper,
+        cost_exact: response.cost_exact,
+        actions_exhaustive: response.actions_exhaustive,
+        states_evaluated: response.states_evaluated,
+        actions_evaluated: response.actions_evaluated,
+        links: response
+            .links
+            .iter()
+            .map(|l| {
+                Ok(PlannedLink {
+                    a: node_index(team, &l.node_a)?,
+                    b: node_index(team, &l.node_b)?,
+                    probability: l.probability,
+                    mean_distance: l.mean_distance,
+                })
+            })
+            .collect::<Result<_, String>>()?,
+        tied_actions: response.tied_actions,
+        unexplored_mass: 0.0,
+        uncertain_links: 0,
+    })
+}
+
+/// What of a plan crosses the wire: `plan` with the fields the API does not carry zeroed,
+/// for comparing an in-process plan with a remote one.
+pub fn wire_view(plan: &Plan) -> Plan {
+    Plan {
+        unexplored_mass: 0.0,
+        uncertain_links: 0,
+        ..plan.clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::convert::{plan_input, plan_response};
+    use crate::limits::Limits;
+    use clamp_domain::table1;
+    use nalgebra::Matrix2;
+
+    fn problem(range_model: bool) -> PlanningProblem {
+        let model = if range_model {
+            MeasurementModel::Range {
+                noise_variance: 0.02,
+            }
+        } else {
+            MeasurementModel::RelativePosition {
+                noise: Matrix2::new(0.01, 0.002, 0.002, 0.03),
+            }
+        };
+        table1::problem(0.01, model)
+    }
+
+    #[test]
+    fn request_decodes_on_the_server_to_the_same_problem_and_options() {
+        for range_model in [false, true] {
+            for options in [
+                PlanOptions::default(),
+                PlanOptions {
+                    policy: Policy::MeanDistance,
+                    method: Method::Paper { degree: 120 },
+                    assume_independent: true,
+                    tie_break: TieBreak::Random { seed: 9 },
+                    ..PlanOptions::default()
+                },
+            ] {
+                let problem = problem(range_model);
+                let request = plan_request(&problem, &options).unwrap();
+                let decoded = plan_input(&request, &Limits::default()).unwrap();
+                assert_eq!(decoded.problem, problem);
+                assert_eq!(decoded.options, options);
+            }
+        }
+    }
+
+    #[test]
+    fn response_decodes_to_the_plan_it_encodes() {
+        let problem = problem(false);
+        let plan = Plan {
+            follower_controls: vec![(1, Vector2::new(0.0, 1.0)), (2, Vector2::new(-1.0, 0.0))],
+            expected_cost: 0.1,
+            cost_lower: 0.09,
+            cost_upper: 0.11,
+            cost_exact: false,
+            actions_exhaustive: true,
+            states_evaluated: 7,
+            actions_evaluated: 25,
+            links: vec![PlannedLink {
+                a: 0,
+                b: 3,
+                probability: 0.5,
+                mean_distance: 4.0,
+            }],
+            tied_actions: 2,
+            unexplored_mass: 1e-6,
+            uncertain_links: 1,
+        };
+        let response = plan_response(&problem.team, &plan);
+        assert_eq!(
+            plan_from_response(&problem.team, &response).unwrap(),
+            wire_view(&plan)
+        );
+    }
+
+    #[test]
+    fn conflicting_seeds_are_refused() {
+        let options = PlanOptions {
+            method: Method::MonteCarlo {
+                samples: 10,
+                seed: 1,
+            },
+            tie_break: TieBreak::Random { seed: 2 },
+            ..PlanOptions::default()
+        };
+        assert!(plan_request(&problem(false), &options).is_err());
+    }
+}

@@ -1,0 +1,963 @@
+//! proto ↔ domain. Requests are parsed into domain types that can only be valid ("parse,
+//! don't validate"): every check happens here, once, naming the field path; nothing below
+//! re-checks. Absent-field rules are documented in `docs/service.md`.
+
+pub mod client;
+
+use std::collections::HashSet;
+
+use nalgebra::{DMatrix, DVector, Matrix2, SymmetricEigen, Vector2};
+
+use crate::limits::Limits;
+use crate::pb;
+use clamp_domain::belief::{Anchor, Robot, Role, TeamBelief};
+use clamp_domain::link::{
+    self, DEFAULT_MONTE_CARLO_SAMPLES, DEFAULT_SERIES_DEGREE, Method, NodeBelief,
+};
+use clamp_domain::measurement::MeasurementModel;
+use clamp_domain::planner::{self, Plan, PlanOptions, PlanningProblem, Policy, TieBreak};
+
+/// Why a request was refused: the field path and the reason, or the limit it exceeds.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RequestError {
+    /// Malformed input: `path` names the offending field (e.g. `links[3].a.covariance`).
+    #[error("{path}: {reason}")]
+    Invalid { path: String, reason: String },
+    /// The request is larger than a configured limit.
+    #[error("{path}: {got} exceeds the limit {limit} = {max}")]
+    LimitExceeded {
+        path: String,
+        limit: &'static str,
+        max: u64,
+        got: u64,
+    },
+}
+
+impl RequestError {
+    /// `Invalid` at `path` with `reason`.
+    pub fn invalid(path: impl Into<String>, reason: impl Into<String>) -> Self {
+        Self::Invalid {
+            path: path.into(),
+            reason: reason.into(),
+        }
+    }
+}
+
+type Result<T> = std::result::Result<T, RequestError>;
+
+/// Relative tolerance for symmetry and semi-definiteness of caller-supplied covariances:
+/// rounding in the caller's own arithmetic, not a licence for wrong matrices.
+const MATRIX_TOLERANCE: f64 = 1e-9;
+/// Relative-position measurement noise when the request leaves it absent (m²).
+pub const DEFAULT_RELATIVE_POSITION_NOISE: f64 = 0.01;
+/// Range measurement noise variance when the request sends 0 (m²).
+pub const DEFAULT_RANGE_NOISE_VARIANCE: f64 = 0.01;
+
+/// A validated PredictConnectivity request.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictInput {
+    pub queries: Vec<link::LinkQuery>,
+    pub method: Method,
+    /// The request sent `link_columns`: answer with `prediction_columns`.
+    pub columnar: bool,
+}
+
+/// A validated PlanFollowers request.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanInput {
+    pub problem: PlanningProblem,
+    pub options: PlanOptions,
+}
+
+// ---------------------------------------------------------------- field paths
+
+/// A field path such as `links[3].a.covariance`, built on the stack as the checks descend and
+/// formatted only when one of them fails: a valid 1000-link request used to format some
+/// twenty path strings per link (≈ 2 µs per link, more than decoding it).
+#[derive(Debug, Clone, Copy)]
+enum Path<'a> {
+    Root(&'static str),
+    Field(&'a Path<'a>, &'static str),
+    Index(&'a Path<'a>, usize),
+}
+
+impl<'a> Path<'a> {
+    fn field(&'a self, name: &'static str) -> Path<'a> {
+        Path::Field(self, name)
+    }
+
+    fn index(&'a self, index: usize) -> Path<'a> {
+        Path::Index(self, index)
+    }
+}
+
+impl std::fmt::Display for Path<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Path::Root(name) => f.write_str(name),
+            Path::Field(parent, name) => write!(f, "{parent}.{name}"),
+            Path::Index(parent, index) => write!(f, "{parent}[{index}]"),
+        }
+    }
+}
+
+fn invalid(path: Path<'_>, reason: impl Into<String>) -> RequestError {
+    RequestError::invalid(path.to_string(), reason)
+}
+
+// ---------------------------------------------------------------- scalars, vectors, matrices
+
+fn finite(path: Path<'_>, value: f64) -> Result<f64> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(invalid(path, format!("must be finite (got {value})")))
+    }
+}
+
+fn positive_range(path: Path<'_>, value: f64) -> Result<f64> {
+    if value.is_finite() && value > 0.0 {
+        Ok(value)
+    } else {
+        Err(invalid(
+            path,
+            format!("must be finite and > 0 (got {value})"),
+        ))
+    }
+}
+
+fn vec2(path: Path<'_>, v: &pb::Vec2) -> Result<Vector2<f64>> {
+    Ok(Vector2::new(
+        finite(path.field("x"), v.x)?,
+        finite(path.field("y"), v.y)?,
+    ))
+}
+
+fn required_vec2(path: Path<'_>, v: Option<&pb::Vec2>) -> Result<Vector2<f64>> {
+    match v {
+        Some(v) => vec2(path, v),
+        None => Err(invalid(path, "required")),
+    }
+}
+
+/// Absent means zero (a control that does not move, a noise-free node).
+fn optional_vec2(path: Path<'_>, v: Option<&pb::Vec2>) -> Result<Vector2<f64>> {
+    v.map_or(Ok(Vector2::zeros()), |v| vec2(path, v))
+}
+
+/// A symmetric positive semi-definite 2×2; absent means zero.
+fn cov2(path: Path<'_>, c: Option<&pb::Cov2>) -> Result<Matrix2<f64>> {
+    let Some(c) = c else {
+        return Ok(Matrix2::zeros());
+    };
+    let m = Matrix2::new(
+        finite(path.field("xx"), c.xx)?,
+        finite(path.field("xy"), c.xy)?,
+        c.xy,
+        finite(path.field("yy"), c.yy)?,
+    );
+    psd2(path, &m)?;
+    Ok(m)
+}
+
+fn psd2(path: Path<'_>, m: &Matrix2<f64>) -> Result<()> {
+    // A finite symmetric 2×2 with non-negative diagonal and determinant is positive
+    // semi-definite; rounding in the determinant is far inside the eigenvalue tolerance of
+    // `check_covariance`, which decides (and explains) every other case. Skipping its
+    // eigen-decomposition for the common valid matrix saves ~0.1 µs per matrix, four per link.
+    let (xx, xy, yx, yy) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
+    if xy == yx
+        && xx >= 0.0
+        && yy >= 0.0
+        && xx * yy - xy * xy >= 0.0
+        && m.iter().all(|v| v.is_finite())
+    {
+        return Ok(());
+    }
+    link::check_covariance(m).map_err(|e| invalid(path, e.to_string()))
+}
+
+fn mat2(path: Path<'_>, m: &pb::Mat2) -> Result<Matrix2<f64>> {
+    Ok(Matrix2::new(
+        finite(path.field("xx"), m.xx)?,
+        finite(path.field("xy"), m.xy)?,
+        finite(path.field("yx"), m.yx)?,
+        finite(path.field("yy"), m.yy)?,
+    ))
+}
+
+fn limit(path: Path<'_>, name: &'static str, max: usize, got: usize) -> Result<()> {
+    if got > max {
+        Err(RequestError::LimitExceeded {
+            path: path.to_string(),
+            limit: name,
+            max: max as u64,
+            got: got as u64,
+        })
+    } else {
+        Ok(())
+    }
+}
+
+/// prost keeps unknown enum numbers as plain `i32`: they are rejected, not defaulted.
+fn enumeration<E: TryFrom<i32>>(path: Path<'_>, value: i32) -> Result<E> {
+    E::try_from(value).map_err(|_| invalid(path, format!("unknown enum value {value}")))
+}
+
+// ---------------------------------------------------------------- prediction method
+
+fn method(
+    method_field: &'static str,
+    method: i32,
+    series_degree: u32,
+    monte_carlo_samples: u32,
+    seed: u64,
+    limits: &Limits,
+) -> Result<Method> {
+    let method: pb::PredictionMethod = enumeration(Path::Root(method_field), method)?;
+    let degree = if series_degree == 0 {
+        DEFAULT_SERIES_DEGREE
+    } else {
+        series_degree
+    };
+    let samples = if monte_carlo_samples == 0 {
+        DEFAULT_MONTE_CARLO_SAMPLES
+    } else {
+        monte_carlo_samples
+    };
+    limit(
+        Path::Root("series_degree"),
+        "max_series_degree",
+        limits.max_series_degree as usize,
+        degree as usize,
+    )?;
+    limit(
+        Path::Root("monte_carlo_samples"),
+        "max_monte_carlo_samples",
+        limits.max_monte_carlo_samples as usize,
+        samples as usize,
+    )?;
+    Ok(match method {
+        pb::PredictionMethod::Unspecified | pb::PredictionMethod::Exact => Method::Exact,
+        pb::PredictionMethod::Paper => Method::Paper { degree },
+        pb::PredictionMethod::Series => Method::Series { degree },
+        pb::PredictionMethod::MonteCarlo => Method::MonteCarlo { samples, seed },
+        pb::PredictionMethod::MeanDistance => Method::MeanDistance,
+    })
+}
+
+// ---------------------------------------------------------------- PredictConnectivity
+
+fn node(path: Path<'_>, node: Option<&pb::NodeState>) -> Result<NodeBelief> {
+    let Some(node) = node else {
+        return Err(invalid(path, "required"));
+    };
+    Ok(NodeBelief {
+        mean: required_vec2(path.field("mean"), node.mean.as_ref())?,
+        covariance: cov2(path.field("covariance"), node.covariance.as_ref())?,
+        control: optional_vec2(path.field("control"), node.control.as_ref())?,
+        motion_noise: cov2(path.field("motion_noise"), node.motion_noise.as_ref())?,
+    })
+}
+
+fn link_query(index: usize, query: &pb::LinkQuery) -> Result<link::LinkQuery> {
+    let links = Path::Root("links");
+    let path = links.index(index);
+    let a = node(path.field("a"), query.a.as_ref())?;
+    let b = node(path.field("b"), query.b.as_ref())?;
+    let range = positive_range(path.field("range"), query.range)?;
+    let cross_path = path.field("cross_covariance");
+    let cross_covariance = query
+        .cross_covariance
+        .as_ref()
+        .map(|m| mat2(cross_path, m))
+        .transpose()?;
+    let query = link::LinkQuery {
+        a,
+        b,
+        cross_covariance,
+        range,
+    };
+    if cross_covariance.is_some() {
+        consistent_cross(&query, || cross_path.to_string())?;
+    }
+    Ok(query)
+}
+
+/// Validates a PredictConnectivity request (either form).
+pub fn predict_input(
+    request: &pb::PredictConnectivityRequest,
+    limits: &Limits,
+) -> Result<PredictInput> {
+    let method = method(
+        "method",
+        request.method,
+        request.series_degree,
+        request.monte_carlo_samples,
+        request.seed,
+        limits,
+    )?;
+    if let Some(columns) = &request.link_columns {
+        if !request.links.is_empty() {
+            return Err(RequestError::invalid(
+                "link_columns",
+                "send either links or link_columns, not both",
+            ));
+        }
+        return Ok(PredictInput {
+            queries: column_queries(columns, limits)?,
+            method,
+            columnar: true,
+        });
+    }
+    limit(
+        Path::Root("links"),
+        "max_links",
+        limits.max_links,
+        request.links.len(),
+    )?;
+    let queries = collect_n(request.links.len(), |i| link_query(i, &request.links[i]))?;
+    Ok(PredictInput {
+        queries,
+        method,
+        columnar: false,
+    })
+}
+
+/// One validated column of `LinkColumns`: one finite value per link.
+struct Column<'a> {
+    values: &'a [f64],
+}
+
+impl<'a> Column<'a> {
+    /// A column that must hold one finite value per link. Finiteness is checked for the whole
+    /// column in one pass (a per-value `Result` through every link was a third of the
+    /// conversion: 144 → 95 µs per 1000 links); the error names the first bad index.
+    fn required(name: &'static str, values: &'a [f64], links: usize) -> Result<Self> {
+        if values.len() != links {
+            return Err(RequestError::invalid(
+                format!("link_columns.{name}"),
+                format!(
+                    "has {} values for {links} links (link_columns.range has one per link)",
+                    values.len()
+                ),
+            ));
+        }
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            let parent = Path::Root("link_columns");
+            let field = parent.field(name);
+            finite(field.index(i), values[i])?;
+        }
+        Ok(Self { values })
+    }
+
+    /// A column that holds one value per link or none (zero for every link).
+    fn optional(name: &'static str, values: &'a [f64], links: usize) -> Result<Option<Self>> {
+        if values.is_empty() {
+            Ok(None)
+        } else {
+            Self::required(name, values, links).map(Some)
+        }
+    }
+
+    /// Value `i` (finite: checked when the column was taken).
+    fn at(&self, i: usize) -> f64 {
+        self.values[i]
+    }
+}
+
+fn value_or_zero(column: &Option<Column<'_>>, i: usize) -> f64 {
+    column.as_ref().map_or(0.0, |c| c.at(i))
+}
+
+/// The columns of one node (`a_` or `b_` prefixed).
+struct NodeColumns<'a> {
+    mean: [Column<'a>; 2],
+    covariance: [Option<Column<'a>>; 3],
+    control: [Option<Column<'a>>; 2],
+    motion_noise: [Option<Column<'a>>; 3],
+    /// `link_columns.a_covariance`, `link_columns.a_motion_noise` (for PSD errors).
+    covariance_name: &'static str,
+    motion_noise_name: &'static str,
+}
+
+impl NodeColumns<'_> {
+    fn node(&self, i: usize) -> Result<NodeBelief> {
+        let cov = |c: &[Option<Column<'_>>; 3], name: &'static str| -> Result<Matrix2<f64>> {
+            let (xx, xy, yy) = (
+                value_or_zero(&c[0], i),
+                value_or_zero(&c[1], i),
+                value_or_zero(&c[2], i),
+            );
+            let m = Matrix2::new(xx, xy, xy, yy);
+            let parent = Path::Root("link_columns");
+            let field = parent.field(name);
+            psd2(field.index(i), &m)?;
+            Ok(m)
+        };
+        Ok(NodeBelief {
+            mean: Vector2::new(self.mean[0].at(i), self.mean[1].at(i)),
+            covariance: cov(&self.covariance, self.covariance_name)?,
+            control: Vector2::new(
+                value_or_zero(&self.control[0], i),
+                value_or_zero(&self.control[1], i),
+            ),
+            motion_noise: cov(&self.motion_noise, self.motion_noise_name)?,
+        })
+    }
+}
+
+/// Validates `LinkColumns` into queries; paths name the column and the link, e.g.
+/// `link_columns.a_covariance_xy[3]` or `link_columns.b_motion_noise[7]`.
+fn column_queries(c: &pb::LinkColumns, limits: &Limits) -> Result<Vec<link::LinkQuery>> {
+    let n = c.range.len();
+    limit(
+        Path::Root("link_columns.range"),
+        "max_links",
+        limits.max_links,
+        n,
+    )?;
+    let a = NodeColumns {
+        mean: [
+            Column::required("a_mean_x", &c.a_mean_x, n)?,
+            Column::required("a_mean_y", &c.a_mean_y, n)?,
+        ],
+        covariance: [
+            Column::optional("a_covariance_xx", &c.a_covariance_xx, n)?,
+            Column::optional("a_covariance_xy", &c.a_covariance_xy, n)?,
+            Column::optional("a_covariance_yy", &c.a_covariance_yy, n)?,
+        ],
+        control: [
+            Column::optional("a_control_x", &c.a_control_x, n)?,
+            Column::optional("a_control_y", &c.a_control_y, n)?,
+        ],
+        motion_noise: [
+            Column::optional("a_motion_noise_xx", &c.a_motion_noise_xx, n)?,
+            Column::optional("a_motion_noise_xy", &c.a_motion_noise_xy, n)?,
+            Column::optional("a_motion_noise_yy", &c.a_motion_noise_yy, n)?,
+        ],
+        covariance_name: "a_covariance",
+        motion_noise_name: "a_motion_noise",
+    };
+    let b = NodeColumns {
+        mean: [
+            Column::required("b_mean_x", &c.b_mean_x, n)?,
+            Column::required("b_mean_y", &c.b_mean_y, n)?,
+        ],
+        covariance: [
+            Column::optional("b_covariance_xx", &c.b_covariance_xx, n)?,
+            Column::optional("b_covariance_xy", &c.b_covariance_xy, n)?,
+            Column::optional("b_covariance_yy", &c.b_covariance_yy, n)?,
+        ],
+        control: [
+            Column::optional("b_control_x", &c.b_control_x, n)?,
+            Column::optional("b_control_y", &c.b_control_y, n)?,
+        ],
+        motion_noise: [
+            Column::optional("b_motion_noise_xx", &c.b_motion_noise_xx, n)?,
+            Column::optional("b_motion_noise_xy", &c.b_motion_noise_xy, n)?,
+            Column::optional("b_motion_noise_yy", &c.b_motion_noise_yy, n)?,
+        ],
+        covariance_name: "b_covariance",
+        motion_noise_name: "b_motion_noise",
+    };
+    let cross = [
+        Column::optional("cross_covariance_xx", &c.cross_covariance_xx, n)?,
+        Column::optional("cross_covariance_xy", &c.cross_covariance_xy, n)?,
+        Column::optional("cross_covariance_yx", &c.cross_covariance_yx, n)?,
+        Column::optional("cross_covariance_yy", &c.cross_covariance_yy, n)?,
+    ];
+    let cross = match cross {
+        [Some(xx), Some(xy), Some(yx), Some(yy)] => Some([xx, xy, yx, yy]),
+        [None, None, None, None] => None,
+        _ => {
+            return Err(RequestError::invalid(
+                "link_columns.cross_covariance",
+                "send all four cross_covariance columns or none",
+            ));
+        }
+    };
+    // `range` defines n; its values are checked per link (finite and > 0).
+    let range = &c.range;
+    collect_n(n, |i| {
+        let query = link::LinkQuery {
+            a: a.node(i)?,
+            b: b.node(i)?,
+            range: {
+                let parent = Path::Root("link_columns");
+                let field = parent.field("range");
+                positive_range(field.index(i), range[i])?
+            },
+            cross_covariance: cross
+                .as_ref()
+                .map(|[xx, xy, yx, yy]| Matrix2::new(xx.at(i), xy.at(i), yx.at(i), yy.at(i))),
+        };
+        if query.cross_covariance.is_some() {
+            consistent_cross(&query, || format!("link_columns.cross_covariance[{i}]"))?;
+        }
+        Ok(query)
+    })
+}
+
+/// `(0..n).map(item).collect()` into a vector allocated once: collecting `Result`s cannot
+/// know the length in advance and grew the ~240 KB of a 1000-link batch by doubling.
+fn collect_n<T>(n: usize, mut item: impl FnMut(usize) -> Result<T>) -> Result<Vec<T>> {
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        out.push(item(i)?);
+    }
+    Ok(out)
+}
+
+/// Cov(a − b) = Σa⁺ + Σb⁺ − C − Cᵀ must itself be a covariance; otherwise the cross term is
+/// inconsistent with the nodes' own covariances.
+fn consistent_cross(query: &link::LinkQuery, path: impl FnOnce() -> String) -> Result<()> {
+    let delta = query.relative().covariance;
+    link::check_covariance(&delta).map_err(|e| {
+        RequestError::invalid(
+            path(),
+            format!("inconsistent with a and b: the covariance of a - b is {e}"),
+        )
+    })
+}
+
+fn regulation(regulation: Option<link::Regulation>) -> pb::Regulation {
+    match regulation {
+        None => pb::Regulation::Unspecified,
+        Some(link::Regulation::None) => pb::Regulation::None,
+        Some(link::Regulation::ThreeDeltaLow) => pb::Regulation::ThreeDeltaLow,
+        Some(link::Regulation::ThreeDeltaHigh) => pb::Regulation::ThreeDeltaHigh,
+        Some(link::Regulation::Saltation) => pb::Regulation::Saltation,
+        Some(link::Regulation::SingularCovariance) => pb::Regulation::SingularCovariance,
+    }
+}
+
+/// Encodes predictions, one per query in order, in the request's form.
+pub fn predict_response(
+    predictions: &[link::LinkPrediction],
+    columnar: bool,
+    method: Method,
+) -> pb::PredictConnectivityResponse {
+    if columnar {
+        let paper = matches!(method, Method::Paper { .. });
+        return pb::PredictConnectivityResponse {
+            links: Vec::new(),
+            prediction_columns: Some(pb::PredictionColumns {
+                probability: predictions.iter().map(|p| p.probability).collect(),
+                mean_distance: predictions.iter().map(|p| p.mean_distance).collect(),
+                regulation: if paper {
+                    predictions
+                        .iter()
+                        .map(|p| regulation(p.regulation) as i32)
+                        .collect()
+                } else {
+                    Vec::new()
+                },
+            }),
+        };
+    }
+    pb::PredictConnectivityResponse {
+        links: predictions
+            .iter()
+            .map(|p| pb::LinkPrediction {
+                probability: p.probability,
+                mean_distance: p.mean_distance,
+                regulation: regulation(p.regulation) as i32,
+                raw_series: p.raw_series,
+            })
+            .collect(),
+        prediction_columns: None,
+    }
+}
+
+// ---------------------------------------------------------------- PlanFollowers
+
+fn role(path: Path<'_>, value: i32) -> Result<Role> {
+    match enumeration::<pb::Role>(path, value)? {
+        pb::Role::Leader => Ok(Role::Leader),
+        pb::Role::Follower => Ok(Role::Follower),
+        pb::Role::Unspecified => Err(invalid(
+            path,
+            "must be ROLE_LEADER or ROLE_FOLLOWER (got ROLE_UNSPECIFIED)",
+        )),
+    }
+}
+
+fn unique_id<'a>(path: Path<'_>, id: &'a str, seen: &mut HashSet<&'a str>) -> Result<()> {
+    if id.is_empty() {
+        return Err(invalid(path, "must not be empty"));
+    }
+    if !seen.insert(id) {
+        return Err(invalid(
+            path,
+            format!("duplicate id {id:?} (ids are unique among robots and anchors)"),
+        ));
+    }
+    Ok(())
+}
+
+/// The 2n×2n joint covariance, row-major: finite, symmetric, positive semi-definite.
+/// The smallest eigenvalue of the symmetric `m` if it is below −[`MATRIX_TOLERANCE`] · `scale`
+/// (not positive semi-definite), else `None`. A matrix with a Cholesky factor is positive
+/// definite up to the factorisation's backward error (~n ε ‖m‖, far inside the tolerance), so
+/// it is accepted without the eigen-decomposition (two thirds of the request's conversion, 5 k
+/// of a paper-team plan's ~220 k instructions); every other matrix is decided by its
+/// eigenvalues.
+fn indefinite(m: &DMatrix<f64>, scale: f64) -> Option<f64> {
+    if m.clone().cholesky().is_some() {
+        return None;
+    }
+    let smallest = SymmetricEigen::new(m.clone()).eigenvalues.min();
+    (smallest < -MATRIX_TOLERANCE * scale).then_some(smallest)
+}
+
+fn joint_covariance(values: &[f64], robots: usize) -> Result<DMatrix<f64>> {
+    let dim = 2 * robots;
+    if values.len() != dim * dim {
+        return Err(RequestError::invalid(
+            "covariance",
+            format!(
+                "expected {} values for {robots} robots, got {}",
+                dim * dim,
+                values.len()
+            ),
+        ));
+    }
+    for (i, &v) in values.iter().enumerate() {
+        finite(Path::Root("covariance").index(i), v)?;
+    }
+    let m = DMatrix::from_row_slice(dim, dim, values);
+    let scale = m.amax().max(1.0);
+    for r in 0..dim {
+        for c in r + 1..dim {
+            if (m[(r, c)] - m[(c, r)]).abs() > MATRIX_TOLERANCE * scale {
+                return Err(RequestError::invalid(
+                    "covariance",
+                    format!(
+                        "not symmetric (row {r} column {c} is {}, row {c} column {r} is {})",
+                        m[(r, c)],
+                        m[(c, r)]
+                    ),
+                ));
+            }
+        }
+    }
+    let m = (&m + m.transpose()) * 0.5;
+    if let Some(smallest) = indefinite(&m, scale) {
+        return Err(RequestError::invalid(
+            "covariance",
+            format!("not positive semi-definite (smallest eigenvalue {smallest})"),
+        ));
+    }
+    Ok(m)
+}
+
+fn measurement_model(request: &pb::PlanFollowersRequest) -> Result<MeasurementModel> {
+    match enumeration::<pb::MeasurementModel>(
+        Path::Root("measurement_model"),
+        request.measurement_model,
+    )? {
+        pb::MeasurementModel::Unspecified | pb::MeasurementModel::RelativePosition => {
+            let noise = match &request.relative_position_noise {
+                None => Matrix2::identity() * DEFAULT_RELATIVE_POSITION_NOISE,
+                Some(noise) => {
+                    let m = cov2(Path::Root("relative_position_noise"), Some(noise))?;
+                    // The EKF update inverts R (eq. 5): a singular noise is not a sensor.
+                    let (l, _) = link::eigen_sorted(&m);
+                    if l[0] <= 0.0 {
+                        return Err(RequestError::invalid(
+                            "relative_position_noise",
+                            format!("must be positive definite (eigenvalues {}, {})", l[1], l[0]),
+                        ));
+                    }
+                    m
+                }
+            };
+            Ok(MeasurementModel::RelativePosition { noise })
+        }
+        pb::MeasurementModel::Range => {
+            let v = request.range_noise_variance;
+            let noise_variance = if v == 0.0 {
+                DEFAULT_RANGE_NOISE_VARIANCE
+            } else {
+                positive_range(Path::Root("range_noise_variance"), v)?
+            };
+            Ok(MeasurementModel::Range { noise_variance })
+        }
+    }
+}
+
+fn unit_interval(path: Path<'_>, value: Option<f64>, default: f64, upper: f64) -> Result<f64> {
+    match value {
+        None => Ok(default),
+        Some(v) if v.is_finite() && (0.0..upper).contains(&v) => Ok(v),
+        Some(v) => Err(invalid(
+            path,
+            format!("must be finite and in [0, {upper}) (got {v})"),
+        )),
+    }
+}
+
+/// Validates a PlanFollowers request.
+pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result<PlanInput> {
+    limit(
+        Path::Root("robots"),
+        "max_robots",
+        limits.max_robots,
+        request.robots.len(),
+    )?;
+    limit(
+        Path::Root("anchors"),
+        "max_anchors",
+        limits.max_anchors,
+        request.anchors.len(),
+    )?;
+    limit(
+        Path::Root("follower_actions"),
+        "max_actions",
+        limits.max_actions,
+        request.follower_actions.len(),
+    )?;
+
+    let mut seen = HashSet::new();
+    let mut robots = Vec::with_capacity(request.robots.len());
+    let mut mean = DVector::zeros(2 * request.robots.len());
+    for (i, robot) in request.robots.iter().enumerate() {
+        let robots_path = Path::Root("robots");
+        let path = robots_path.index(i);
+        unique_id(path.field("id"), &robot.id, &mut seen)?;
+        let role = role(path.field("role"), robot.role)?;
+        let position = required_vec2(path.field("mean"), robot.mean.as_ref())?;
+        mean[2 * i] = position.x;
+        mean[2 * i + 1] = position.y;
+        let motion_noise = cov2(path.field("motion_noise"), robot.motion_noise.as_ref())?;
+        let control = optional_vec2(path.field("control"), robot.control.as_ref())?;
+        robots.push(Robot {
+            id: robot.id.clone(),
+            role,
+            motion_noise,
+            // Followers' moves are what is planned: a sent control is ignored (documented).
+            control: if role == Role::Leader {
+                control
+            } else {
+                Vector2::zeros()
+            },
+        });
+    }
+    if !robots.iter().any(|r| r.role == Role::Leader) {
+        return Err(RequestError::invalid(
+            "robots",
+            "no leader (at least one robot needs ROLE_LEADER)",
+        ));
+    }
+    if !robots.iter().any(|r| r.role == Role::Follower) {
+        return Err(RequestError::invalid(
+            "robots",
+            "no follower (at least one robot needs ROLE_FOLLOWER)",
+        ));
+    }
+
+    let mut anchors = Vec::with_capacity(request.anchors.len());
+    for (i, anchor) in request.anchors.iter().enumerate() {
+        let anchors_path = Path::Root("anchors");
+        let path = anchors_path.index(i);
+        unique_id(path.field("id"), &anchor.id, &mut seen)?;
+        anchors.push(Anchor {
+            id: anchor.id.clone(),
+            position: required_vec2(path.field("position"), anchor.position.as_ref())?,
+        });
+    }
+
+    let covariance = joint_covariance(&request.covariance, robots.len())?;
+    let range = positive_range(Path::Root("range"), request.range)?;
+    let model = measurement_model(request)?;
+
+    let follower_actions = if request.follower_actions.is_empty() {
+        planner::default_follower_actions()
+    } else {
+        request
+            .follower_actions
+            .iter()
+            .enumerate()
+            .map(|(i, a)| vec2(Path::Root("follower_actions").index(i), a))
+            .collect::<Result<Vec<_>>>()?
+    };
+
+    let method = method(
+        "prediction_method",
+        request.prediction_method,
+        request.series_degree,
+        request.monte_carlo_samples,
+        request.seed,
+        limits,
+    )?;
+    let policy = match enumeration::<pb::PlanningPolicy>(Path::Root("policy"), request.policy)? {
+        pb::PlanningPolicy::Unspecified | pb::PlanningPolicy::ExpectedCost => Policy::ExpectedCost,
+        pb::PlanningPolicy::MeanDistance => Policy::MeanDistance,
+    };
+    let tie_break = match enumeration::<pb::TieBreak>(Path::Root("tie_break"), request.tie_break)? {
+        pb::TieBreak::Unspecified | pb::TieBreak::First => TieBreak::First,
+        pb::TieBreak::Random => TieBreak::Random { seed: request.seed },
+    };
+    let defaults = PlanOptions::default();
+    let requested = |v: u64| usize::try_from(v).unwrap_or(usize::MAX);
+    limit(
+        Path::Root("state_budget"),
+        "max_state_budget",
+        limits.max_state_budget,
+        requested(request.state_budget),
+    )?;
+    limit(
+        Path::Root("action_budget"),
+        "max_action_budget",
+        limits.max_action_budget,
+        requested(request.action_budget),
+    )?;
+    let options = PlanOptions {
+        policy,
+        method,
+        assume_independent: request.assume_independent,
+        epsilon: unit_interval(
+            Path::Root("epsilon"),
+            request.epsilon,
+            defaults.epsilon,
+            0.5,
+        )?,
+        delta: unit_interval(Path::Root("delta"), request.delta, defaults.delta, 1.0)?,
+        state_budget: budget(request.state_budget, defaults.state_budget),
+        action_budget: budget(request.action_budget, defaults.action_budget),
+        tie_break,
+    };
+
+    Ok(PlanInput {
+        problem: PlanningProblem {
+            team: TeamBelief {
+                robots,
+                anchors,
+                mean,
+                covariance,
+            },
+            range,
+            model,
+            follower_actions,
+        },
+        options,
+    })
+}
+
+/// 0 means the default; anything above `usize::MAX` saturates (32-bit targets).
+fn budget(value: u64, default: usize) -> usize {
+    if value == 0 {
+        default
+    } else {
+        usize::try_from(value).unwrap_or(usize::MAX)
+    }
+}
+
+fn node_id(team: &TeamBelief, index: usize) -> String {
+    let n = team.robots.len();
+    if index < n {
+        team.robots[index].id.clone()
+    } else {
+        team.anchors
+            .get(index - n)
+            .map_or_else(|| format!("#{index}"), |a| a.id.clone())
+    }
+}
+
+/// Encodes a plan: ids instead of indices, one command per follower in request order.
+pub fn plan_response(team: &TeamBelief, plan: &Plan) -> pb::PlanFollowersResponse {
+    pb::PlanFollowersResponse {
+        commands: plan
+            .follower_controls
+            .iter()
+            .map(|(i, u)| pb::FollowerCommand {
+                robot_id: node_id(team, *i),
+                control: Some(pb::Vec2 { x: u.x, y: u.y }),
+            })
+            .collect(),
+        expected_cost: plan.expected_cost,
+        expected_cost_lower: plan.cost_lower,
+        expected_cost_upper: plan.cost_upper,
+        cost_exact: plan.cost_exact,
+        actions_exhaustive: plan.actions_exhaustive,
+        states_evaluated: plan.states_evaluated,
+        actions_evaluated: plan.actions_evaluated,
+        links: plan
+            .links
+            .iter()
+            .map(|l| pb::PlannedLink {
+                node_a: node_id(team, l.a),
+                node_b: node_id(team, l.b),
+                probability: l.probability,
+                mean_distance: l.mean_distance,
+            })
+            .collect(),
+        tied_actions: plan.tied_actions,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The fast accept in `psd2` never accepts a matrix `check_covariance` rejects, and the
+    /// two agree on every verdict, including near-singular and indefinite matrices.
+    #[test]
+    fn fast_psd_check_agrees_with_check_covariance() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let path = Path::Root("m");
+        for i in 0..20_000 {
+            let a: f64 = rng.random_range(-0.1..2.0);
+            let c: f64 = rng.random_range(-0.1..2.0);
+            // Correlations around ±1 give determinants around zero.
+            let rho: f64 = rng.random_range(-1.02..1.02);
+            let b = rho * (a.abs() * c.abs()).sqrt();
+            let scale = if i % 3 == 0 { 1e-6 } else { 1.0 };
+            let m = Matrix2::new(a * scale, b * scale, b * scale, c * scale);
+            assert_eq!(
+                psd2(path, &m).is_ok(),
+                link::check_covariance(&m).is_ok(),
+                "{m:?}"
+            );
+        }
+    }
+
+    /// The Cholesky fast accept in `indefinite` never accepts a matrix the eigenvalue test
+    /// rejects: random 6 × 6 covariances made singular, near-singular and indefinite by shifts
+    /// around their smallest eigenvalue, at two scales.
+    #[test]
+    fn fast_joint_psd_check_agrees_with_the_eigenvalues() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut verdicts = [0usize; 2];
+        for i in 0..5_000 {
+            let a = DMatrix::<f64>::from_fn(6, 6, |_, _| rng.random_range(-1.0..1.0));
+            let base = &a * a.transpose();
+            let lowest = SymmetricEigen::new(base.clone()).eigenvalues.min();
+            // Scaled and shifted so that the smallest eigenvalue is within ± 3 tolerances of 0.
+            let scale = if i % 2 == 0 { 1.0 } else { 1e-4 };
+            let singular = (base - DMatrix::identity(6, 6) * lowest) * scale;
+            let amax = singular.amax().max(1.0);
+            let offset = rng.random_range(-3.0..3.0) * MATRIX_TOLERANCE * amax;
+            let m = singular + DMatrix::identity(6, 6) * offset;
+            let eigen = SymmetricEigen::new(m.clone()).eigenvalues.min() < -MATRIX_TOLERANCE * amax;
+            assert_eq!(indefinite(&m, amax).is_some(), eigen, "{m}");
+            verdicts[usize::from(eigen)] += 1;
+        }
+        // Both verdicts occur.
+        assert!(verdicts[0] > 500 && verdicts[1] > 500, "{verdicts:?}");
+    }
+
+    #[test]
+    fn paths_name_nested_fields() {
+        let links = Path::Root("links");
+        let link = links.index(3);
+        let node = link.field("a");
+        assert_eq!(
+            node.field("covariance").to_string(),
+            "links[3].a.covariance"
+        );
+        assert_eq!(Path::Root("range").to_string(), "range");
+    }
+}

@@ -1,0 +1,371 @@
+//! Joint-action search: exhaustive in enumeration order, or coordinate descent.
+//!
+//! Enumeration order: lexicographic over the followers in robot order (the first follower
+//! is the most significant digit), each follower's actions in the given order. With the
+//! default actions, "all North" comes first and "all Stay" last.
+//!
+//! Ties: two expected costs tie when |a − b| ≤ 1e-12 · max(|a|, |b|). The A-optimality
+//! baseline's ties are exact (identical link sets give bitwise-identical costs); the
+//! tolerance only absorbs rounding in the OS-MDP's sums.
+
+use std::collections::BTreeMap;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use smallvec::SmallVec;
+
+use super::states::CostEstimate;
+use super::{PlanError, TieBreak};
+
+/// Relative tolerance under which two expected costs tie.
+pub(super) const TIE_TOLERANCE: f64 = 1e-12;
+
+/// Most coordinate-descent sweeps over the followers per seed.
+pub(super) const MAX_SWEEPS: usize = 32;
+
+pub(super) fn ties(a: f64, b: f64) -> bool {
+    if !(a.is_finite() && b.is_finite()) {
+        return a == b;
+    }
+    (a - b).abs() <= TIE_TOLERANCE * a.abs().max(b.abs())
+}
+
+/// `lower` is above `bar` beyond the tie tolerance: an action with this lower bound can
+/// neither beat nor tie one whose cost is ≤ `bar`.
+pub(super) fn beyond(lower: f64, bar: f64) -> bool {
+    lower > bar && !ties(lower, bar)
+}
+
+/// A joint action (one action index per follower) as a memo key: inline up to four
+/// followers, so a search of a small team allocates no key per action.
+pub(super) type Joint = SmallVec<[usize; 4]>;
+
+/// Most joint actions given a dense slot each (the service's action budget is at most 15,625).
+pub(super) const DENSE_MAX_SLOTS: usize = 1 << 16;
+
+/// The estimates evaluated so far, by joint action.
+pub(super) enum Seen {
+    /// Every joint action has a slot, in enumeration order (slot = the joint action read as
+    /// a number in base `actions`, first follower most significant): for the exhaustive
+    /// search, which visits them all, index arithmetic instead of a tree of keys (measured:
+    /// the tree's inserts were 2.5 % of a paper-team plan's server CPU).
+    Dense {
+        actions: usize,
+        followers: usize,
+        slots: Vec<Option<CostEstimate>>,
+        filled: usize,
+    },
+    /// The joint actions a descent visits, a vanishing part of all of them.
+    Sparse(BTreeMap<Joint, CostEstimate>),
+}
+
+impl Seen {
+    fn slot(actions: usize, joint: &[usize]) -> usize {
+        joint.iter().fold(0, |slot, &a| slot * actions + a)
+    }
+
+    pub(super) fn get(&self, joint: &[usize]) -> Option<&CostEstimate> {
+        match self {
+            Seen::Dense { actions, slots, .. } => slots[Self::slot(*actions, joint)].as_ref(),
+            Seen::Sparse(map) => map.get(joint),
+        }
+    }
+
+    fn insert(&mut self, joint: &[usize], estimate: CostEstimate) {
+        match self {
+            Seen::Dense {
+                actions,
+                slots,
+                filled,
+                ..
+            } => {
+                let slot = &mut slots[Self::slot(*actions, joint)];
+                *filled += usize::from(slot.is_none());
+                *slot = Some(estimate);
+            }
+            Seen::Sparse(map) => {
+                map.insert(Joint::from_slice(joint), estimate);
+            }
+        }
+    }
+
+    /// Joint actions evaluated.
+    pub(super) fn len(&self) -> usize {
+        match self {
+            Seen::Dense { filled, .. } => *filled,
+            Seen::Sparse(map) => map.len(),
+        }
+    }
+
+    /// Every evaluated estimate, in enumeration order.
+    pub(super) fn estimates(&self) -> Box<dyn Iterator<Item = &CostEstimate> + '_> {
+        match self {
+            Seen::Dense { slots, .. } => Box::new(slots.iter().flatten()),
+            Seen::Sparse(map) => Box::new(map.values()),
+        }
+    }
+
+    /// Every evaluated joint action and its estimate, in enumeration order.
+    pub(super) fn iter(&self) -> Box<dyn Iterator<Item = (Joint, &CostEstimate)> + '_> {
+        match self {
+            Seen::Dense {
+                actions,
+                followers,
+                slots,
+                ..
+            } => {
+                let (actions, followers) = (*actions, *followers);
+                Box::new(
+                    slots
+                        .iter()
+                        .enumerate()
+                        .filter_map(move |(slot, estimate)| {
+                            let estimate = estimate.as_ref()?;
+                            let mut joint: Joint = smallvec::smallvec![0; followers];
+                            let mut rest = slot;
+                            for a in joint.iter_mut().rev() {
+                                *a = rest % actions;
+                                rest /= actions;
+                            }
+                            Some((joint, estimate))
+                        }),
+                )
+            }
+            Seen::Sparse(map) => Box::new(map.iter().map(|(joint, e)| (joint.clone(), e))),
+        }
+    }
+}
+
+/// Evaluates joint actions (memoised), in any order. The evaluator gets a bar: it may stop
+/// refining (a `pruned` estimate) once the action's lower bound is [`beyond`] it.
+pub(super) struct Memo<F> {
+    pub evaluate: F,
+    pub seen: Seen,
+}
+
+impl<F> Memo<F>
+where
+    F: FnMut(&[usize], Option<f64>) -> Result<CostEstimate, PlanError>,
+{
+    /// For a search that visits few of the joint actions.
+    pub(super) fn new(evaluate: F) -> Self {
+        Self {
+            evaluate,
+            seen: Seen::Sparse(BTreeMap::new()),
+        }
+    }
+
+    /// For the exhaustive search over all `actions`^`followers` joint actions: dense up to
+    /// [`DENSE_MAX_SLOTS`] of them (a few MB), sparse beyond (the action budget of a direct
+    /// caller may allow more than should be allocated at once).
+    pub(super) fn for_exhaustive(evaluate: F, followers: usize, actions: usize) -> Self {
+        let total = u32::try_from(followers)
+            .ok()
+            .and_then(|f| actions.checked_pow(f))
+            .filter(|&total| total <= DENSE_MAX_SLOTS);
+        let Some(total) = total else {
+            return Self::new(evaluate);
+        };
+        Self {
+            evaluate,
+            seen: Seen::Dense {
+                actions,
+                followers,
+                slots: vec![None; total],
+                filled: 0,
+            },
+        }
+    }
+
+    /// The estimate of `joint`, refined at least until it is final or beyond `bar`
+    /// (`None`: final).
+    pub(super) fn get(
+        &mut self,
+        joint: &[usize],
+        bar: Option<f64>,
+    ) -> Result<CostEstimate, PlanError> {
+        if let Some(hit) = self.seen.get(joint) {
+            // A pruned estimate only answers a question it already settles.
+            if !hit.pruned || bar.is_some_and(|b| beyond(hit.lower, b)) {
+                return Ok(*hit);
+            }
+        }
+        let fresh = (self.evaluate)(joint, bar)?;
+        self.seen.insert(joint, fresh);
+        Ok(fresh)
+    }
+
+    /// Every joint action: first each one's cheapest bounds (the evaluator's answer to a bar
+    /// of −∞: Jensen's lower bound in the planner), then in order of lower bound each
+    /// one is refined against the best upper bound so far; once a lower bound is beyond it,
+    /// no later action (larger lower bound) can beat or tie the best and the rest stay
+    /// pruned. Safe for the argmin and for the tie set (overlapping intervals are refined).
+    pub(super) fn exhaustive(&mut self, followers: usize, actions: usize) -> Result<(), PlanError> {
+        let mut joint: Joint = smallvec::smallvec![0; followers];
+        // The least first-pass upper bound: the best action costs at most this.
+        let mut best_upper = f64::INFINITY;
+        'enumerate: loop {
+            let root = self.get(&joint, Some(f64::NEG_INFINITY))?;
+            best_upper = best_upper.min(root.upper);
+            // Increment the last digit first: lexicographic order.
+            let mut f = followers;
+            loop {
+                if f == 0 {
+                    break 'enumerate;
+                }
+                f -= 1;
+                joint[f] += 1;
+                if joint[f] < actions {
+                    break;
+                }
+                joint[f] = 0;
+            }
+        }
+        // A final (unpruned) estimate is never refined again: when every first answer is
+        // final (the shared state table's are), the second pass would only look them up.
+        if self.seen.estimates().all(|e| !e.pruned) {
+            return Ok(());
+        }
+        // The first answers are what the memo holds now.
+        let mut all: Vec<(f64, Joint)> = self.seen.iter().map(|(j, e)| (e.lower, j)).collect();
+        all.sort_by(|x, y| x.0.total_cmp(&y.0).then_with(|| x.1.cmp(&y.1)));
+        for (lower, joint) in all {
+            if beyond(lower, best_upper) {
+                break;
+            }
+            let estimate = self.get(&joint, Some(best_upper))?;
+            if !estimate.pruned {
+                best_upper = best_upper.min(estimate.upper);
+            }
+        }
+        Ok(())
+    }
+
+    /// Coordinate descent (iterated best response): each follower in robot order moves to
+    /// its best action with the others held, until a sweep changes nothing. A move needs a
+    /// strict improvement beyond the tie tolerance; among equally good moves the first
+    /// action in order wins.
+    pub(super) fn descend(
+        &mut self,
+        start: &[usize],
+        actions: usize,
+    ) -> Result<Vec<usize>, PlanError> {
+        let mut current = start.to_vec();
+        let mut current_cost = self.get(&current, None)?;
+        for _ in 0..MAX_SWEEPS {
+            let mut changed = false;
+            for f in 0..current.len() {
+                let mut best = (current[f], current_cost);
+                for a in 0..actions {
+                    let mut candidate = current.clone();
+                    candidate[f] = a;
+                    // Refined only until it is known not to beat the best so far.
+                    let estimate = self.get(&candidate, Some(best.1.upper))?;
+                    let cost = estimate.expected;
+                    if !estimate.pruned && cost < best.1.expected && !ties(cost, best.1.expected) {
+                        best = (a, estimate);
+                    }
+                }
+                if best.0 != current[f] {
+                    current[f] = best.0;
+                    current_cost = best.1;
+                    changed = true;
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+        Ok(current)
+    }
+}
+
+/// The chosen joint action among the evaluated ones, its estimate, and how many tied with
+/// it. Pruned estimates are left out: their lower bound is beyond a final estimate's upper
+/// bound.
+pub(super) fn choose(seen: &Seen, tie_break: TieBreak) -> (Vec<usize>, CostEstimate, u32) {
+    let min = seen
+        .estimates()
+        .filter(|e| !e.pruned)
+        .map(|e| e.expected)
+        .fold(f64::INFINITY, f64::min);
+    // `iter` is in enumeration order.
+    let tied: Vec<(Joint, CostEstimate)> = seen
+        .iter()
+        .filter(|(_, e)| !e.pruned && ties(e.expected, min))
+        .map(|(k, e)| (k, *e))
+        .collect();
+    let pick = match tie_break {
+        TieBreak::First => 0,
+        TieBreak::Random { seed } => ChaCha8Rng::seed_from_u64(seed).random_range(0..tied.len()),
+    };
+    let (joint, estimate) = &tied[pick];
+    (joint.to_vec(), *estimate, tied.len() as u32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn estimate(expected: f64) -> CostEstimate {
+        CostEstimate {
+            expected,
+            lower: expected,
+            upper: expected,
+            exact: true,
+            states_evaluated: 1,
+            unexplored_mass: 0.0,
+            uncertain_links: 0,
+            pruned: false,
+        }
+    }
+
+    /// A cost with ties: three followers, three actions, cost depends on the action sum only.
+    fn cost(joint: &[usize]) -> Result<CostEstimate, PlanError> {
+        let sum: usize = joint.iter().sum();
+        Ok(estimate((sum as f64 - 3.0).abs()))
+    }
+
+    #[test]
+    fn dense_and_sparse_memos_agree_on_order_choice_and_ties() {
+        let mut dense = Memo::for_exhaustive(|j: &[usize], _| cost(j), 3, 3);
+        let mut sparse = Memo::new(|j: &[usize], _| cost(j));
+        assert!(matches!(dense.seen, Seen::Dense { .. }));
+        // The sparse memo is filled in reverse order: its iteration must not depend on it.
+        let mut all = Vec::new();
+        dense.exhaustive(3, 3).unwrap();
+        for (joint, _) in dense.seen.iter() {
+            all.push(joint);
+        }
+        for joint in all.iter().rev() {
+            sparse.get(joint, None).unwrap();
+        }
+        assert_eq!(dense.seen.len(), 27);
+        assert_eq!(sparse.seen.len(), 27);
+        let dense_order: Vec<_> = dense.seen.iter().map(|(j, e)| (j, *e)).collect();
+        let sparse_order: Vec<_> = sparse.seen.iter().map(|(j, e)| (j, *e)).collect();
+        assert_eq!(dense_order, sparse_order);
+        // Enumeration order: lexicographic, first follower most significant.
+        assert_eq!(dense_order[0].0.as_slice(), &[0, 0, 0]);
+        assert_eq!(dense_order[5].0.as_slice(), &[0, 1, 2]);
+        assert_eq!(dense_order[26].0.as_slice(), &[2, 2, 2]);
+        for tie_break in [TieBreak::First, TieBreak::Random { seed: 7 }] {
+            let (a, b) = (
+                choose(&dense.seen, tie_break),
+                choose(&sparse.seen, tie_break),
+            );
+            assert_eq!(a, b);
+        }
+        // Sum 3 over three actions in {0, 1, 2}: 7 tied joint actions, the first is (0, 1, 2).
+        let (first, best, tied) = choose(&dense.seen, TieBreak::First);
+        assert_eq!((first, best.expected, tied), (vec![0, 1, 2], 0.0, 7));
+    }
+
+    #[test]
+    fn too_many_joint_actions_for_dense_slots_fall_back_to_a_map() {
+        let memo = Memo::for_exhaustive(|j: &[usize], _| cost(j), 17, 2);
+        assert!(matches!(memo.seen, Seen::Sparse(_)));
+        let memo = Memo::for_exhaustive(|j: &[usize], _| cost(j), 64, 25);
+        assert!(matches!(memo.seen, Seen::Sparse(_)));
+    }
+}

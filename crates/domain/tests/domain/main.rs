@@ -1,0 +1,12 @@
+//! The domain's integration tests, one binary: link prediction against independent
+//! references and the paper, and the planner against brute force.
+
+mod link_algorithm1;
+mod link_paper_fidelity;
+mod link_properties;
+mod link_reference_cases;
+mod planner_bound_tree;
+mod planner_expected_cost;
+mod planner_plan;
+mod planner_state_table;
+mod support;

@@ -1,0 +1,207 @@
+//! Fig. 2: P(connected) against ρ for one pair of nodes, Case 1 and Case 2 (covariances ten
+//! times smaller): the raw truncated series, eq. (10), at several degrees, the paper's
+//! Algorithm 1, the exact method and Monte Carlo.
+//!
+//! The paper does not print its means and covariances; ours put the mean distance at 5 m
+//! so that Case 2's "increasing surface" lies at 4 < ρ < 6 as in Fig. 2H.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Matrix2, Vector2};
+
+use clamp_domain::link::{Method, RelativeGaussian, link_seed, predict_relative};
+
+use super::plot::{Frame, Line, PALETTE, line_chart};
+use super::stats::max;
+use super::{ReproduceError, write_csv, write_text};
+
+/// Raw series degrees shown (the paper's Fig. 2E–H show several; 150 is its choice).
+pub(super) const DEGREES: [u32; 4] = [5, 20, 50, 150];
+/// Monte Carlo samples per ρ (reference; standard error ≤ 0.0016).
+pub(super) const MONTE_CARLO_SAMPLES: u32 = 100_000;
+const SEED: u64 = 2;
+/// ρ from 0.05 m to 10 m.
+const RHO_STEPS: usize = 200;
+
+/// Node beliefs of Case 1 (Fig. 2A): μ₁, Σ₁, μ₂, Σ₂.
+pub(super) fn case_one() -> (Vector2<f64>, Matrix2<f64>, Vector2<f64>, Matrix2<f64>) {
+    (
+        Vector2::new(1.0, 1.0),
+        Matrix2::new(0.6, 0.2, 0.2, 0.4),
+        Vector2::new(4.0, 5.0),
+        Matrix2::new(0.5, -0.1, -0.1, 0.7),
+    )
+}
+
+/// Δ = p₁ − p₂ of a case, covariances scaled by `scale` (1 or 0.1).
+pub(super) fn relative(scale: f64) -> RelativeGaussian {
+    let (m1, s1, m2, s2) = case_one();
+    RelativeGaussian {
+        mean: m1 - m2,
+        covariance: (s1 + s2) * scale,
+    }
+}
+
+struct Curve {
+    rho: Vec<f64>,
+    raw: Vec<Vec<f64>>,
+    paper: Vec<f64>,
+    exact: Vec<f64>,
+    monte_carlo: Vec<f64>,
+}
+
+fn curve(case: usize, scale: f64) -> Curve {
+    let rel = relative(scale);
+    let rho: Vec<f64> = (1..=RHO_STEPS)
+        .map(|i| i as f64 * 10.0 / RHO_STEPS as f64)
+        .collect();
+    let at = |method| {
+        rho.iter()
+            .map(|&r| predict_relative(&rel, r, method))
+            .collect::<Vec<_>>()
+    };
+    Curve {
+        raw: DEGREES
+            .iter()
+            .map(|&degree| {
+                at(Method::Series { degree })
+                    .iter()
+                    .map(|p| p.raw_series.unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect(),
+        paper: at(Method::Paper { degree: 150 })
+            .iter()
+            .map(|p| p.probability)
+            .collect(),
+        exact: at(Method::Exact).iter().map(|p| p.probability).collect(),
+        monte_carlo: rho
+            .iter()
+            .enumerate()
+            .map(|(i, &r)| {
+                let seed = link_seed(SEED + case as u64, i as u64);
+                let method = Method::MonteCarlo {
+                    samples: MONTE_CARLO_SAMPLES,
+                    seed,
+                };
+                predict_relative(&rel, r, method).probability
+            })
+            .collect(),
+        rho,
+    }
+}
+
+fn errors(a: &[f64], b: &[f64]) -> Vec<f64> {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).collect()
+}
+
+/// First ρ from which the raw series is more than 0.01 off the exact value and stays off
+/// (an inflection point, InP, of Fig. 2E), if any.
+fn inflection(rho: &[f64], raw: &[f64], exact: &[f64]) -> Option<f64> {
+    let bad: Vec<bool> = raw
+        .iter()
+        .zip(exact)
+        .map(|(r, e)| !r.is_finite() || (r - e).abs() > 0.01)
+        .collect();
+    let last_good = bad.iter().rposition(|b| !b)?;
+    (last_good + 1 < rho.len()).then(|| rho[last_good + 1])
+}
+
+pub(super) fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
+    let mut written = Vec::new();
+    let mut table = String::from(
+        "| case | method | max abs error vs exact | max abs error vs exact, 4 ≤ ρ ≤ 6 | raw series leaves exact (±0.01) from ρ = |\n| --- | --- | --- | --- | --- |\n",
+    );
+    for (case, scale) in [(1, 1.0), (2, 0.1)] {
+        let c = curve(case, scale);
+        let mut header = vec!["rho".to_owned()];
+        header.extend(DEGREES.iter().map(|d| format!("series_raw_deg{d}")));
+        header.extend(["paper_deg150".into(), "exact".into(), "monte_carlo".into()]);
+        let header_refs: Vec<&str> = header.iter().map(String::as_str).collect();
+        written.push(write_csv(
+            &out.join(format!("fig2_case{case}.csv")),
+            &header_refs,
+            (0..c.rho.len()).map(|i| {
+                let mut row = vec![c.rho[i].to_string()];
+                row.extend(c.raw.iter().map(|r| r[i].to_string()));
+                row.extend([
+                    c.paper[i].to_string(),
+                    c.exact[i].to_string(),
+                    c.monte_carlo[i].to_string(),
+                ]);
+                row
+            }),
+        )?);
+        let window: Vec<usize> = (0..c.rho.len())
+            .filter(|&i| (4.0..=6.0).contains(&c.rho[i]))
+            .collect();
+        let windowed = |v: &[f64]| -> Vec<f64> { window.iter().map(|&i| v[i]).collect() };
+        for (d, raw) in DEGREES.iter().zip(&c.raw) {
+            let clamped: Vec<f64> = raw
+                .iter()
+                .map(|&r| clamp_domain::link::clamp_probability(r))
+                .collect();
+            table.push_str(&format!(
+                "| {case} | series deg {d} (clamped) | {:.4} | {:.4} | {} |\n",
+                max(&errors(&clamped, &c.exact)),
+                max(&errors(&windowed(&clamped), &windowed(&c.exact))),
+                inflection(&c.rho, raw, &c.exact).map_or("never".into(), |r| format!("{r:.2} m")),
+            ));
+        }
+        for (name, v) in [
+            ("paper (Algorithm 1, deg 150)", &c.paper),
+            ("Monte Carlo 10⁵", &c.monte_carlo),
+        ] {
+            table.push_str(&format!(
+                "| {case} | {name} | {:.4} | {:.4} | |\n",
+                max(&errors(v, &c.exact)),
+                max(&errors(&windowed(v), &windowed(&c.exact))),
+            ));
+        }
+        let mut lines: Vec<Line> = DEGREES
+            .iter()
+            .zip(&c.raw)
+            .enumerate()
+            .map(|(k, (d, raw))| Line {
+                name: format!("raw series, deg {d}"),
+                points: c.rho.iter().copied().zip(raw.iter().copied()).collect(),
+                color: PALETTE[4 + k],
+                dashed: true,
+            })
+            .collect();
+        for (k, (name, v)) in [
+            ("Algorithm 1 (paper), deg 150", &c.paper),
+            ("exact", &c.exact),
+            ("Monte Carlo 10⁵", &c.monte_carlo),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            lines.push(Line {
+                name: name.into(),
+                points: c.rho.iter().copied().zip(v.iter().copied()).collect(),
+                color: PALETTE[k],
+                dashed: false,
+            });
+        }
+        let title = format!(
+            "Fig. 2, case {case}: |mu| = 5 m, Sigma = {} (Sigma1 + Sigma2)",
+            if case == 1 { "1 x" } else { "0.1 x" }
+        );
+        let path = out.join(format!("fig2_case{case}.svg"));
+        line_chart(
+            &path,
+            &Frame {
+                title: &title,
+                x_label: "range rho (m)",
+                y_label: "P(connected)",
+                x: 0.0..10.0,
+                y: -0.5..1.5,
+            },
+            &lines,
+        )?;
+        written.push(path);
+    }
+    written.push(write_text(&out.join("fig2.md"), &table)?);
+    Ok(written)
+}

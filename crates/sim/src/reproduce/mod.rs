@@ -1,0 +1,88 @@
+//! The paper's Section V rerun: Fig. 2 (probability vs ρ), Fig. 4 (error distribution) and
+//! Table II with Figs. 5–6 (CLAMP-LF over 200 trials). Every output is a pure function of
+//! the fixed seeds here: fixed iteration order, no timestamps, parallel work collected by
+//! index, so `reproduce` rewrites `docs/results/` bit for bit.
+
+mod fig2;
+mod fig4;
+mod plot;
+mod stats;
+mod table2;
+
+use std::path::{Path, PathBuf};
+
+/// What to reproduce.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Target {
+    Fig2,
+    Fig4,
+    Table2,
+    All,
+}
+
+/// Why a reproduction failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ReproduceError {
+    #[error("writing {path}: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("writing CSV: {0}")]
+    Csv(#[from] csv::Error),
+    #[error("plotting: {0}")]
+    Plot(String),
+    #[error(transparent)]
+    Sim(#[from] crate::SimError),
+}
+
+/// Runs `target`, writing into `out` (created if missing); returns the files written.
+pub fn reproduce(target: Target, out: &Path, quick: bool) -> Result<Vec<PathBuf>, ReproduceError> {
+    std::fs::create_dir_all(out).map_err(|source| ReproduceError::Io {
+        path: out.into(),
+        source,
+    })?;
+    let mut written = Vec::new();
+    if matches!(target, Target::Fig2 | Target::All) {
+        written.extend(fig2::run(out)?);
+    }
+    if matches!(target, Target::Fig4 | Target::All) {
+        written.extend(fig4::run(out)?);
+    }
+    if matches!(target, Target::Table2 | Target::All) {
+        let config = if quick {
+            table2::Config::quick()
+        } else {
+            table2::Config::paper()
+        };
+        written.extend(table2::run(out, &config)?);
+    }
+    Ok(written)
+}
+
+/// Writes `text` to `path`.
+pub(crate) fn write_text(path: &Path, text: &str) -> Result<PathBuf, ReproduceError> {
+    std::fs::write(path, text).map_err(|source| ReproduceError::Io {
+        path: path.into(),
+        source,
+    })?;
+    Ok(path.into())
+}
+
+/// Writes a CSV with `header` and string rows.
+pub(crate) fn write_csv(
+    path: &Path,
+    header: &[&str],
+    rows: impl IntoIterator<Item = Vec<String>>,
+) -> Result<PathBuf, ReproduceError> {
+    let mut writer = csv::Writer::from_path(path)?;
+    writer.write_record(header)?;
+    for row in rows {
+        writer.write_record(&row)?;
+    }
+    writer.flush().map_err(|source| ReproduceError::Io {
+        path: path.into(),
+        source,
+    })?;
+    Ok(path.into())
+}

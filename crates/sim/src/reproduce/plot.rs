@@ -1,0 +1,212 @@
+//! SVG charts (plotters, SVG back end, no font libraries: text is laid out by plotters'
+//! built-in estimate and rendered by the viewer). Output depends only on the data.
+
+use std::ops::Range;
+use std::path::Path;
+
+use plotters::prelude::*;
+
+use super::ReproduceError;
+
+/// One line of a line chart.
+pub(super) struct Line {
+    pub name: String,
+    pub points: Vec<(f64, f64)>,
+    pub color: RGBColor,
+    pub dashed: bool,
+}
+
+/// Series colours, distinguishable in print.
+pub(super) const PALETTE: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(0, 0, 0),
+    RGBColor(255, 127, 14),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(127, 127, 127),
+];
+
+fn plot_error(e: impl std::fmt::Display) -> ReproduceError {
+    ReproduceError::Plot(e.to_string())
+}
+
+/// A chart's frame.
+pub(super) struct Frame<'a> {
+    pub title: &'a str,
+    pub x_label: &'a str,
+    pub y_label: &'a str,
+    pub x: Range<f64>,
+    pub y: Range<f64>,
+}
+
+/// A white canvas with the frame's caption, axes, mesh and axis labels: the part every chart
+/// here shares.
+fn framed_chart<'r, 'b>(
+    root: &'r DrawingArea<SVGBackend<'b>, plotters::coord::Shift>,
+    frame: &Frame,
+) -> Result<
+    ChartContext<
+        'r,
+        SVGBackend<'b>,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    ReproduceError,
+> {
+    root.fill(&WHITE).map_err(plot_error)?;
+    let mut chart = ChartBuilder::on(root)
+        .caption(frame.title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(frame.x.clone(), frame.y.clone())
+        .map_err(plot_error)?;
+    chart
+        .configure_mesh()
+        .x_desc(frame.x_label)
+        .y_desc(frame.y_label)
+        .draw()
+        .map_err(plot_error)?;
+    Ok(chart)
+}
+
+/// Lines on one chart; points outside the y range are clipped to it, non-finite ones split
+/// the line (a raw series that diverges is drawn up to where it leaves the frame).
+pub(super) fn line_chart(path: &Path, frame: &Frame, lines: &[Line]) -> Result<(), ReproduceError> {
+    let root = SVGBackend::new(path, (900, 560)).into_drawing_area();
+    let mut chart = framed_chart(&root, frame)?;
+    for line in lines {
+        let style = line.color.stroke_width(2);
+        let (lo, hi) = (frame.y.start, frame.y.end);
+        let mut segments: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
+        for &(x, y) in &line.points {
+            if y.is_finite() {
+                segments
+                    .last_mut()
+                    .expect("non-empty")
+                    .push((x, y.clamp(lo, hi)));
+            } else if !segments.last().expect("non-empty").is_empty() {
+                segments.push(Vec::new());
+            }
+        }
+        let mut first = true;
+        for segment in segments.into_iter().filter(|s| !s.is_empty()) {
+            let series = if line.dashed {
+                chart
+                    .draw_series(DashedLineSeries::new(segment, 6, 4, style))
+                    .map_err(plot_error)?
+            } else {
+                chart
+                    .draw_series(LineSeries::new(segment, style))
+                    .map_err(plot_error)?
+            };
+            if first {
+                let color = line.color;
+                series.label(line.name.as_str()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
+                first = false;
+            }
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(plot_error)?;
+    root.present().map_err(plot_error)?;
+    Ok(())
+}
+
+/// One group of box plots: a value sample per x position.
+pub(super) struct BoxGroup {
+    pub name: String,
+    pub color: RGBColor,
+    /// `samples[k]` is drawn at x = k.
+    pub samples: Vec<Vec<f64>>,
+}
+
+/// Quartiles by linear interpolation between order statistics (type 7).
+pub(super) fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let h = (sorted.len() - 1) as f64 * q;
+    let (lo, hi) = (h.floor() as usize, h.ceil() as usize);
+    sorted[lo] + (h - lo as f64) * (sorted[hi] - sorted[lo])
+}
+
+/// Box plots over x = 0, 1, …: box from the first to the third quartile, median line,
+/// whiskers to the most extreme sample within 1.5 IQR, outliers as dots. Groups are placed
+/// side by side at each x.
+pub(super) fn box_chart(
+    path: &Path,
+    frame: &Frame,
+    groups: &[BoxGroup],
+) -> Result<(), ReproduceError> {
+    let root = SVGBackend::new(path, (1000, 560)).into_drawing_area();
+    let mut chart = framed_chart(&root, frame)?;
+    let slot = 0.8 / groups.len().max(1) as f64;
+    let half = slot * 0.4;
+    for (g, group) in groups.iter().enumerate() {
+        let offset = -0.4 + slot * (g as f64 + 0.5);
+        let color = group.color;
+        let mut elements: Vec<DynElement<'static, SVGBackend, (f64, f64)>> = Vec::new();
+        for (k, sample) in group.samples.iter().enumerate() {
+            let mut sorted: Vec<f64> = sample.iter().copied().filter(|v| v.is_finite()).collect();
+            if sorted.is_empty() {
+                continue;
+            }
+            sorted.sort_by(f64::total_cmp);
+            let (q1, q2, q3) = (
+                quantile(&sorted, 0.25),
+                quantile(&sorted, 0.5),
+                quantile(&sorted, 0.75),
+            );
+            let iqr = q3 - q1;
+            let low = sorted
+                .iter()
+                .copied()
+                .find(|&v| v >= q1 - 1.5 * iqr)
+                .unwrap_or(q1);
+            let high = sorted
+                .iter()
+                .rev()
+                .copied()
+                .find(|&v| v <= q3 + 1.5 * iqr)
+                .unwrap_or(q3);
+            let x = k as f64 + offset;
+            elements.push(
+                Rectangle::new([(x - half, q1), (x + half, q3)], color.stroke_width(1)).into_dyn(),
+            );
+            elements.push(
+                PathElement::new(vec![(x - half, q2), (x + half, q2)], color.stroke_width(2))
+                    .into_dyn(),
+            );
+            elements
+                .push(PathElement::new(vec![(x, q3), (x, high)], color.stroke_width(1)).into_dyn());
+            elements
+                .push(PathElement::new(vec![(x, q1), (x, low)], color.stroke_width(1)).into_dyn());
+            for &v in sorted.iter().filter(|&&v| v < low || v > high) {
+                elements.push(Circle::new((x, v.min(frame.y.end)), 2, color.filled()).into_dyn());
+            }
+        }
+        chart
+            .draw_series(elements)
+            .map_err(plot_error)?
+            .label(group.name.as_str())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 16, y + 5)], color.filled()));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()
+        .map_err(plot_error)?;
+    root.present().map_err(plot_error)?;
+    Ok(())
+}

@@ -1,0 +1,12 @@
+//! End-to-end tests against a real server on 127.0.0.1:0: both RPCs, validation and errors,
+//! connections and admission, operations, the load generator and the simulator's gRPC back end.
+
+mod api;
+mod columnar;
+mod common;
+mod connections;
+mod errors;
+mod load_generator;
+mod ops;
+mod simulation_balanced;
+mod simulation_grpc;
