@@ -4,9 +4,7 @@
 //! is the most significant digit), each follower's actions in the given order. With the
 //! default actions, "all North" comes first and "all Stay" last.
 //!
-//! Ties: two expected costs tie when |a − b| ≤ 1e-12 · max(|a|, |b|). The A-optimality
-//! baseline's ties are exact (identical link sets give bitwise-identical costs); the
-//! tolerance only absorbs rounding in the OS-MDP's sums.
+//! Ties are decided by [`super::outcome`]'s tolerance; [`choose`] breaks them.
 
 use std::collections::BTreeMap;
 
@@ -14,27 +12,11 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use smallvec::SmallVec;
 
-use super::states::CostEstimate;
-use super::{PlanError, TieBreak};
-
-/// Relative tolerance under which two expected costs tie.
-pub(super) const TIE_TOLERANCE: f64 = 1e-12;
+use super::outcome::{CostEstimate, PlanError, beyond, ties};
+use super::problem::TieBreak;
 
 /// Most coordinate-descent sweeps over the followers per seed.
 pub(super) const MAX_SWEEPS: usize = 32;
-
-pub(super) fn ties(a: f64, b: f64) -> bool {
-    if !(a.is_finite() && b.is_finite()) {
-        return a == b;
-    }
-    (a - b).abs() <= TIE_TOLERANCE * a.abs().max(b.abs())
-}
-
-/// `lower` is above `bar` beyond the tie tolerance: an action with this lower bound can
-/// neither beat nor tie one whose cost is ≤ `bar`.
-pub(super) fn beyond(lower: f64, bar: f64) -> bool {
-    lower > bar && !ties(lower, bar)
-}
 
 /// A joint action (one action index per follower) as a memo key: inline up to four
 /// followers, so a search of a small team allocates no key per action.

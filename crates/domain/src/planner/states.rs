@@ -20,42 +20,16 @@ use std::collections::BinaryHeap;
 
 use nalgebra::DMatrix;
 
-use super::PlanError;
-use super::bound_tree::{Refinement, TreeLink, TreeProblem, leader_cost};
+use super::bound_tree::{Refinement, TreeLink, TreeProblem};
 use super::cost::PredictedPrior;
-use super::state_table::walk_states;
+use super::kalman::leader_cost;
+use super::outcome::{
+    CostEstimate, Enumerated, PlanError, beyond, enumerated_estimate, is_uncertain_probability,
+};
+use super::problem::StateOptions;
+use super::state_walk::walk_states;
 use crate::cancel::{Cancel, Interrupted};
 use crate::measurement::LinkJacobian;
-
-/// How far to enumerate link states (see [`super::PlanOptions`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StateOptions {
-    pub epsilon: f64,
-    pub delta: f64,
-    pub state_budget: usize,
-    /// Screening (the joint-action search comparing candidates): the bound tree stops at
-    /// its root — closed-form bounds and the second-order estimate — whatever the budget.
-    /// The enumeration of few uncertain links is unaffected.
-    pub screen: bool,
-}
-
-/// The expected cost of one joint action and what it took.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CostEstimate {
-    /// Σ p·cost over the explored states, renormalised by their mass (inside the interval).
-    pub expected: f64,
-    pub lower: f64,
-    pub upper: f64,
-    /// All 2^k states of the uncertain links were evaluated (no δ/budget cut).
-    pub exact: bool,
-    pub states_evaluated: u64,
-    /// Probability mass not evaluated (ε-fixed deviations plus cut states).
-    pub unexplored_mass: f64,
-    pub uncertain_links: usize,
-    /// Refinement stopped early because the lower bound exceeded the caller's bar (see
-    /// [`expected_cost_below`]): the interval is rigorous but wider than the target.
-    pub pruned: bool,
-}
 
 /// Up to this many uncertain links the 2^k states are enumerated (cheap exactness).
 pub(super) const ENUMERATE_MAX_LINKS: usize = 6;
@@ -140,7 +114,7 @@ pub fn expected_cost_below(
     if let Some(bar) = bar
         && let Some(information) = prior.information()
         && let Some(jensen) = jensen_bound(information, prior, links, probabilities)
-        && super::search::beyond(jensen, bar)
+        && beyond(jensen, bar)
     {
         // The cheapest rigorous answer first: one factorisation settles most of the actions
         // a search compares (all of them on its first pass, where the bar is −∞).
@@ -214,12 +188,6 @@ pub fn expected_cost_below(
 /// min(p, 1 − p) is positive and at least ε (the others are fixed at their likelier value).
 fn is_uncertain(jac: &LinkJacobian, p: f64, epsilon: f64) -> bool {
     jac.rows > 0 && is_uncertain_probability(crate::link::clamp_probability(p), epsilon)
-}
-
-/// The probability half of [`is_uncertain`]: min(p, 1 − p) is positive and at least ε.
-pub(super) fn is_uncertain_probability(p: f64, epsilon: f64) -> bool {
-    let q = p.min(1.0 - p);
-    q >= epsilon && q > 0.0
 }
 
 /// (C_all, C_none): the costs with every informative link present and with none, between
@@ -398,38 +366,6 @@ fn enumerate_depth_first(
         cost_all,
         cost_none,
     )))
-}
-
-/// What an enumeration summed: Σ mass·cost and Σ mass over the evaluated states, and the mass
-/// left out (ε-links' deviations plus any cut).
-pub(super) struct Enumerated {
-    pub weighted: f64,
-    pub explored: f64,
-    pub missing: f64,
-    pub exact: bool,
-    pub states: u64,
-    pub uncertain_links: usize,
-}
-
-/// The interval [Σ p·c + m·C_all, Σ p·c + m·C_none] and the explored states' renormalised mean.
-pub(super) fn enumerated_estimate(sums: Enumerated, cost_all: f64, cost_none: f64) -> CostEstimate {
-    let lower = sums.weighted + sums.missing * cost_all;
-    let upper = sums.weighted + sums.missing * cost_none;
-    let expected = if sums.explored > 0.0 {
-        (sums.weighted / sums.explored).clamp(lower, upper)
-    } else {
-        0.5 * (lower + upper)
-    };
-    CostEstimate {
-        expected,
-        lower,
-        upper,
-        exact: sums.exact,
-        states_evaluated: sums.states,
-        unexplored_mass: sums.missing,
-        uncertain_links: sums.uncertain_links,
-        pruned: false,
-    }
 }
 
 /// The ordered enumeration of link states (module docs).

@@ -1,6 +1,7 @@
 //! The domain's integration tests, one binary: link prediction against independent
 //! references and the paper, and the planner against brute force.
 
+mod layering;
 mod link_algorithm1;
 mod link_paper_fidelity;
 mod link_properties;

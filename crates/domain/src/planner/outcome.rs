@@ -1,0 +1,135 @@
+//! What a plan answers and what its parts share: the plan, its links, errors, one joint
+//! action's cost estimate, and when two costs tie.
+//!
+//! Ties: two expected costs tie when |a − b| ≤ 1e-12 · max(|a|, |b|). The A-optimality
+//! baseline's ties are exact (identical link sets give bitwise-identical costs); the
+//! tolerance only absorbs rounding in the OS-MDP's sums.
+
+use nalgebra::Vector2;
+
+use crate::cancel::Interrupted;
+
+/// A link between two nodes: robots are `0..n`, anchors `n..n+o`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlannedLink {
+    pub a: usize,
+    pub b: usize,
+    /// P(connected) under the chosen joint action (0 or 1 for the baseline).
+    pub probability: f64,
+    pub mean_distance: f64,
+}
+
+/// The planner's answer and what it did to get it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// One displacement per follower, in robot order.
+    pub follower_controls: Vec<(usize, Vector2<f64>)>,
+    /// Expected trace of the leaders' posterior covariance (eqs. 19–20).
+    pub expected_cost: f64,
+    /// Rigorous bounds on the exact expected cost of the chosen action.
+    pub cost_lower: f64,
+    pub cost_upper: f64,
+    /// Every link state with non-zero mass was accounted for (no δ cut).
+    pub cost_exact: bool,
+    /// All joint actions were evaluated (false: searched).
+    pub actions_exhaustive: bool,
+    pub states_evaluated: u64,
+    pub actions_evaluated: u64,
+    /// Every possible link under the chosen action.
+    pub links: Vec<PlannedLink>,
+    /// Joint actions whose cost tied with the chosen one (including it).
+    pub tied_actions: u32,
+    /// Probability mass of the chosen action's link states not evaluated (ε-fixed link
+    /// deviations plus any δ/budget cut); the interval accounts for it.
+    pub unexplored_mass: f64,
+    /// Links of the chosen action whose state was enumerated (not ε-fixed).
+    pub uncertain_links: u32,
+}
+
+/// Why planning failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("the team has no leader")]
+    NoLeader,
+    #[error("the team has no follower")]
+    NoFollower,
+    #[error("no follower actions")]
+    NoActions,
+    #[error("invalid problem: {0}")]
+    InvalidProblem(String),
+    #[error(transparent)]
+    Interrupted(#[from] Interrupted),
+}
+
+/// The expected cost of one joint action and what it took.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CostEstimate {
+    /// Σ p·cost over the explored states, renormalised by their mass (inside the interval).
+    pub expected: f64,
+    pub lower: f64,
+    pub upper: f64,
+    /// All 2^k states of the uncertain links were evaluated (no δ/budget cut).
+    pub exact: bool,
+    pub states_evaluated: u64,
+    /// Probability mass not evaluated (ε-fixed deviations plus cut states).
+    pub unexplored_mass: f64,
+    pub uncertain_links: usize,
+    /// Refinement stopped early because the lower bound exceeded the caller's bar (see
+    /// [`expected_cost_below`]): the interval is rigorous but wider than the target.
+    pub pruned: bool,
+}
+
+/// What an enumeration summed: Σ mass·cost and Σ mass over the evaluated states, and the mass
+/// left out (ε-links' deviations plus any cut).
+pub(super) struct Enumerated {
+    pub weighted: f64,
+    pub explored: f64,
+    pub missing: f64,
+    pub exact: bool,
+    pub states: u64,
+    pub uncertain_links: usize,
+}
+
+/// The interval [Σ p·c + m·C_all, Σ p·c + m·C_none] and the explored states' renormalised mean.
+pub(super) fn enumerated_estimate(sums: Enumerated, cost_all: f64, cost_none: f64) -> CostEstimate {
+    let lower = sums.weighted + sums.missing * cost_all;
+    let upper = sums.weighted + sums.missing * cost_none;
+    let expected = if sums.explored > 0.0 {
+        (sums.weighted / sums.explored).clamp(lower, upper)
+    } else {
+        0.5 * (lower + upper)
+    };
+    CostEstimate {
+        expected,
+        lower,
+        upper,
+        exact: sums.exact,
+        states_evaluated: sums.states,
+        unexplored_mass: sums.missing,
+        uncertain_links: sums.uncertain_links,
+        pruned: false,
+    }
+}
+
+/// A link probability worth enumerating or branching on: min(p, 1 − p) is positive and at least ε.
+pub(super) fn is_uncertain_probability(p: f64, epsilon: f64) -> bool {
+    let q = p.min(1.0 - p);
+    q >= epsilon && q > 0.0
+}
+
+/// Relative tolerance under which two expected costs tie.
+pub(super) const TIE_TOLERANCE: f64 = 1e-12;
+
+/// `a` and `b` tie: equal up to [`TIE_TOLERANCE`] relative (equal if either is not finite).
+pub(super) fn ties(a: f64, b: f64) -> bool {
+    if !(a.is_finite() && b.is_finite()) {
+        return a == b;
+    }
+    (a - b).abs() <= TIE_TOLERANCE * a.abs().max(b.abs())
+}
+
+/// `lower` is above `bar` beyond the tie tolerance: an action with this lower bound can
+/// neither beat nor tie one whose cost is ≤ `bar`.
+pub(super) fn beyond(lower: f64, bar: f64) -> bool {
+    lower > bar && !ties(lower, bar)
+}

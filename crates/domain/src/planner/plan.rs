@@ -1,0 +1,313 @@
+//! [`plan`]: the followers' joint action of least expected cost (eq. 20) or the baseline's,
+//! from the link predictions, the expectation methods and the action search.
+
+use nalgebra::Vector2;
+
+use super::cost::PredictedPrior;
+use super::links::LinkPredictor;
+use super::outcome::{CostEstimate, Plan, PlanError, PlannedLink};
+use super::problem::{PlanOptions, PlanningProblem, Policy, StateOptions};
+use super::search;
+use super::state_table::{self, StateCostTable};
+use super::states;
+use crate::belief::Role;
+use crate::cancel::Cancel;
+use crate::link::Method;
+use crate::measurement::MeasurementModel;
+
+/// Joint actions priced from the shared state table between two deadline checks.
+const TABLE_ACTIONS_PER_CHECK: usize = 16;
+
+/// Chooses the followers' joint action (eq. 20 or the baseline), checking `cancel` as it goes.
+///
+/// Exhaustive over all |A|^M joint actions when that is ≤ `action_budget`; otherwise
+/// coordinate descent from "all stay" and from the A-optimality baseline's own descent
+/// (`actions_exhaustive = false`). Deterministic for given inputs.
+pub fn plan(
+    problem: &PlanningProblem,
+    options: &PlanOptions,
+    cancel: &Cancel,
+) -> Result<Plan, PlanError> {
+    validate(problem)?;
+    cancel.check()?;
+    let team = &problem.team;
+    let followers: Vec<usize> = team.followers().collect();
+    let action_count = problem.follower_actions.len();
+    let prior = PredictedPrior::new(crate::ekf::predicted_covariance(team), team.leaders());
+    let state_options = StateOptions {
+        epsilon: options.epsilon,
+        delta: options.delta,
+        state_budget: options.state_budget,
+        screen: false,
+    };
+    // Candidates are compared on screened estimates; only the chosen one is refined.
+    let screen_options = StateOptions {
+        screen: true,
+        ..state_options
+    };
+    let method = match options.policy {
+        Policy::ExpectedCost => options.method,
+        Policy::MeanDistance => Method::MeanDistance,
+    };
+    let mut predictor = LinkPredictor::new(
+        team,
+        problem.model,
+        problem.range,
+        method,
+        options.assume_independent,
+        &problem.follower_actions,
+    );
+    let stay = problem
+        .follower_actions
+        .iter()
+        .position(|a| *a == Vector2::zeros())
+        .unwrap_or(0);
+    let all_stay = vec![stay; followers.len()];
+    let exhaustive = (action_count as u128)
+        .checked_pow(followers.len() as u32)
+        .is_some_and(|total| total <= options.action_budget as u128);
+
+    let mut table = shared_state_table(problem, options, &prior, &predictor, followers.len());
+    let mut states_evaluated = table.as_ref().map_or(0, StateCostTable::states);
+    let mut baseline_actions = 0u64;
+    let mut table_actions = 0usize;
+    let seen = {
+        let evaluate = |joint: &[usize], bar: Option<f64>| {
+            if let Some(table) = &mut table {
+                // A joint action costs ≤ 8 closed-form links and one contraction here, a
+                // fraction of a microsecond once its links are cached: the clock is read every
+                // TABLE_ACTIONS_PER_CHECK actions (≤ ~0.3 ms apart), not per action (measured:
+                // 1 % of a paper-team plan). Monte Carlo links check before each prediction.
+                if table_actions.is_multiple_of(TABLE_ACTIONS_PER_CHECK) {
+                    cancel.check()?;
+                }
+                table_actions += 1;
+                let probabilities = predictor.joint_probabilities(joint, cancel)?;
+                return Ok(table.expected(probabilities, &state_options));
+            }
+            cancel.check()?;
+            let estimate =
+                evaluate_joint_below(&mut predictor, &prior, joint, &screen_options, bar, cancel)?;
+            states_evaluated += estimate.states_evaluated;
+            Ok(estimate)
+        };
+        if exhaustive {
+            let mut memo = search::Memo::for_exhaustive(evaluate, followers.len(), action_count);
+            memo.exhaustive(followers.len(), action_count)?;
+            memo.seen
+        } else {
+            let mut memo = search::Memo::new(evaluate);
+            let mut seeds = vec![all_stay.clone()];
+            if options.policy == Policy::ExpectedCost {
+                let (seed, evaluated) = baseline_descent(problem, &prior, &all_stay, cancel)?;
+                baseline_actions = evaluated;
+                seeds.push(seed);
+            }
+            for seed in seeds {
+                memo.descend(&seed, action_count)?;
+            }
+            memo.seen
+        }
+    };
+    let (chosen, mut estimate, tied_actions) = search::choose(&seen, options.tie_break);
+    if !estimate.exact {
+        // The chosen action's interval is refined to the target (δ, the state budget).
+        estimate = evaluate_joint_below(
+            &mut predictor,
+            &prior,
+            &chosen,
+            &state_options,
+            None,
+            cancel,
+        )?;
+        states_evaluated += estimate.states_evaluated;
+    }
+    let links = (0..predictor.links().len())
+        .map(|l| {
+            let spec = predictor.links()[l];
+            let outcome = predictor.outcome(l, &chosen);
+            PlannedLink {
+                a: spec.a,
+                b: spec.b,
+                probability: outcome.probability,
+                mean_distance: outcome.mean_distance,
+            }
+        })
+        .collect();
+    let plan = Plan {
+        follower_controls: followers
+            .iter()
+            .zip(&chosen)
+            .map(|(&i, &a)| (i, problem.follower_actions[a]))
+            .collect(),
+        expected_cost: estimate.expected,
+        cost_lower: estimate.lower,
+        cost_upper: estimate.upper,
+        cost_exact: estimate.exact,
+        actions_exhaustive: exhaustive,
+        states_evaluated,
+        actions_evaluated: seen.len() as u64 + baseline_actions,
+        links,
+        tied_actions,
+        unexplored_mass: estimate.unexplored_mass,
+        uncertain_links: estimate.uncertain_links as u32,
+    };
+    tracing::debug!(
+        actions = plan.actions_evaluated,
+        states = plan.states_evaluated,
+        exhaustive,
+        exact = plan.cost_exact,
+        "planned"
+    );
+    Ok(plan)
+}
+
+/// The table of every link state's cost, when it is shared by all joint actions (a linear
+/// measurement model, `state_table.rs`) and pays for itself: its 2^L states cost about as
+/// much as screening a few tens of joint actions one by one, so it is built when the
+/// search evaluates at least 2^L / 8 of them (the paper team: 64 states, 25 actions), and
+/// only when 2^L is within the caller's state budget.
+fn shared_state_table(
+    problem: &PlanningProblem,
+    options: &PlanOptions,
+    prior: &PredictedPrior,
+    predictor: &LinkPredictor<'_>,
+    followers: usize,
+) -> Option<StateCostTable> {
+    // Every relative-position link carries information (two rows), so the table has a
+    // state per subset of all the links.
+    let links = predictor.links();
+    if !problem.model.is_linear() || links.len() > state_table::TABLE_MAX_LINKS {
+        return None;
+    }
+    let states = 1u64 << links.len();
+    // At least one sweep of the search: every follower tries every action.
+    let actions = (followers * problem.follower_actions.len()) as u64;
+    if states > 8 * actions.max(1) || states > options.state_budget as u64 {
+        return None;
+    }
+    let robots = problem.team.robot_count();
+    let jacobians: Vec<_> = links
+        .iter()
+        .map(|spec| {
+            let b = (spec.b < robots).then_some(spec.b);
+            problem
+                .model
+                .jacobian(spec.a, b, Vector2::zeros(), Vector2::zeros())
+        })
+        .collect();
+    StateCostTable::build(prior, &jacobians)
+}
+
+/// The expected cost of one joint action: predict every link, then take the expectation.
+pub fn evaluate_joint(
+    predictor: &mut LinkPredictor<'_>,
+    prior: &PredictedPrior,
+    joint: &[usize],
+    options: &StateOptions,
+    cancel: &Cancel,
+) -> Result<CostEstimate, PlanError> {
+    evaluate_joint_below(predictor, prior, joint, options, None, cancel)
+}
+
+/// [`evaluate_joint`] that may stop refining once the lower bound is beyond `bar`
+/// ([`states::expected_cost_below`]).
+pub fn evaluate_joint_below(
+    predictor: &mut LinkPredictor<'_>,
+    prior: &PredictedPrior,
+    joint: &[usize],
+    options: &StateOptions,
+    bar: Option<f64>,
+    cancel: &Cancel,
+) -> Result<CostEstimate, PlanError> {
+    // Per uncached link, not only per joint action: one Monte Carlo link can take seconds,
+    // and a joint action may predict every link of the team.
+    let (jacobians, probabilities) = predictor.joint_outcomes(joint, cancel)?;
+    states::expected_cost_below(prior, jacobians, probabilities, options, bar, cancel)
+}
+
+/// The A-optimality baseline's coordinate descent from `start`: the OS-MDP search's seed.
+fn baseline_descent(
+    problem: &PlanningProblem,
+    prior: &PredictedPrior,
+    start: &[usize],
+    cancel: &Cancel,
+) -> Result<(Vec<usize>, u64), PlanError> {
+    let mut predictor = LinkPredictor::new(
+        &problem.team,
+        problem.model,
+        problem.range,
+        Method::MeanDistance,
+        true,
+        &problem.follower_actions,
+    );
+    let options = StateOptions {
+        epsilon: 0.0,
+        delta: 0.0,
+        state_budget: 1,
+        screen: false,
+    };
+    let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
+        cancel.check()?;
+        evaluate_joint_below(&mut predictor, prior, joint, &options, bar, cancel)
+    });
+    let end = memo.descend(start, problem.follower_actions.len())?;
+    Ok((end, memo.seen.len() as u64))
+}
+
+/// Shape and value checks the planner relies on (the service validates earlier too).
+fn validate(problem: &PlanningProblem) -> Result<(), PlanError> {
+    let team = &problem.team;
+    let invalid = |m: &str| Err(PlanError::InvalidProblem(m.to_string()));
+    if !team.robots.iter().any(|r| r.role == Role::Leader) {
+        return Err(PlanError::NoLeader);
+    }
+    if !team.robots.iter().any(|r| r.role == Role::Follower) {
+        return Err(PlanError::NoFollower);
+    }
+    if problem.follower_actions.is_empty() {
+        return Err(PlanError::NoActions);
+    }
+    let dim = 2 * team.robot_count();
+    if team.mean.len() != dim || team.covariance.shape() != (dim, dim) {
+        return invalid("mean/covariance size does not match the robots");
+    }
+    if !(problem.range.is_finite() && problem.range > 0.0) {
+        return invalid("range must be finite and > 0");
+    }
+    let finite = team
+        .mean
+        .iter()
+        .chain(team.covariance.iter())
+        .all(|v| v.is_finite())
+        && team.robots.iter().all(|r| {
+            r.motion_noise
+                .iter()
+                .chain(r.control.iter())
+                .all(|v| v.is_finite())
+        })
+        && team
+            .anchors
+            .iter()
+            .all(|a| a.position.iter().all(|v| v.is_finite()))
+        && problem
+            .follower_actions
+            .iter()
+            .all(|a| a.iter().all(|v| v.is_finite()));
+    if !finite {
+        return invalid("non-finite value");
+    }
+    let noise_ok = match problem.model {
+        MeasurementModel::RelativePosition { noise } => {
+            (noise - noise.transpose()).abs().max() <= 1e-12 * noise.abs().max().max(1.0)
+                && noise.cholesky().is_some()
+        }
+        MeasurementModel::Range { noise_variance } => {
+            noise_variance.is_finite() && noise_variance > 0.0
+        }
+    };
+    if !noise_ok {
+        return invalid("measurement noise must be symmetric positive definite");
+    }
+    Ok(())
+}

@@ -1,0 +1,102 @@
+//! What a plan is asked: the problem (team belief, range, measurement model, actions) and
+//! the options (policy, link prediction, budgets, tie-break).
+
+use nalgebra::Vector2;
+
+use crate::belief::TeamBelief;
+use crate::link::Method;
+use crate::measurement::MeasurementModel;
+
+/// What to plan for: the team's belief before the move and the world's parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanningProblem {
+    pub team: TeamBelief,
+    /// Range ρ > 0 (eq. 3).
+    pub range: f64,
+    pub model: MeasurementModel,
+    /// Candidate displacements, the same set for every follower.
+    pub follower_actions: Vec<Vector2<f64>>,
+}
+
+/// The per-follower action set of the paper: North, South, East, West, Stay with 1 m steps
+/// (Section V.B), in that order (the order matters for tie-breaking).
+pub fn default_follower_actions() -> Vec<Vector2<f64>> {
+    vec![
+        Vector2::new(0.0, 1.0),
+        Vector2::new(0.0, -1.0),
+        Vector2::new(1.0, 0.0),
+        Vector2::new(-1.0, 0.0),
+        Vector2::new(0.0, 0.0),
+    ]
+}
+
+/// Which policy chooses the followers' joint action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Policy {
+    /// OS-MDP: least expected cost over link states (eq. 20).
+    #[default]
+    ExpectedCost,
+    /// A-optimality baseline [30]: links decided by predicted mean distances.
+    MeanDistance,
+}
+
+/// How ties between joint actions of equal cost are broken.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TieBreak {
+    /// The first joint action in enumeration order.
+    #[default]
+    First,
+    /// A uniform choice among the tied actions, seeded.
+    Random { seed: u64 },
+}
+
+/// Planner options; [`Default`] gives the documented defaults.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanOptions {
+    pub policy: Policy,
+    /// Link prediction for [`Policy::ExpectedCost`].
+    pub method: Method,
+    /// Predict links as if robots were independent (the paper's assumption) instead of using
+    /// the joint belief's cross-covariances.
+    pub assume_independent: bool,
+    /// Links with probability < ε or > 1 − ε are fixed to 0 or 1.
+    pub epsilon: f64,
+    /// Largest link-state probability mass left unexplored (enumeration); the bound tree
+    /// stops once its interval is ≤ δ·(C_none − C_all), the width that mass could cause.
+    pub delta: f64,
+    /// Most link states (enumeration) or bound-tree nodes for the chosen joint action; the
+    /// search compares candidates on the tree's root (one node each).
+    pub state_budget: usize,
+    /// Most joint actions evaluated exhaustively; beyond, the joint action is searched.
+    pub action_budget: usize,
+    pub tie_break: TieBreak,
+}
+
+impl Default for PlanOptions {
+    fn default() -> Self {
+        Self {
+            policy: Policy::ExpectedCost,
+            method: Method::Exact,
+            assume_independent: false,
+            epsilon: 1e-9,
+            delta: 1e-4,
+            state_budget: 4096,
+            action_budget: 625,
+            tie_break: TieBreak::First,
+        }
+    }
+}
+
+/// How far to enumerate link states (see [`PlanOptions`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StateOptions {
+    pub epsilon: f64,
+    pub delta: f64,
+    pub state_budget: usize,
+    /// Screening (the joint-action search comparing candidates): the bound tree stops at
+    /// its root — closed-form bounds and the second-order estimate — whatever the budget.
+    /// The enumeration of few uncertain links is unaffected.
+    pub screen: bool,
+}
