@@ -3,9 +3,9 @@
 //! with an HDR histogram, in the shape of ghz's report.
 //!
 //! - [`workload`]: the seeded requests (random links, the paper's team, generated teams);
-//! - [`driver`]: connections, workers, bounds, pacing, per-call recording;
-//! - [`wire`]: requests encoded once, sent as bytes;
-//! - [`summary`]: percentiles, histogram, status codes; text and JSON output.
+//! - `driver`: connections, workers, bounds, pacing, per-call recording;
+//! - `wire`: requests encoded once, sent as bytes;
+//! - `summary`: percentiles, histogram, status codes; text and JSON output.
 
 mod driver;
 mod summary;

@@ -2,13 +2,13 @@
 //! mapping, metrics, health and the thin handlers (conversions live in `clamp_api::convert`).
 //!
 //! - [`config`]: flags, environment variables and embedded defaults;
-//! - [`errors`]: every failure → `tonic::Status`, in one place;
-//! - [`deadline`]: `grpc-timeout` parsing and the server-side deadline;
-//! - [`planner_service`]: the thin `clamp.v1.PlannerService` handlers;
-//! - [`message_limit`]: over-size messages → `RESOURCE_EXHAUSTED`;
-//! - [`server`]: startup, health, reflection, TLS and graceful shutdown;
-//! - [`health_watch`]: the health service, whose watches end when the server drains;
-//! - [`telemetry`], [`metrics`], [`request_metrics`]: logs/spans, Prometheus metrics, and the
+//! - `errors`: every failure → `tonic::Status`, in one place;
+//! - `deadline`: `grpc-timeout` parsing and the server-side deadline;
+//! - `planner_service`: the thin `clamp.v1.PlannerService` handlers;
+//! - `message_limit`: over-size messages → `RESOURCE_EXHAUSTED`;
+//! - `server`: startup, health, reflection, TLS and graceful shutdown;
+//! - `health_watch`: the health service, whose watches end when the server drains;
+//! - [`telemetry`], `metrics`, `request_metrics`: logs/spans, Prometheus metrics, and the
 //!   layer that counts every PlannerService call.
 
 mod admission;

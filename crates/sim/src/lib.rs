@@ -1,7 +1,7 @@
 //! A simulated CLAMP-LF world and the loop that drives a planner (Section V.B).
 //!
-//! [`world`] is the truth (positions, motion eq. 21, links by true distance, readings by
-//! eqs. 22–23); [`scenario`] is the file format of a run.
+//! `world` is the truth (positions, motion eq. 21, links by true distance, readings by
+//! eqs. 22–23); `scenario` is the file format of a run.
 
 mod output;
 mod run;

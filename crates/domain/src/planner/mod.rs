@@ -2,18 +2,18 @@
 //!
 //! Layered bottom to top; a module imports only from the layers below it:
 //!
-//! 1. [`problem`] (what a plan is asked) and [`outcome`] (what it answers: plan, errors,
+//! 1. `problem` (what a plan is asked) and `outcome` (what it answers: plan, errors,
 //!    cost estimates, ties);
-//! 2. kernels: [`kalman`] (leaders' trace, SPD inverse, one link's covariance update),
-//!    [`state_walk`] (every state of a few links, depth first), [`cost`] (one link state's
-//!    cost, eq. 19) and [`links`] (the possible links and their prediction under a joint
+//! 2. kernels: `kalman` (leaders' trace, SPD inverse, one link's covariance update),
+//!    `state_walk` (every state of a few links, depth first), `cost` (one link state's
+//!    cost, eq. 19) and `links` (the possible links and their prediction under a joint
 //!    action);
-//! 3. the expectation over link states (eq. 20): [`states`] (ε-fixing, enumeration of few
-//!    uncertain links, else the bound tree), [`bound_tree`] (rigorous intervals by branch
-//!    and bound) and [`state_table`] (one table of every state's cost shared by all joint
+//! 3. the expectation over link states (eq. 20): `states` (ε-fixing, enumeration of few
+//!    uncertain links, else the bound tree), `bound_tree` (rigorous intervals by branch
+//!    and bound) and `state_table` (one table of every state's cost shared by all joint
 //!    actions, linear model);
-//! 4. [`search`]: the argmin over joint actions, exhaustive or by coordinate descent;
-//! 5. [`plan`](mod@plan): the whole plan.
+//! 4. `search`: the argmin over joint actions, exhaustive or by coordinate descent;
+//! 5. `plan`: the whole plan.
 //!
 //! Decisions are written down in `docs/planner.md`.
 

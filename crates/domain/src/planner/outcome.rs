@@ -75,7 +75,7 @@ pub struct CostEstimate {
     pub unexplored_mass: f64,
     pub uncertain_links: usize,
     /// Refinement stopped early because the lower bound exceeded the caller's bar (see
-    /// [`expected_cost_below`]): the interval is rigorous but wider than the target.
+    /// `expected_cost_below`): the interval is rigorous but wider than the target.
     pub pruned: bool,
 }
 

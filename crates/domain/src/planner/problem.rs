@@ -37,7 +37,7 @@ pub enum Policy {
     /// OS-MDP: least expected cost over link states (eq. 20).
     #[default]
     ExpectedCost,
-    /// A-optimality baseline [30]: links decided by predicted mean distances.
+    /// A-optimality baseline 30: links decided by predicted mean distances.
     MeanDistance,
 }
 

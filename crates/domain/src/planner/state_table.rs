@@ -37,7 +37,7 @@ pub struct StateCostTable {
 
 impl StateCostTable {
     /// The table for `jacobians` (one per link, the same under every joint action), or `None`
-    /// when there are more than [`TABLE_MAX_LINKS`] informative links or a Kalman update is
+    /// when there are more than `TABLE_MAX_LINKS` informative links or a Kalman update is
     /// not positive definite (the caller then evaluates each action on its own).
     pub fn build(prior: &PredictedPrior, jacobians: &[LinkJacobian]) -> Option<Self> {
         let links: Vec<usize> = (0..jacobians.len())

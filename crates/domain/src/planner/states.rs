@@ -89,7 +89,7 @@ pub fn expected_cost(
 /// [`expected_cost`] that may stop refining (`pruned = true`) once its lower bound exceeds
 /// `bar` beyond the tie tolerance: the caller only needs to know the action is worse.
 ///
-/// The k uncertain links' 2^k states are enumerated when k ≤ [`ENUMERATE_MAX_LINKS`] (all
+/// The k uncertain links' 2^k states are enumerated when k ≤ `ENUMERATE_MAX_LINKS` (all
 /// of them, δ ignored, up to the budget), or when δ = 0 and 2^k fits the state budget; otherwise the bound tree (`bound_tree.rs`)
 /// refines until its width is ≤ δ·(C_none − C_all) — never wider than leaving mass δ
 /// unexplored would allow — or the budget (tree nodes) is spent.

@@ -43,7 +43,7 @@ impl RemotePlanner {
 
     /// Connects to every one of `urls`, replicas of one service, and sends each plan to one
     /// of them: tonic's balanced channel (power of two choices by pending calls) over the
-    /// replicas whose health watch says SERVING ([`replicas`]), as a Rust client of the
+    /// replicas whose health watch says SERVING (`replicas`), as a Rust client of the
     /// headless Service would (docs/deployment.md): a replica that is not up yet, or has
     /// left, gets plans once it answers SERVING. An error if none can be reached at the
     /// start. With one URL, a plain channel.
