@@ -119,7 +119,7 @@ async fn held_until_ended(
 async fn a_stalled_upload_ends_after_the_body_idle_timeout_and_frees_its_permit() {
     let server = TestServer::start_with(one_permit(ConnectionOptions {
         body_idle_timeout: Duration::from_secs(3),
-        ..ConnectionOptions::DEFAULT
+        ..ConnectionOptions::default()
     }))
     .await;
     // No client deadline: before the idle timeout, the server's 30 s default was not even
@@ -135,7 +135,7 @@ async fn a_stalled_upload_ends_at_its_deadline_however_long_the_idle_timeout() {
         default_timeout: Duration::from_secs(3),
         ..one_permit(ConnectionOptions {
             body_idle_timeout: Duration::from_secs(3600),
-            ..ConnectionOptions::DEFAULT
+            ..ConnectionOptions::default()
         })
     })
     .await;
@@ -188,7 +188,7 @@ async fn a_peer_that_answers_no_ping_is_disconnected() {
     let server = TestServer::start_with(one_permit(ConnectionOptions {
         http2_keepalive_interval: Duration::from_millis(200),
         http2_keepalive_timeout: Duration::from_millis(200),
-        ..ConnectionOptions::DEFAULT
+        ..ConnectionOptions::default()
     }))
     .await;
     let mut peer = silent_http2_peer(server.addr).await;
@@ -205,7 +205,7 @@ async fn a_peer_that_answers_no_ping_is_disconnected() {
 async fn an_old_connection_gets_goaway_and_its_call_in_flight_completes() {
     let server = TestServer::start_with(one_permit(ConnectionOptions {
         max_connection_age: Duration::from_millis(300),
-        ..ConnectionOptions::DEFAULT
+        ..ConnectionOptions::default()
     }))
     .await;
     // A call that outlives its connection's age: GOAWAY lets it finish (drain_grace).
@@ -231,7 +231,7 @@ async fn a_dripping_upload_ends_after_the_grace_although_each_frame_comes_in_tim
     let server = TestServer::start_with(one_permit(ConnectionOptions {
         body_idle_timeout: Duration::from_secs(1),
         upload_grace: Duration::from_secs(3),
-        ..ConnectionOptions::DEFAULT
+        ..ConnectionOptions::default()
     }))
     .await;
     // A few hundred bytes every 200 ms: far under 64 KiB/s.
@@ -257,7 +257,7 @@ async fn a_steady_upload_longer_than_the_grace_completes() {
     let server = TestServer::start_with(one_permit(ConnectionOptions {
         upload_grace: Duration::from_millis(500),
         min_upload_rate: 5_000,
-        ..ConnectionOptions::DEFAULT
+        ..ConnectionOptions::default()
     }))
     .await;
     // 60 links (~6 kB) every 100 ms, ~60 kB/s, for 2 s: four times the grace.
@@ -284,7 +284,7 @@ async fn a_client_gone_mid_upload_is_cancelled_and_an_unknown_method_is_never_sh
     let metrics_addr: SocketAddr = ([127, 0, 0, 1], metrics_port).into();
     let server = TestServer::start_with(ServeConfig {
         metrics_addr: Some(metrics_addr),
-        ..one_permit(ConnectionOptions::DEFAULT)
+        ..one_permit(ConnectionOptions::default())
     })
     .await;
     // A client resets its call mid-upload; another closes its connection mid-upload.
@@ -376,7 +376,7 @@ async fn scrape(addr: SocketAddr) -> String {
 async fn a_zero_body_idle_timeout_means_no_idle_bound() {
     let server = TestServer::start_with(one_permit(ConnectionOptions {
         body_idle_timeout: Duration::ZERO,
-        ..ConnectionOptions::DEFAULT
+        ..ConnectionOptions::default()
     }))
     .await;
     // About 200 kB: a message that spans many frames and reads (a zero timer failed these).

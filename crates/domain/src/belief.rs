@@ -15,7 +15,9 @@ pub enum Role {
 /// A robot of the team.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Robot {
+    /// Name of the robot, unique among robots and anchors (the API checks it).
     pub id: String,
+    /// Leader or follower.
     pub role: Role,
     /// Motion-noise covariance Qᵢ (eq. 21).
     pub motion_noise: Matrix2<f64>,
@@ -26,7 +28,9 @@ pub struct Robot {
 /// A node with known position.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Anchor {
+    /// Name of the anchor, unique among robots and anchors (the API checks it).
     pub id: String,
+    /// Known position (m).
     pub position: Vector2<f64>,
 }
 
@@ -34,8 +38,11 @@ pub struct Anchor {
 /// `i` at rows/columns 2i, 2i+1. Anchors are known exactly and carry no state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TeamBelief {
+    /// The robots in state order: robot `i` is node `i` of a link.
     pub robots: Vec<Robot>,
+    /// The anchors: anchor `k` is node `n + k` of a link (n robots).
     pub anchors: Vec<Anchor>,
+    /// Mean positions (m), 2n entries: robot `i`'s x at 2i, y at 2i+1.
     pub mean: DVector<f64>,
     /// Symmetric positive semi-definite.
     pub covariance: DMatrix<f64>,

@@ -11,8 +11,10 @@ use std::time::Instant;
 /// Why a computation stopped early.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum Interrupted {
+    /// The deadline passed.
     #[error("deadline exceeded")]
     DeadlineExceeded,
+    /// The flag was raised.
     #[error("cancelled")]
     Cancelled,
 }

@@ -14,14 +14,35 @@ use crate::measurement::{LinkJacobian, MeasurementModel};
 /// Why an EKF step could not be taken.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EkfError {
+    /// `predict` got a number of controls other than one per robot.
     #[error("expected {expected} controls, got {got}")]
-    ControlCount { expected: usize, got: usize },
+    ControlCount {
+        /// Number of robots.
+        expected: usize,
+        /// Number of controls given.
+        got: usize,
+    },
+    /// A measured link names a node past the last anchor.
     #[error("measurement of link {a}–{b}: node index out of range")]
-    BadNode { a: usize, b: usize },
+    BadNode {
+        /// First node of the link.
+        a: usize,
+        /// Second node of the link.
+        b: usize,
+    },
+    /// A measured link starts at an anchor (`a ≥ n`) or joins a node to itself.
     #[error("measurement of link {a}–{b}: a must be a robot and a ≠ b")]
-    BadLink { a: usize, b: usize },
+    BadLink {
+        /// First node of the link.
+        a: usize,
+        /// Second node of the link.
+        b: usize,
+    },
+    /// A matrix to be factored by Cholesky (innovation covariance S, information matrix) is
+    /// not positive definite.
     #[error("covariance not positive definite")]
     NotPositiveDefinite,
+    /// A measured value or a result is NaN or infinite.
     #[error("non-finite value")]
     NotFinite,
 }
@@ -30,8 +51,11 @@ pub enum EkfError {
 /// `value` holds eq. (22)'s 2-vector, or eq. (23)'s range in `value.x`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Measurement {
+    /// The measuring robot, `0..n`.
     pub a: usize,
+    /// The other node: a robot `0..n` or an anchor `n..n+o`, `b ≠ a`.
     pub b: usize,
+    /// The measured z: p_a − p_b (eq. 22, m), or the range in `x` (eq. 23, m; `y` unused).
     pub value: Vector2<f64>,
 }
 

@@ -9,6 +9,8 @@
 //! - [`table1`]: the paper's Table I team, the set-up of its Section V;
 //! - `fixtures` (feature `fixtures`): deterministic larger teams for benches and tests.
 
+#![warn(missing_docs)]
+
 pub mod belief;
 pub mod cancel;
 pub mod ekf;

@@ -7,9 +7,15 @@ use nalgebra::{DMatrix, Matrix2, Vector2};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum MeasurementModel {
     /// z = p_i − p_j + v, v ~ N(0, noise) (eq. 22).
-    RelativePosition { noise: Matrix2<f64> },
+    RelativePosition {
+        /// Noise covariance R (2×2, m²), symmetric positive definite.
+        noise: Matrix2<f64>,
+    },
     /// z = ‖p_i − p_j‖ + v, v ~ N(0, noise_variance) (eq. 23).
-    Range { noise_variance: f64 },
+    Range {
+        /// Noise variance R (m²), > 0.
+        noise_variance: f64,
+    },
 }
 
 /// Below this predicted distance (relative to max(1, distance scale)) the range Jacobian
@@ -22,9 +28,14 @@ pub const DEGENERATE_RANGE_DISTANCE: f64 = 1e-9;
 /// is an anchor (known position, no state). `rows = 0`: no information.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkJacobian {
+    /// The robot whose columns 2a, 2a+1 hold `coeff`.
     pub a: usize,
+    /// The robot whose columns hold `−coeff`, or `None` for an anchor.
     pub b: Option<usize>,
+    /// Rows of H: 2 (relative position), 1 (range) or 0 (degenerate range link).
     pub rows: usize,
+    /// The block of H at robot `a`: I (eq. 24), or the unit direction (μ_a − μ_b)/‖μ_a − μ_b‖
+    /// in the first row (eq. 25).
     pub coeff: Matrix2<f64>,
     /// Measurement noise (rows × rows, top-left block used).
     pub noise: Matrix2<f64>,

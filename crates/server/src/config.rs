@@ -1,5 +1,10 @@
 //! Server configuration: embedded defaults, overridden by environment variables, overridden by
 //! flags (clap resolves flag > env > default). Every field has a `CLAMP_*` variable.
+//!
+//! The `#[arg(default_value…)]` attributes are the one source of the defaults: [`Default`]
+//! reads them through clap with the environment switched off, so `ServeConfig::default()`
+//! is exactly `clamp-planner serve` with no flags and no `CLAMP_*` variables. (Request limits
+//! take theirs from `Limits::DEFAULT` in the API crate, which validation also uses.)
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -49,7 +54,9 @@ pub struct ConnectionOptions {
     /// with DEADLINE_EXCEEDED: a client dripping its message keeps resetting the idle timer.
     /// A rate, not a total time, so that large messages sharing a connection or crossing a
     /// long round trip are not cut. 0: no rate bound.
-    #[arg(long, env = "CLAMP_MIN_UPLOAD_RATE", default_value_t = ConnectionOptions::DEFAULT.min_upload_rate)]
+    // 64 KiB/s (512 kbit/s): a 16 MiB message (the size limit) may take 266 s, a robot's
+    // kilobyte plan request the grace; a byte every half second fails after the grace.
+    #[arg(long, env = "CLAMP_MIN_UPLOAD_RATE", default_value_t = 64 * 1024)]
     pub min_upload_rate: u64,
     /// Interval of the server's HTTP/2 PINGs on every connection (0: none); a peer that does
     /// not answer within `http2_keepalive_timeout` is disconnected.
@@ -65,23 +72,9 @@ pub struct ConnectionOptions {
     pub max_connection_age: Duration,
 }
 
-impl ConnectionOptions {
-    /// The embedded defaults.
-    pub const DEFAULT: ConnectionOptions = ConnectionOptions {
-        body_idle_timeout: Duration::from_secs(5),
-        upload_grace: Duration::from_secs(10),
-        // 64 KiB/s (512 kbit/s): a 16 MiB message (the size limit) may take 266 s, a robot's
-        // kilobyte plan request the grace; a byte every half second fails after the grace.
-        min_upload_rate: 64 * 1024,
-        http2_keepalive_interval: Duration::from_secs(30),
-        http2_keepalive_timeout: Duration::from_secs(10),
-        max_connection_age: Duration::ZERO,
-    };
-}
-
 impl Default for ConnectionOptions {
     fn default() -> Self {
-        Self::DEFAULT
+        ServeConfig::default().connections
     }
 }
 
@@ -140,22 +133,24 @@ pub fn default_queue() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get()) * 32
 }
 
+/// `serve`'s arguments alone, to read their defaults.
+#[derive(clap::Parser)]
+struct Defaults {
+    #[command(flatten)]
+    config: ServeConfig,
+}
+
 impl Default for ServeConfig {
+    /// The attributes' defaults, as `serve` with no flags reads them, ignoring `CLAMP_*`.
     fn default() -> Self {
-        Self {
-            listen: SocketAddr::from(([127, 0, 0, 1], 50051)),
-            metrics_addr: None,
-            max_concurrent_requests: default_concurrency(),
-            max_queued_requests: default_queue(),
-            max_queue_wait: Duration::from_millis(50),
-            default_timeout: Duration::from_secs(30),
-            drain_grace: Duration::from_secs(10),
-            limits: Limits::DEFAULT,
-            connections: ConnectionOptions::DEFAULT,
-            tls: TlsOptions::default(),
-            log_format: LogFormat::Pretty,
-            log_level: "info".to_owned(),
-        }
+        use clap::{CommandFactory, FromArgMatches};
+        let command = Defaults::command().mut_args(|arg| arg.env(None));
+        let matches = command
+            .try_get_matches_from(["serve"])
+            .expect("the embedded defaults parse");
+        Defaults::from_arg_matches(&matches)
+            .expect("the embedded defaults parse")
+            .config
     }
 }
 
@@ -182,29 +177,11 @@ pub fn parse_positive_duration(text: &str) -> Result<Duration, String> {
     Ok(duration)
 }
 
-/// Parses `250ms`, `10s`, `2m`, `1h` (a bare number means seconds), at most 365 days.
+/// Parses a duration as humantime writes them (`250ms`, `10s`, `2m`, `1h 30m`), at most 365
+/// days.
 pub fn parse_duration(text: &str) -> Result<Duration, String> {
-    let text = text.trim();
-    let split = text
-        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
-        .unwrap_or(text.len());
-    let (number, unit) = text.split_at(split);
-    let value: f64 = number
-        .parse()
-        .map_err(|_| format!("invalid duration {text:?}: expected e.g. 500ms, 10s, 2m"))?;
-    let seconds = match unit.trim() {
-        "ms" => value / 1000.0,
-        "" | "s" => value,
-        "m" => value * 60.0,
-        "h" => value * 3600.0,
-        other => {
-            return Err(format!(
-                "invalid duration unit {other:?} (use ms, s, m or h)"
-            ));
-        }
-    };
-    let duration = Duration::try_from_secs_f64(seconds)
-        .map_err(|e| format!("invalid duration {text:?}: {e}"))?;
+    let duration = humantime::parse_duration(text.trim())
+        .map_err(|e| format!("invalid duration {text:?}: {e} (write e.g. 500ms, 10s, 2m)"))?;
     if duration > MAX_SETTING {
         return Err(format!("invalid duration {text:?}: at most 365 days"));
     }
@@ -226,16 +203,24 @@ mod tests {
     fn no_flags_equal_the_embedded_defaults() {
         let parsed = Wrapper::parse_from(["serve"]).config;
         assert_eq!(parsed, ServeConfig::default());
+        // The figures docs/service.md and the README promise.
+        let d = ServeConfig::default();
+        assert_eq!(d.listen.to_string(), "127.0.0.1:50051");
+        assert_eq!(d.max_queue_wait, Duration::from_millis(50));
+        assert_eq!(d.connections.body_idle_timeout, Duration::from_secs(5));
+        assert_eq!(d.connections.min_upload_rate, 65536);
+        assert_eq!(d.limits, Limits::DEFAULT);
     }
 
     #[test]
     fn durations_parse_with_units() {
         assert_eq!(parse_duration("250ms"), Ok(Duration::from_millis(250)));
-        assert_eq!(parse_duration("1.5s"), Ok(Duration::from_millis(1500)));
+        assert_eq!(parse_duration("1s 500ms"), Ok(Duration::from_millis(1500)));
         assert!(parse_duration("").is_err());
         assert_eq!(parse_duration("10s"), Ok(Duration::from_secs(10)));
         assert_eq!(parse_duration("2m"), Ok(Duration::from_secs(120)));
-        assert_eq!(parse_duration("3"), Ok(Duration::from_secs(3)));
+        // A unit is required: is "3" seconds or milliseconds?
+        assert!(parse_duration("3").is_err());
         assert!(parse_duration("ten").is_err());
         assert!(parse_duration("5 parsecs").is_err());
         assert_eq!(

@@ -20,7 +20,15 @@ from clamp_planner.results import Plan
 from clamp_planner.team import Anchor, Robot, Team
 from clamp_planner.world import Layout, World, leader_control
 
-_LABELS = {(0.0, 1.0): "N", (0.0, -1.0): "S", (1.0, 0.0): "E", (-1.0, 0.0): "W", (0.0, 0.0): "Stay"}
+# The paper's follower actions, spelled out: a one-letter "S" for South next to "Stay" read as
+# the same action in the demo's output.
+_LABELS = {
+    (0.0, 1.0): "North",
+    (0.0, -1.0): "South",
+    (1.0, 0.0): "East",
+    (-1.0, 0.0): "West",
+    (0.0, 0.0): "Stay",
+}
 
 
 @dataclass(frozen=True)
@@ -35,6 +43,7 @@ class StepRecord:
 
 
 def command_label(control: np.ndarray) -> str:
+    """North, South, East, West or Stay for the 1 m grid actions, else "(dx,dy)" in metres."""
     key = (round(float(control[0]), 9) + 0.0, round(float(control[1]), 9) + 0.0)
     return _LABELS.get(key, f"({control[0]:.2f},{control[1]:.2f})")
 

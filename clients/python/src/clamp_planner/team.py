@@ -49,7 +49,7 @@ class Team:
     relative_position_noise: ArrayLike | None = None
     # Variance of eq. (23)'s scalar noise; None means the server's 0.01.
     range_noise_variance: float | None = None
-    # Candidate displacements per follower; None means N, S, E, W, Stay with 1 m steps.
+    # Candidate displacements per follower; None means North, South, East, West and Stay with 1 m steps.
     follower_actions: Sequence[ArrayLike] | None = None
     method: Method | str = Method.EXACT
     policy: Policy | str = Policy.EXPECTED_COST

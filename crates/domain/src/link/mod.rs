@@ -28,9 +28,11 @@ pub const DEFAULT_MONTE_CARLO_SAMPLES: u32 = 1000;
 /// One node's belief before its move, and the move (Algorithm 1 inputs).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NodeBelief {
+    /// Position mean before the move (m).
     pub mean: Vector2<f64>,
     /// Position covariance before the move; zero for an anchor.
     pub covariance: Matrix2<f64>,
+    /// Planned move u (m); zero for an anchor.
     pub control: Vector2<f64>,
     /// Motion-noise covariance Q of the move.
     pub motion_noise: Matrix2<f64>,
@@ -61,7 +63,9 @@ impl NodeBelief {
 /// A pair of nodes and a range: the question "connected after the move?".
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkQuery {
+    /// The first node.
     pub a: NodeBelief,
+    /// The second node.
     pub b: NodeBelief,
     /// Cov(p_a, p_b) before the move; `None` means independent (the paper's assumption).
     /// Motion noise is independent across nodes, so the move leaves it unchanged.
@@ -88,6 +92,7 @@ impl LinkQuery {
 /// Δ ~ N₂(mean, covariance), the relative position of two nodes after the move.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RelativeGaussian {
+    /// Mean μ_a⁺ − μ_b⁺ (m).
     pub mean: Vector2<f64>,
     /// Symmetric positive semi-definite.
     pub covariance: Matrix2<f64>,
@@ -107,12 +112,23 @@ pub enum Method {
     #[default]
     Exact,
     /// The paper's Algorithm 1 as published (see `docs/algorithm1.md`).
-    Paper { degree: u32 },
+    Paper {
+        /// Series degree `deg` of eq. (10); the paper uses 150.
+        degree: u32,
+    },
     /// The raw truncated Provost–Mathai sum, eq. (10), clamped to [0, 1]; degree at most
     /// [`MAX_SERIES_DEGREE`] (larger is clamped). Singular Σ gives raw NaN, probability 0.
-    Series { degree: u32 },
+    Series {
+        /// Series degree `deg` of eq. (10).
+        degree: u32,
+    },
     /// Seeded Monte Carlo over the Δ distribution (the paper's ground truth).
-    MonteCarlo { samples: u32, seed: u64 },
+    MonteCarlo {
+        /// Number of samples of Δ.
+        samples: u32,
+        /// Seed of the sample stream.
+        seed: u64,
+    },
     /// 1 if ‖μ_a⁺ − μ_b⁺‖ ≤ ρ else 0: the A-optimality baseline's view of a link.
     MeanDistance,
 }
@@ -245,10 +261,18 @@ pub fn eigen_sorted(m: &Matrix2<f64>) -> (Vector2<f64>, Matrix2<f64>) {
 /// Why a 2×2 matrix is not a valid covariance.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
 pub enum CovarianceError {
+    /// An entry is NaN or infinite.
     #[error("must be finite")]
     NotFinite,
+    /// The off-diagonal entries differ by more than rounding.
     #[error("not symmetric (xy {xy}, yx {yx})")]
-    NotSymmetric { xy: f64, yx: f64 },
+    NotSymmetric {
+        /// Entry (0, 1).
+        xy: f64,
+        /// Entry (1, 0).
+        yx: f64,
+    },
+    /// An eigenvalue is below −1e-12·max(1, ‖m‖); the eigenvalues, larger first.
     #[error("not positive semi-definite (eigenvalues {0}, {1})")]
     NotPositiveSemiDefinite(f64, f64),
 }

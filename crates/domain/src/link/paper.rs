@@ -15,6 +15,7 @@ pub const THREE_DELTA_RADIUS: f64 = 3.0;
 pub struct PaperOutcome {
     /// In [0, 1].
     pub probability: f64,
+    /// The regulation that decided the value.
     pub regulation: Regulation,
     /// The series value before clamping, when the series was summed.
     pub raw_series: Option<f64>,

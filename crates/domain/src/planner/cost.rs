@@ -11,6 +11,7 @@ use crate::measurement::LinkJacobian;
 /// matrix when P⁺ is positive definite, and the leaders' coordinates.
 #[derive(Debug, Clone)]
 pub struct PredictedPrior {
+    /// P⁺ (2n × 2n), robot `i` at rows/columns 2i, 2i+1.
     pub covariance: DMatrix<f64>,
     /// (P⁺)⁻¹, or `None` if P⁺ is not positive definite: computed on first use, since a
     /// plan priced from the shared state table never needs it (~2 % of a paper-team plan).
@@ -20,6 +21,8 @@ pub struct PredictedPrior {
 }
 
 impl PredictedPrior {
+    /// The prior P⁺ = `covariance` with the robot indices of the `leaders`; (P⁺)⁻¹ is computed
+    /// on first use.
     pub fn new(covariance: DMatrix<f64>, leaders: impl IntoIterator<Item = usize>) -> Self {
         let leader_coords = leaders
             .into_iter()

@@ -15,7 +15,9 @@ use crate::measurement::{LinkJacobian, MeasurementModel};
 /// A possible link: `a` is a robot, `b > a` a robot or an anchor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LinkSpec {
+    /// The robot end, `0..n`.
     pub a: usize,
+    /// The other end, `b > a`: a robot `< n` or an anchor `n..n+o`.
     pub b: usize,
 }
 
@@ -34,8 +36,11 @@ pub fn possible_links(robots: usize, anchors: usize) -> Vec<LinkSpec> {
 /// measurement Jacobian linearised at the predicted means (eqs. 24–25).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LinkOutcome {
+    /// P(connected) in [0, 1] (0 or 1 for [`Method::MeanDistance`]).
     pub probability: f64,
+    /// Distance between the predicted means, ‖μ_a⁺ − μ_b⁺‖ (m).
     pub mean_distance: f64,
+    /// The measurement Jacobian at the predicted means (eq. 24/25).
     pub jacobian: LinkJacobian,
 }
 
@@ -82,6 +87,9 @@ struct Place {
 }
 
 impl<'a> LinkPredictor<'a> {
+    /// A predictor for the possible links of `team` with range ρ = `range` (m), `model` and
+    /// `method`; `actions` is every follower's action set, and `independent` ignores the
+    /// cross-covariances (the paper's assumption).
     pub fn new(
         team: &'a TeamBelief,
         model: MeasurementModel,
@@ -140,6 +148,7 @@ impl<'a> LinkPredictor<'a> {
         }
     }
 
+    /// The possible links, in [`possible_links`] order: link `index` of the other methods.
     pub fn links(&self) -> &[LinkSpec] {
         &self.links
     }

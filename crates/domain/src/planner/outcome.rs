@@ -12,10 +12,13 @@ use crate::cancel::Interrupted;
 /// A link between two nodes: robots are `0..n`, anchors `n..n+o`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlannedLink {
+    /// The robot end, `0..n`.
     pub a: usize,
+    /// The other end, `b > a`: a robot `< n` or an anchor `n..n+o`.
     pub b: usize,
     /// P(connected) under the chosen joint action (0 or 1 for the baseline).
     pub probability: f64,
+    /// Distance between the predicted means under the chosen joint action (m).
     pub mean_distance: f64,
 }
 
@@ -28,12 +31,16 @@ pub struct Plan {
     pub expected_cost: f64,
     /// Rigorous bounds on the exact expected cost of the chosen action.
     pub cost_lower: f64,
+    /// Upper end of that interval; `cost_lower` is the lower end.
     pub cost_upper: f64,
     /// Every link state with non-zero mass was accounted for (no δ cut).
     pub cost_exact: bool,
     /// All joint actions were evaluated (false: searched).
     pub actions_exhaustive: bool,
+    /// Link states (or bound-tree nodes) evaluated over the whole plan, shared state table
+    /// included.
     pub states_evaluated: u64,
+    /// Joint actions evaluated, including the baseline descent that seeds a search.
     pub actions_evaluated: u64,
     /// Every possible link under the chosen action.
     pub links: Vec<PlannedLink>,
@@ -49,14 +56,19 @@ pub struct Plan {
 /// Why planning failed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanError {
+    /// The team has no leader, so no cost to minimise (eq. 19).
     #[error("the team has no leader")]
     NoLeader,
+    /// The team has no follower to plan for.
     #[error("the team has no follower")]
     NoFollower,
+    /// The follower action set is empty.
     #[error("no follower actions")]
     NoActions,
+    /// Sizes, values or noise of the problem are invalid; the message says which.
     #[error("invalid problem: {0}")]
     InvalidProblem(String),
+    /// The deadline passed or the computation was cancelled.
     #[error(transparent)]
     Interrupted(#[from] Interrupted),
 }
@@ -66,13 +78,17 @@ pub enum PlanError {
 pub struct CostEstimate {
     /// Σ p·cost over the explored states, renormalised by their mass (inside the interval).
     pub expected: f64,
+    /// Rigorous lower bound on the exact expected cost.
     pub lower: f64,
+    /// Rigorous upper bound on the exact expected cost.
     pub upper: f64,
     /// All 2^k states of the uncertain links were evaluated (no δ/budget cut).
     pub exact: bool,
+    /// Link states (enumeration) or bound-tree nodes evaluated.
     pub states_evaluated: u64,
     /// Probability mass not evaluated (ε-fixed deviations plus cut states).
     pub unexplored_mass: f64,
+    /// Links whose state was enumerated or branched on (not ε-fixed).
     pub uncertain_links: usize,
     /// Refinement stopped early because the lower bound exceeded the caller's bar (see
     /// `expected_cost_below`): the interval is rigorous but wider than the target.

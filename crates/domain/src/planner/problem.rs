@@ -10,9 +10,11 @@ use crate::measurement::MeasurementModel;
 /// What to plan for: the team's belief before the move and the world's parameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlanningProblem {
+    /// The team's belief before the move.
     pub team: TeamBelief,
     /// Range ρ > 0 (eq. 3).
     pub range: f64,
+    /// The sensor of every link (eq. 22 or 23), with its noise.
     pub model: MeasurementModel,
     /// Candidate displacements, the same set for every follower.
     pub follower_actions: Vec<Vector2<f64>>,
@@ -49,12 +51,16 @@ pub enum TieBreak {
     #[default]
     First,
     /// A uniform choice among the tied actions, seeded.
-    Random { seed: u64 },
+    Random {
+        /// Seed of the choice.
+        seed: u64,
+    },
 }
 
 /// Planner options; [`Default`] gives the documented defaults.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlanOptions {
+    /// Which policy chooses the joint action.
     pub policy: Policy,
     /// Link prediction for [`Policy::ExpectedCost`].
     pub method: Method,
@@ -71,6 +77,7 @@ pub struct PlanOptions {
     pub state_budget: usize,
     /// Most joint actions evaluated exhaustively; beyond, the joint action is searched.
     pub action_budget: usize,
+    /// How ties between joint actions of equal expected cost are broken.
     pub tie_break: TieBreak,
 }
 
@@ -92,8 +99,12 @@ impl Default for PlanOptions {
 /// How far to enumerate link states (see [`PlanOptions`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StateOptions {
+    /// Links with probability < ε or > 1 − ε are fixed to 0 or 1.
     pub epsilon: f64,
+    /// Largest link-state mass left unexplored; the bound tree's target width is
+    /// δ·(C_none − C_all).
     pub delta: f64,
+    /// Most link states (enumeration) or bound-tree nodes.
     pub state_budget: usize,
     /// Screening (the joint-action search comparing candidates): the bound tree stops at
     /// its root — closed-form bounds and the second-order estimate — whatever the budget.
