@@ -5,6 +5,7 @@ use std::net::SocketAddr;
 use std::time::Duration;
 
 use clamp_api::pb;
+use clamp_domain::table1;
 use clamp_server::{RunningServer, ServeConfig};
 use pb::planner_service_client::PlannerServiceClient;
 use tokio::sync::oneshot;
@@ -91,19 +92,22 @@ pub(crate) fn cov2(xx: f64, xy: f64, yy: f64) -> Option<pb::Cov2> {
     Some(pb::Cov2 { xx, xy, yy })
 }
 
-/// Table I: anchor A = (0, 0), robots r1 = (0, 3), r2 = (3, 5), r3 = (4, 2); ρ = 5 m.
-pub(crate) const ANCHOR: (f64, f64) = (0.0, 0.0);
-pub(crate) const ROBOTS: [(f64, f64); 3] = [(0.0, 3.0), (3.0, 5.0), (4.0, 2.0)];
-pub(crate) const RANGE: f64 = 5.0;
-/// Motion noise R_i = diag(0.04, 0.04) (Section V.A).
-pub(crate) const MOTION_NOISE: f64 = 0.04;
+/// Table I (`clamp_domain::table1`): anchor A, robots r1–r3, ρ = 5 m, Q = diag(0.04, 0.04).
+pub(crate) const ANCHOR: [f64; 2] = table1::ANCHOR.1;
+pub(crate) const RANGE: f64 = table1::RANGE;
+pub(crate) const MOTION_NOISE: f64 = table1::MOTION_NOISE_VARIANCE;
+
+/// Robot `i`'s Table I position.
+pub(crate) fn robot_position(i: usize) -> [f64; 2] {
+    table1::ROBOTS[i].2
+}
 /// Position variance of every robot before the move (a choice of these tests).
 pub(crate) const POSITION_VARIANCE: f64 = 0.1;
 
 /// A robot's node: its mean, covariance, a control of at most 1 m and the motion noise.
 pub(crate) fn robot_node(i: usize, control: (f64, f64)) -> pb::NodeState {
     pb::NodeState {
-        mean: vec2(ROBOTS[i].0, ROBOTS[i].1),
+        mean: vec2(robot_position(i)[0], robot_position(i)[1]),
         covariance: cov2(POSITION_VARIANCE, 0.0, POSITION_VARIANCE),
         control: vec2(control.0, control.1),
         motion_noise: cov2(MOTION_NOISE, 0.0, MOTION_NOISE),
@@ -112,7 +116,7 @@ pub(crate) fn robot_node(i: usize, control: (f64, f64)) -> pb::NodeState {
 
 pub(crate) fn anchor_node() -> pb::NodeState {
     pb::NodeState {
-        mean: vec2(ANCHOR.0, ANCHOR.1),
+        mean: vec2(ANCHOR[0], ANCHOR[1]),
         covariance: None,
         control: None,
         motion_noise: None,
@@ -159,7 +163,7 @@ pub(crate) fn paper_plan_request() -> pb::PlanFollowersRequest {
     let robot = |i: usize, id: &str, role: pb::Role, control: Option<pb::Vec2>| pb::Robot {
         id: id.to_owned(),
         role: role as i32,
-        mean: vec2(ROBOTS[i].0, ROBOTS[i].1),
+        mean: vec2(robot_position(i)[0], robot_position(i)[1]),
         motion_noise: cov2(MOTION_NOISE, 0.0, MOTION_NOISE),
         control,
     };
@@ -170,13 +174,13 @@ pub(crate) fn paper_plan_request() -> pb::PlanFollowersRequest {
     }
     pb::PlanFollowersRequest {
         robots: vec![
-            robot(0, "r1", pb::Role::Leader, vec2(0.6, 0.8)),
-            robot(1, "r2", pb::Role::Follower, None),
-            robot(2, "r3", pb::Role::Follower, None),
+            robot(0, table1::ROBOTS[0].0, pb::Role::Leader, vec2(0.6, 0.8)),
+            robot(1, table1::ROBOTS[1].0, pb::Role::Follower, None),
+            robot(2, table1::ROBOTS[2].0, pb::Role::Follower, None),
         ],
         anchors: vec![pb::Anchor {
-            id: "A".to_owned(),
-            position: vec2(ANCHOR.0, ANCHOR.1),
+            id: table1::ANCHOR.0.to_owned(),
+            position: vec2(ANCHOR[0], ANCHOR[1]),
         }],
         covariance,
         range: RANGE,

@@ -157,7 +157,7 @@ fn heavy_plan_request() -> pb::PlanFollowersRequest {
         robots,
         anchors: vec![pb::Anchor {
             id: "A".to_owned(),
-            position: vec2(ANCHOR.0, ANCHOR.1),
+            position: vec2(ANCHOR[0], ANCHOR[1]),
         }],
         covariance,
         range: RANGE,

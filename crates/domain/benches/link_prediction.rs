@@ -1,20 +1,22 @@
 //! Time per link for Exact, Paper (150), Series (150) and Monte Carlo (1000) on the Fig. 4
 //! links (Table I positions, fixed controls, Q = diag(0.04, 0.04), ρ = 5).
 //!
-//! cargo bench --bench link_prediction -- --warm-up-time 1 --measurement-time 3
+//! cargo bench -p clamp-domain --bench link_prediction -- --warm-up-time 1 --measurement-time 3
 
 use std::hint::black_box;
 
 use clamp_domain::link::{LinkPrediction, LinkQuery, Method, NodeBelief, predict_batch};
+use clamp_domain::table1;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::{Matrix2, Vector2};
 
 fn figure_four_links() -> Vec<LinkQuery> {
+    let robot = |i: usize| Vector2::from(table1::ROBOTS[i].2);
     let positions = [
-        Vector2::new(0.0, 0.0),
-        Vector2::new(0.0, 3.0),
-        Vector2::new(3.0, 5.0),
-        Vector2::new(4.0, 2.0),
+        Vector2::from(table1::ANCHOR.1),
+        robot(0),
+        robot(1),
+        robot(2),
     ];
     let controls = [
         Vector2::zeros(),

@@ -10,6 +10,8 @@ use std::str::FromStr;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use clamp_domain::{belief, table1};
+
 use clamp_api::pb::{
     Anchor, Cov2, LinkColumns, LinkQuery, NodeState, PlanFollowersRequest,
     PredictConnectivityRequest, PredictionMethod, Robot, Role, Vec2,
@@ -298,15 +300,15 @@ fn random_link(rng: &mut impl Rng) -> LinkQuery {
 /// The paper's team (Section V, Table I). The leader heads 1 m towards the opposite
 /// diagonal corner of a 10 m x 10 m field.
 pub fn paper_team() -> PlanFollowersRequest {
-    let leader_start = (0.0_f64, 3.0_f64);
-    let (gx, gy) = (10.0 - leader_start.0, 10.0 - leader_start.1);
-    let norm = gx.hypot(gy);
-    let robots = vec![
-        robot("r1", Role::Leader, 0.0, 3.0, (gx / norm, gy / norm)),
-        robot("r2", Role::Follower, 3.0, 5.0, (0.0, 0.0)),
-        robot("r3", Role::Follower, 4.0, 2.0, (0.0, 0.0)),
-    ];
-    team_request(robots, 5.0)
+    let step = table1::leader_step();
+    let robots = table1::ROBOTS
+        .iter()
+        .map(|&(id, role, [x, y])| match role {
+            belief::Role::Leader => robot(id, Role::Leader, x, y, (step.x, step.y)),
+            belief::Role::Follower => robot(id, Role::Follower, x, y, (0.0, 0.0)),
+        })
+        .collect();
+    team_request(robots, table1::RANGE)
 }
 
 /// `n` robots spread over a disc, the first third (at least one) leaders, every robot
@@ -355,8 +357,8 @@ fn team_request(robots: Vec<Robot>, range: f64) -> PlanFollowersRequest {
     PlanFollowersRequest {
         robots,
         anchors: vec![Anchor {
-            id: "A".to_owned(),
-            position: vec2(0.0, 0.0),
+            id: table1::ANCHOR.0.to_owned(),
+            position: vec2(table1::ANCHOR.1[0], table1::ANCHOR.1[1]),
         }],
         covariance,
         range,

@@ -8,9 +8,11 @@ use std::path::Path;
 
 use nalgebra::{Matrix2, Vector2};
 
+use clamp_domain::belief::Role;
 use clamp_domain::link::{CovarianceError, DEFAULT_SERIES_DEGREE, Method, check_covariance};
 use clamp_domain::measurement::MeasurementModel;
 use clamp_domain::planner::{Policy, TieBreak};
+use clamp_domain::table1;
 
 /// A 2-D vector in a scenario file: `[x, y]`.
 pub(crate) type Vec2 = [f64; 2];
@@ -285,19 +287,24 @@ impl Scenario {
             initial_covariance: None,
             motion_noise: None,
         };
+        let robot = |(id, role, position): (&str, Role, [f64; 2])| {
+            let role = match role {
+                Role::Leader => NodeRole::Leader,
+                Role::Follower => NodeRole::Follower,
+            };
+            node(id, role, position)
+        };
+        let q = table1::MOTION_NOISE_VARIANCE;
         Self {
             name: "table1".into(),
-            nodes: vec![
-                node("A", NodeRole::Anchor, [0.0, 0.0]),
-                node("r1", NodeRole::Leader, [0.0, 3.0]),
-                node("r2", NodeRole::Follower, [3.0, 5.0]),
-                node("r3", NodeRole::Follower, [4.0, 2.0]),
-            ],
+            nodes: std::iter::once(node(table1::ANCHOR.0, NodeRole::Anchor, table1::ANCHOR.1))
+                .chain(table1::ROBOTS.into_iter().map(robot))
+                .collect(),
             initial_covariance: [[0.01, 0.0], [0.0, 0.01]],
-            motion_noise: [[0.04, 0.0], [0.0, 0.04]],
+            motion_noise: [[q, 0.0], [0.0, q]],
             measurement,
-            range: 5.0,
-            leader_goal: [10.0, 10.0],
+            range: table1::RANGE,
+            leader_goal: table1::LEADER_GOAL,
             leader_speed: 1.0,
             steps: 20,
             policy: Policy::ExpectedCost,

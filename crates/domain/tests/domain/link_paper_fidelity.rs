@@ -5,17 +5,19 @@ use clamp_domain::link::{
     LinkQuery, Method, NodeBelief, Regulation, RelativeGaussian, exact_probability, link_seed,
     predict, predict_relative, series_probability,
 };
+use clamp_domain::table1;
 use nalgebra::{Matrix2, Vector2};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Table I positions: anchor A and robots r1, r2, r3.
 fn table_one() -> [Vector2<f64>; 4] {
+    let robot = |i: usize| Vector2::from(table1::ROBOTS[i].2);
     [
-        Vector2::new(0.0, 0.0),
-        Vector2::new(0.0, 3.0),
-        Vector2::new(3.0, 5.0),
-        Vector2::new(4.0, 2.0),
+        Vector2::from(table1::ANCHOR.1),
+        robot(0),
+        robot(1),
+        robot(2),
     ]
 }
 

@@ -13,26 +13,13 @@ use clamp_domain::measurement::MeasurementModel;
 use clamp_domain::planner::{
     PlanError, PlanOptions, PlanningProblem, Policy, TieBreak, default_follower_actions, plan,
 };
+use clamp_domain::table1;
 use nalgebra::{DMatrix, DVector, Matrix2, Vector2};
 
 fn paper_problem(variance: f64, model: MeasurementModel) -> PlanningProblem {
-    let mut t = team(
-        &[
-            (0.0, 3.0, Role::Leader),
-            (3.0, 5.0, Role::Follower),
-            (4.0, 2.0, Role::Follower),
-        ],
-        &[(0.0, 0.0)],
-        variance,
-        0.04,
-    );
-    t.robots[0].control = Vector2::new(0.7, 0.7);
-    PlanningProblem {
-        team: t,
-        range: 5.0,
-        model,
-        follower_actions: default_follower_actions(),
-    }
+    let mut problem = table1::problem(variance, model);
+    problem.team.robots[0].control = Vector2::new(0.7, 0.7);
+    problem
 }
 
 fn linear() -> MeasurementModel {

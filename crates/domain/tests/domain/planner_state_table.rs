@@ -1,7 +1,7 @@
 //! The shared state-cost table (linear model): every expectation equals brute force, and
 //! plans that use it choose and cost like the per-action evaluation it replaces.
 
-use crate::support::{brute_force_team, correlate, dense_links, link_jacobians, team};
+use crate::support::{brute_force_team, correlate, dense_links, link_jacobians};
 use clamp_domain::belief::{Role, TeamBelief};
 use clamp_domain::cancel::Cancel;
 use clamp_domain::ekf::predicted_covariance;
@@ -11,21 +11,15 @@ use clamp_domain::planner::{
     PlanOptions, PlanningProblem, PredictedPrior, StateCostTable, StateOptions,
     default_follower_actions, expected_cost, plan,
 };
+use clamp_domain::table1;
 use nalgebra::{Matrix2, Vector2};
 
 /// Leader (0, 3), follower (3, 5), `third` at (4, 2), anchor at the origin; prior 0.1 I plus
 /// a deterministic correlation of `correlation`, motion noise 0.04 I.
+/// The paper's Table I team, its third robot in role `third`, robots correlated.
 fn three_robots(third: Role, correlation: f64) -> TeamBelief {
-    let mut t = team(
-        &[
-            (0.0, 3.0, Role::Leader),
-            (3.0, 5.0, Role::Follower),
-            (4.0, 2.0, third),
-        ],
-        &[(0.0, 0.0)],
-        0.1,
-        0.04,
-    );
+    let mut t = table1::team(0.1);
+    t.robots[2].role = third;
     correlate(&mut t, correlation);
     t
 }
