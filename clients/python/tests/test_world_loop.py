@@ -42,7 +42,8 @@ def test_leader_heads_straight_for_the_goal_one_metre_a_step():
 
 
 def test_command_labels_name_the_paper_actions():
-    assert [command_label(np.array(a)) for a in ([0, 1], [0, -1], [1, 0], [-1, 0], [0, 0])] == ["N", "S", "E", "W", "Stay"]
+    labels = [command_label(np.array(a)) for a in ([0, 1], [0, -1], [1, 0], [-1, 0], [0, 0])]
+    assert labels == ["North", "South", "East", "West", "Stay"]
     assert command_label(np.array([0.5, 0.5])) == "(0.50,0.50)"
 
 

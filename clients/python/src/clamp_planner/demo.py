@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,6 +18,16 @@ from clamp_planner.errors import PlannerError
 from clamp_planner.loop import ClampLoop, StepRecord, command_label
 from clamp_planner.options import Method, Model, Policy
 from clamp_planner.world import Layout
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+# matplotlib is only in the [plot] extra; the distribution is not on any package index, so say how to
+# install it from this checkout (the path is relative to the repository root).
+PLOT_INSTALL_HINT = (
+    "--plot needs matplotlib, which is not installed. From the root of the clamp-planner checkout run "
+    "pip install './clients/python[plot]' (or pip install matplotlib)"
+)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -28,7 +39,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--method", choices=[m.value for m in Method], default=Method.EXACT.value)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--timeout", type=float, default=30.0, help="deadline per call (s)")
-    parser.add_argument("--plot", metavar="PNG", help="save trajectories and the leader's uncertainty")
+    parser.add_argument(
+        "--plot",
+        metavar="PNG",
+        help="save trajectories and the leader's uncertainty (needs matplotlib: the [plot] extra)",
+    )
     return parser
 
 
@@ -41,14 +56,27 @@ def format_step(record: StepRecord) -> str:
     )
 
 
-def plot(records: Sequence[StepRecord], layout: Layout, path: str, title: str) -> None:
+def matplotlib_missing() -> str | None:
+    """None if `--plot` can draw (matplotlib with the Agg backend), else how to install it."""
     try:
         import matplotlib
 
         matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError as error:  # the [plot] extra
-        raise SystemExit("--plot needs matplotlib: pip install 'clamp-planner-client[plot]'") from error
+        import matplotlib.pyplot  # noqa: F401
+        import matplotlib.ticker  # noqa: F401
+    except ImportError:  # the [plot] extra
+        return PLOT_INSTALL_HINT
+    return None
+
+
+def figure(records: Sequence[StepRecord], layout: Layout, title: str) -> Figure:
+    """Trajectories (true and estimated) and the leader's uncertainty per step."""
+    missing = matplotlib_missing()
+    if missing is not None:
+        raise SystemExit(missing)
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
     starts = np.array([r.start for r in layout.robots])
     truth = np.concatenate([starts[None], np.array([r.true_positions for r in records])])
     estimates = np.concatenate([starts[None], np.array([r.estimates for r in records])])
@@ -69,17 +97,33 @@ def plot(records: Sequence[StepRecord], layout: Layout, path: str, title: str) -
     ay.plot(steps, [r.leader_trace for r in records], "-o", ms=3, label="leader trace(P) after update")
     ay.plot(steps, [r.expected_cost for r in records], "x", label="planner's expected cost")
     ay.set_xlabel("step")
+    # Steps are whole numbers: no "0.5" or "2.0" ticks. min_n_ticks=1 keeps that for a 1-step run,
+    # where the default (2) makes the locator fall back to fractional ticks.
+    ay.xaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
     ay.set_ylabel("m$^2$")
     ay.legend(fontsize=8)
     ay.set_title("leader uncertainty")
     fig.suptitle(title)
     fig.tight_layout()
+    return fig
+
+
+def plot(records: Sequence[StepRecord], layout: Layout, path: str, title: str) -> None:
+    fig = figure(records, layout, title)
+    import matplotlib.pyplot as plt
+
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.plot:
+        # Before any connection or step: finding out after the whole loop has run wastes it.
+        missing = matplotlib_missing()
+        if missing is not None:
+            parser.error(missing)
     layout = Layout()
     with PlannerClient(args.target, timeout=args.timeout) as client:
         loop = ClampLoop(
