@@ -114,6 +114,27 @@ pub(crate) struct Permits {
     pub connections: ConnectionOptions,
 }
 
+/// What the admission layer is doing right now, read without disturbing it: for operators'
+/// checks and for tests, which wait on it instead of guessing with sleeps.
+#[derive(Debug, Clone)]
+pub struct AdmissionState(Permits);
+
+impl AdmissionState {
+    pub(crate) fn new(permits: Permits) -> Self {
+        Self(permits)
+    }
+
+    /// PlannerService requests holding a compute permit (being uploaded or computed).
+    pub fn computing(&self) -> usize {
+        self.0.in_use()
+    }
+
+    /// PlannerService requests waiting in the queue for a permit.
+    pub fn queued(&self) -> usize {
+        self.0.queued()
+    }
+}
+
 /// `ahead + 1` requests served `limit` at a time, each holding a permit for `hold`;
 /// saturating (`Duration::mul_f64` would panic past `Duration::MAX`).
 fn expected_wait(hold: Duration, ahead: usize, limit: usize) -> Duration {
@@ -155,6 +176,11 @@ impl Permits {
     /// from inside a computation).
     pub(crate) fn in_use(&self) -> usize {
         self.limit - self.compute.available_permits()
+    }
+
+    /// Requests waiting in the queue for a compute permit right now.
+    pub(crate) fn queued(&self) -> usize {
+        self.queue_limit - self.queue.available_permits()
     }
 
     fn timed(&self, permit: OwnedSemaphorePermit) -> Permit {

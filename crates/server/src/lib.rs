@@ -25,4 +25,5 @@ pub mod telemetry;
 
 pub use config::{ServeConfig, parse_duration};
 pub use planner_service::predict_links;
+pub use admission::AdmissionState;
 pub use server::{RunningServer, ServeError, bind_and_start, runtime, start};

@@ -19,7 +19,7 @@ use tonic_health::server::HealthReporter;
 
 use clamp_api::pb::planner_service_server::{PlannerServiceServer, SERVICE_NAME};
 
-use super::admission::AdmissionLayer;
+use super::admission::{AdmissionLayer, AdmissionState};
 use super::config::ServeConfig;
 use super::deadline;
 use super::health_watch;
@@ -57,10 +57,16 @@ pub enum ServeError {
 pub struct RunningServer {
     /// The address actually bound (useful with port 0).
     pub local_addr: SocketAddr,
+    admission: AdmissionState,
     task: JoinHandle<Result<(), ServeError>>,
 }
 
 impl RunningServer {
+    /// The admission layer's state (permits taken, requests queued).
+    pub fn admission(&self) -> &AdmissionState {
+        &self.admission
+    }
+
     /// Waits until the server has drained and stopped.
     pub async fn wait(self) -> Result<(), ServeError> {
         self.task.await?
@@ -175,7 +181,7 @@ where
                 ))
                 // Arrival and grpc-timeout first: the admission queue waits until the deadline.
                 .map_request(deadline::capture_client_timeout)
-                .layer(AdmissionLayer::new(permits))
+                .layer(AdmissionLayer::new(permits.clone()))
                 .into_inner(),
         )
         .add_service(health_service)
@@ -214,7 +220,11 @@ where
         tracing::info!("server stopped");
         Ok(())
     });
-    Ok(RunningServer { local_addr, task })
+    Ok(RunningServer {
+        local_addr,
+        admission: AdmissionState::new(permits),
+        task,
+    })
 }
 
 /// The runtime `serve` runs the server on. PlannerService computations are the only users of
