@@ -48,11 +48,7 @@ pub(super) fn run(args: HealthArgs) -> Result<(), Box<dyn std::error::Error>> {
 }
 
 async fn check(args: &HealthArgs) -> Result<ServingStatus, Box<dyn std::error::Error>> {
-    let uri = if args.addr.contains("://") {
-        args.addr.clone()
-    } else {
-        format!("http://{}", args.addr)
-    };
+    let uri = super::target_url(&args.addr);
     let channel = Endpoint::from_shared(uri.clone())?
         .connect_timeout(args.timeout)
         .timeout(args.timeout)

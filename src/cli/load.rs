@@ -103,11 +103,7 @@ impl LoadArgs {
             MethodArg::MonteCarlo => PredictionMethod::MonteCarlo,
             MethodArg::MeanDistance => PredictionMethod::MeanDistance,
         };
-        let target = if self.target.contains("://") {
-            self.target.clone()
-        } else {
-            format!("http://{}", self.target)
-        };
+        let target = super::target_url(&self.target);
         let bound = match (self.requests, self.duration) {
             (Some(n), _) => Bound::Requests(n),
             (None, Some(d)) => Bound::Duration(d),

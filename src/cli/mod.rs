@@ -60,9 +60,25 @@ pub(crate) fn describe(error: &(dyn std::error::Error + 'static)) -> String {
     message
 }
 
+/// A server address as a URL: `HOST:PORT` means `http://HOST:PORT`; a URL is kept as given.
+/// Every subcommand that talks to a server takes either form.
+pub(crate) fn target_url(address: &str) -> String {
+    if address.contains("://") {
+        address.to_owned()
+    } else {
+        format!("http://{address}")
+    }
+}
+
 #[cfg(test)]
 mod tests {
-    use super::describe;
+    use super::{describe, target_url};
+
+    #[test]
+    fn a_bare_address_means_http() {
+        assert_eq!(target_url("127.0.0.1:50051"), "http://127.0.0.1:50051");
+        assert_eq!(target_url("https://planner:443"), "https://planner:443");
+    }
 
     #[derive(Debug, thiserror::Error)]
     enum Outer {

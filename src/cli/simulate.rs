@@ -13,8 +13,8 @@ pub(crate) struct SimulateArgs {
     /// Scenario file (TOML, or JSON if it ends in .json); see `scenarios/`.
     #[arg(long)]
     pub scenario: PathBuf,
-    /// Plan through a running `clamp-planner serve` at this URL (e.g. http://127.0.0.1:50051)
-    /// instead of in process; several (comma-separated or repeated) are replicas, balanced
+    /// Plan through a running `clamp-planner serve` at this address (`HOST:PORT` or a URL
+    /// such as `http://127.0.0.1:50051`) instead of in process; several (comma-separated or repeated) are replicas, balanced
     /// per plan.
     #[arg(long, value_delimiter = ',')]
     pub server: Vec<String>,
@@ -48,7 +48,8 @@ pub(super) fn run(args: SimulateArgs) -> Result<(), Box<dyn std::error::Error>> 
     let mut backend: Box<dyn PlannerBackend> = if args.server.is_empty() {
         Box::new(InProcess)
     } else {
-        Box::new(RemotePlanner::connect_balanced(&args.server, args.timeout)?)
+        let urls: Vec<String> = args.server.iter().map(|a| super::target_url(a)).collect();
+        Box::new(RemotePlanner::connect_balanced(&urls, args.timeout)?)
     };
     let ids: Vec<String> = scenario
         .robots()

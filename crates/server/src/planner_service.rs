@@ -162,7 +162,8 @@ fn finish<T>(
         .map_or_else(|e| e.code(), |_| tonic::Code::Ok);
     let elapsed = start.elapsed();
     span.record("code", clamp_api::status_code::canonical_name(code));
-    span.record("duration_ms", elapsed.as_secs_f64() * 1e3);
+    // To the microsecond: a raw f64 logged as `duration_ms=0.12548600000000001`.
+    span.record("duration_ms", (elapsed.as_secs_f64() * 1e6).round() / 1e3);
     match result {
         Ok(response) => {
             tracing::info!(parent: span, "ok");

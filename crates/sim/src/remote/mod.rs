@@ -19,8 +19,13 @@ mod replicas;
 pub enum RemoteError {
     #[error("invalid server address {url:?}: {reason}")]
     Address { url: String, reason: String },
-    #[error("cannot connect to {url}: {reason}")]
-    Connect { url: String, reason: String },
+    #[error("cannot connect to {url}")]
+    Connect {
+        url: String,
+        /// What failed (its own causes, e.g. "Connection refused", follow as sources).
+        #[source]
+        source: tonic::transport::Error,
+    },
     #[error("cannot start the client runtime: {0}")]
     Runtime(#[from] std::io::Error),
 }
@@ -78,7 +83,7 @@ impl RemotePlanner {
                 Err(e) => {
                     first_failure.get_or_insert(RemoteError::Connect {
                         url: url.as_ref().into(),
-                        reason: e.to_string(),
+                        source: e,
                     });
                 }
             }
