@@ -4,9 +4,9 @@
 //! naming the column and the link.
 
 use crate::common::*;
+use clamp_api::convert::client::columnar_links;
 use clamp_api::limits::Limits;
 use clamp_api::pb;
-use clamp_load::workload::link_columns;
 use clamp_load::{Rpc, Team, Workload};
 use clamp_server::ServeConfig;
 use tonic::Code;
@@ -14,7 +14,7 @@ use tonic::Code;
 fn columnar(request: &pb::PredictConnectivityRequest) -> pb::PredictConnectivityRequest {
     pb::PredictConnectivityRequest {
         links: Vec::new(),
-        link_columns: Some(link_columns(&request.links)),
+        link_columns: Some(columnar_links(&request.links)),
         ..request.clone()
     }
 }

@@ -13,8 +13,8 @@ use rand_chacha::ChaCha8Rng;
 use clamp_domain::{belief, table1};
 
 use clamp_api::pb::{
-    Anchor, Cov2, LinkColumns, LinkQuery, NodeState, PlanFollowersRequest,
-    PredictConnectivityRequest, PredictionMethod, Robot, Role, Vec2,
+    Anchor, Cov2, LinkQuery, NodeState, PlanFollowersRequest, PredictConnectivityRequest,
+    PredictionMethod, Robot, Role, Vec2,
 };
 
 /// Distinct requests pre-built per workload; workers cycle through them.
@@ -132,7 +132,9 @@ impl Workload {
             Workload::PredictConnectivity(pool) => Workload::PredictConnectivity(
                 pool.into_iter()
                     .map(|request| PredictConnectivityRequest {
-                        link_columns: Some(link_columns(&request.links)),
+                        link_columns: Some(clamp_api::convert::client::columnar_links(
+                            &request.links,
+                        )),
                         links: Vec::new(),
                         ..request
                     })
@@ -152,73 +154,6 @@ impl Workload {
             _ => None,
         }
     }
-}
-
-/// The columnar form of `links` (the `LinkColumns` message): every column full length, absent
-/// fields as zeros; the cross-covariance columns only if some link has one.
-pub fn link_columns(links: &[LinkQuery]) -> LinkColumns {
-    let mut c = LinkColumns::default();
-    let any_cross = links.iter().any(|l| l.cross_covariance.is_some());
-    for link in links {
-        c.range.push(link.range);
-        for (node, side) in [(&link.a, 0), (&link.b, 1)] {
-            let node = node.unwrap_or_default();
-            let mean = node.mean.unwrap_or_default();
-            let covariance = node.covariance.unwrap_or_default();
-            let control = node.control.unwrap_or_default();
-            let noise = node.motion_noise.unwrap_or_default();
-            let columns = if side == 0 {
-                [
-                    &mut c.a_mean_x,
-                    &mut c.a_mean_y,
-                    &mut c.a_covariance_xx,
-                    &mut c.a_covariance_xy,
-                    &mut c.a_covariance_yy,
-                    &mut c.a_control_x,
-                    &mut c.a_control_y,
-                    &mut c.a_motion_noise_xx,
-                    &mut c.a_motion_noise_xy,
-                    &mut c.a_motion_noise_yy,
-                ]
-            } else {
-                [
-                    &mut c.b_mean_x,
-                    &mut c.b_mean_y,
-                    &mut c.b_covariance_xx,
-                    &mut c.b_covariance_xy,
-                    &mut c.b_covariance_yy,
-                    &mut c.b_control_x,
-                    &mut c.b_control_y,
-                    &mut c.b_motion_noise_xx,
-                    &mut c.b_motion_noise_xy,
-                    &mut c.b_motion_noise_yy,
-                ]
-            };
-            let values = [
-                mean.x,
-                mean.y,
-                covariance.xx,
-                covariance.xy,
-                covariance.yy,
-                control.x,
-                control.y,
-                noise.xx,
-                noise.xy,
-                noise.yy,
-            ];
-            for (column, value) in columns.into_iter().zip(values) {
-                column.push(value);
-            }
-        }
-        if any_cross {
-            let m = link.cross_covariance.unwrap_or_default();
-            c.cross_covariance_xx.push(m.xx);
-            c.cross_covariance_xy.push(m.xy);
-            c.cross_covariance_yx.push(m.yx);
-            c.cross_covariance_yy.push(m.yy);
-        }
-    }
-    c
 }
 
 fn vec2(x: f64, y: f64) -> Option<Vec2> {

@@ -42,7 +42,7 @@ fn predict_connectivity(c: &mut Criterion) {
         b.iter(|| convert::predict_input(black_box(&request), &limits).unwrap())
     });
     let columnar = pb::PredictConnectivityRequest {
-        link_columns: Some(clamp_load::workload::link_columns(&request.links)),
+        link_columns: Some(clamp_api::convert::client::columnar_links(&request.links)),
         links: Vec::new(),
         ..request.clone()
     };

@@ -184,6 +184,73 @@ pub fn wire_view(plan: &Plan) -> Plan {
     }
 }
 
+/// The columnar form of `links` (the `LinkColumns` message): every column full length, absent
+/// fields as zeros; the cross-covariance columns only if some link has one.
+pub fn columnar_links(links: &[pb::LinkQuery]) -> pb::LinkColumns {
+    let mut c = pb::LinkColumns::default();
+    let any_cross = links.iter().any(|l| l.cross_covariance.is_some());
+    for link in links {
+        c.range.push(link.range);
+        for (node, side) in [(&link.a, 0), (&link.b, 1)] {
+            let node = node.unwrap_or_default();
+            let mean = node.mean.unwrap_or_default();
+            let covariance = node.covariance.unwrap_or_default();
+            let control = node.control.unwrap_or_default();
+            let noise = node.motion_noise.unwrap_or_default();
+            let columns = if side == 0 {
+                [
+                    &mut c.a_mean_x,
+                    &mut c.a_mean_y,
+                    &mut c.a_covariance_xx,
+                    &mut c.a_covariance_xy,
+                    &mut c.a_covariance_yy,
+                    &mut c.a_control_x,
+                    &mut c.a_control_y,
+                    &mut c.a_motion_noise_xx,
+                    &mut c.a_motion_noise_xy,
+                    &mut c.a_motion_noise_yy,
+                ]
+            } else {
+                [
+                    &mut c.b_mean_x,
+                    &mut c.b_mean_y,
+                    &mut c.b_covariance_xx,
+                    &mut c.b_covariance_xy,
+                    &mut c.b_covariance_yy,
+                    &mut c.b_control_x,
+                    &mut c.b_control_y,
+                    &mut c.b_motion_noise_xx,
+                    &mut c.b_motion_noise_xy,
+                    &mut c.b_motion_noise_yy,
+                ]
+            };
+            let values = [
+                mean.x,
+                mean.y,
+                covariance.xx,
+                covariance.xy,
+                covariance.yy,
+                control.x,
+                control.y,
+                noise.xx,
+                noise.xy,
+                noise.yy,
+            ];
+            for (column, value) in columns.into_iter().zip(values) {
+                column.push(value);
+            }
+        }
+        if any_cross {
+            let m = link.cross_covariance.unwrap_or_default();
+            c.cross_covariance_xx.push(m.xx);
+            c.cross_covariance_xy.push(m.xy);
+            c.cross_covariance_yx.push(m.yx);
+            c.cross_covariance_yy.push(m.yy);
+        }
+    }
+    c
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -191,6 +258,65 @@ mod tests {
     use crate::limits::Limits;
     use clamp_domain::table1;
     use nalgebra::Matrix2;
+
+    /// The columnar form of a batch decodes to the same link queries as the nested form, with
+    /// and without cross-covariances.
+    #[test]
+    fn columnar_links_decode_like_the_nested_ones() {
+        use crate::convert::predict_input;
+        let node = |x: f64, y: f64, v: f64| pb::NodeState {
+            mean: Some(pb::Vec2 { x, y }),
+            covariance: Some(pb::Cov2 {
+                xx: v,
+                xy: 0.01,
+                yy: 2.0 * v,
+            }),
+            control: Some(pb::Vec2 { x: 0.3, y: -0.4 }),
+            motion_noise: Some(pb::Cov2 {
+                xx: 0.04,
+                xy: 0.0,
+                yy: 0.05,
+            }),
+        };
+        let mut links: Vec<pb::LinkQuery> = (0..5)
+            .map(|i| pb::LinkQuery {
+                a: Some(node(i as f64, 1.0, 0.1)),
+                b: Some(node(0.0, i as f64, 0.2)),
+                range: 3.0 + i as f64,
+                cross_covariance: None,
+            })
+            .collect();
+        // An anchor-like node: mean only.
+        links[1].b = Some(pb::NodeState {
+            mean: Some(pb::Vec2 { x: 2.0, y: 2.0 }),
+            ..Default::default()
+        });
+        for cross in [false, true] {
+            if cross {
+                links[3].cross_covariance = Some(pb::Mat2 {
+                    xx: 0.01,
+                    xy: 0.0,
+                    yx: 0.0,
+                    yy: 0.01,
+                });
+            }
+            let nested = pb::PredictConnectivityRequest {
+                links: links.clone(),
+                ..Default::default()
+            };
+            let columnar = pb::PredictConnectivityRequest {
+                link_columns: Some(columnar_links(&links)),
+                ..Default::default()
+            };
+            let limits = Limits::default();
+            let (nested, columnar) = (
+                predict_input(&nested, &limits).unwrap(),
+                predict_input(&columnar, &limits).unwrap(),
+            );
+            assert_eq!(nested.queries, columnar.queries, "cross = {cross}");
+            assert!(columnar.columnar && !nested.columnar);
+        }
+    }
 
     fn problem(range_model: bool) -> PlanningProblem {
         let model = if range_model {
