@@ -313,7 +313,17 @@ mod tests {
                 predict_input(&nested, &limits).unwrap(),
                 predict_input(&columnar, &limits).unwrap(),
             );
-            assert_eq!(nested.queries, columnar.queries, "cross = {cross}");
+            // Columns cannot leave one link's cross-covariance out when another has one: they
+            // carry zeros, which is what an absent one means (independent nodes).
+            let mut expected = nested.queries.clone();
+            if cross {
+                for query in &mut expected {
+                    query
+                        .cross_covariance
+                        .get_or_insert_with(nalgebra::Matrix2::zeros);
+                }
+            }
+            assert_eq!(expected, columnar.queries, "cross = {cross}");
             assert!(columnar.columnar && !nested.columnar);
         }
     }
