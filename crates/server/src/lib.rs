@@ -23,7 +23,7 @@ mod request_metrics;
 mod server;
 pub mod telemetry;
 
+pub use admission::AdmissionState;
 pub use config::{ServeConfig, parse_duration};
 pub use planner_service::predict_links;
-pub use admission::AdmissionState;
 pub use server::{RunningServer, ServeError, bind_and_start, runtime, start};
