@@ -47,15 +47,15 @@ export CLAMP_RUST_IMAGE="$rust_image" CLAMP_BUILD_PROFILE="${CLAMP_BUILD_PROFILE
 CLAMP_REVISION="$(git rev-parse HEAD 2>/dev/null || echo unknown)"
 git diff --quiet HEAD -- 2>/dev/null || CLAMP_REVISION="$CLAMP_REVISION-dirty"
 export CLAMP_REVISION
-say "podman-compose build planner (docker/Dockerfile.build on $rust_image, profile $CLAMP_BUILD_PROFILE)"
+say "podman-compose build planner (docker/Dockerfile.build on $rust_image, profile $CLAMP_BUILD_PROFILE; about 2.5 min from nothing, under 1 min with podman's caches; log: $work/build.log)"
 start=$SECONDS
 # podman-compose does not pass compose's build.network on, and a bridge network is not an
 # option here: the build's RUN steps use the host's network. podman builds OCI images unless
 # told otherwise, and OCI images have no HEALTHCHECK. --no-cache: buildah 1.28 reuses a cached
 # LABEL step whatever its build args (a stale revision label); the cache mounts still keep the
 # crates and compiled dependencies, so only the crate itself is compiled again.
-"$root/.venv/bin/podman-compose" -f docker/compose.yaml \
-  --podman-build-args='--network host --format docker --no-cache' build planner >"$work/build.log" 2>&1 \
+with_progress "$work/build.log" "$root/.venv/bin/podman-compose" -f docker/compose.yaml \
+  --podman-build-args='--network host --format docker --no-cache' build planner \
   || { tail -30 "$work/build.log"; fail "compose build"; }
 # The build stage of an earlier run (gigabytes): its cache mounts hold what a rebuild reuses.
 podman image prune -f >/dev/null
