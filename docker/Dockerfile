@@ -3,11 +3,12 @@
 # The build context is a directory holding only the static binary `clamp-planner`, built on the
 # host (no base image needs to be pulled):
 #   RUSTFLAGS='-C target-feature=+crt-static' \
-#     cargo build --release --locked --target x86_64-unknown-linux-gnu
+#     cargo build --release --locked --target x86_64-unknown-linux-gnu --no-default-features
 #   mkdir -p target/image && cp target/x86_64-unknown-linux-gnu/release/clamp-planner target/image/
 #   podman build --format docker -f docker/Dockerfile -t clamp-planner target/image
-# (docker/smoke-test.sh does exactly this.) To build from source with a plain `docker build`
-# elsewhere, use docker/Dockerfile.build; see docs/deployment.md.
+# (docker/smoke-test.sh does this with the test build, which has the simulator too.) To build
+# from source with a plain `docker build` elsewhere, use docker/Dockerfile.build; see
+# docs/deployment.md.
 FROM scratch
 
 # VERSION: Cargo.toml's; REVISION: the commit built (`git rev-parse HEAD`). The repository's

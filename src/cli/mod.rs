@@ -1,8 +1,10 @@
 //! The `clamp-planner` command line: a thin dispatcher; each subcommand lives in its own file.
 
 mod health;
+#[cfg(feature = "simulator")]
 mod reproduce;
 mod serve;
+#[cfg(feature = "simulator")]
 mod simulate;
 
 use clap::{Parser, Subcommand};
@@ -25,8 +27,10 @@ pub(crate) enum Command {
     /// Check a server's health (grpc.health.v1.Health/Check); exit code 0 iff SERVING.
     Health(health::HealthArgs),
     /// Run a simulated CLAMP-LF scenario, planning in process or through a server.
+    #[cfg(feature = "simulator")]
     Simulate(simulate::SimulateArgs),
     /// Regenerate the paper's Fig. 2, Fig. 4 and Table II (Figs. 5-6) into docs/results.
+    #[cfg(feature = "simulator")]
     Reproduce(reproduce::ReproduceArgs),
     /// Load-tests a running server (ghz-style summary).
     Load(load::LoadArgs),
@@ -37,7 +41,9 @@ pub(crate) fn run(cli: Cli) -> Result<(), Box<dyn std::error::Error>> {
     match cli.command {
         Command::Serve(args) => serve::run(*args),
         Command::Health(args) => health::run(args),
+        #[cfg(feature = "simulator")]
         Command::Simulate(args) => simulate::run(args),
+        #[cfg(feature = "simulator")]
         Command::Reproduce(args) => reproduce::run(args),
         Command::Load(args) => load::run(args),
     }
