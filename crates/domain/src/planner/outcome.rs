@@ -119,7 +119,10 @@ pub(super) fn enumerated_estimate(sums: Enumerated, cost_all: f64, cost_none: f6
         expected,
         lower,
         upper,
-        exact: sums.exact,
+        // Exact means nothing was bounded instead of summed: no state cut, and no ε-fixed
+        // link whose other state has mass (epsilon 0.4999999 fixed every link and reported
+        // "exact" with a 9× wide interval).
+        exact: sums.exact && sums.missing == 0.0,
         states_evaluated: sums.states,
         unexplored_mass: sums.missing,
         uncertain_links: sums.uncertain_links,

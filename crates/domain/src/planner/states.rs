@@ -292,7 +292,8 @@ fn tree_estimate(
         expected: result.estimate.clamp(result.lower, result.upper),
         lower: result.lower,
         upper: result.upper,
-        exact: result.complete,
+        // As for the enumeration: every leaf complete and no ε-link's deviation bounded.
+        exact: result.complete && result.unexplored_mass == 0.0,
         states_evaluated: result.nodes,
         unexplored_mass: result.unexplored_mass,
         uncertain_links: problem.branchable(),
@@ -683,9 +684,17 @@ mod tests {
                     links.push(model.jacobian(a, None, positions[a], anchor));
                 }
             }
-            for probabilities in [
-                vec![0.3, 0.55, 0.92, 0.08, 0.5, 0.71, 0.2, 0.97, 0.64],
-                vec![0.3, 1.0 - 1e-6, 0.92, 1e-6, 0.5, 0.0, 0.2, 1.0, 0.64],
+            // The second set fixes two links at 1e-6 of their other state (ε = 1e-3): both
+            // enumerations bound that mass instead of summing it, so neither is exact.
+            for (probabilities, exact) in [
+                (
+                    vec![0.3, 0.55, 0.92, 0.08, 0.5, 0.71, 0.2, 0.97, 0.64],
+                    true,
+                ),
+                (
+                    vec![0.3, 1.0 - 1e-6, 0.92, 1e-6, 0.5, 0.0, 0.2, 1.0, 0.64],
+                    false,
+                ),
             ] {
                 let options = StateOptions {
                     epsilon: 1e-3,
@@ -700,7 +709,7 @@ mod tests {
                         .expect("positive definite updates");
                 let ordered =
                     enumerate_states(&prior, &links, &probabilities, &options, &cancel).unwrap();
-                assert!(walk.exact && ordered.exact, "{model:?}");
+                assert_eq!((walk.exact, ordered.exact), (exact, exact), "{model:?}");
                 assert_eq!(walk.states_evaluated, ordered.states_evaluated);
                 assert_eq!(walk.uncertain_links, ordered.uncertain_links);
                 for (x, y) in [

@@ -331,3 +331,27 @@ fn ekf_range_update_is_symmetric_pd_and_shrinks_uncertainty() {
         "the range 3.1 pulls the leader away from the anchor"
     );
 }
+
+/// `cost_exact` means nothing was bounded instead of summed. An ε just under ½ fixes every
+/// link at its likelier state; the mass of the other states is only bounded, so the interval
+/// is wide and the cost is not exact (it used to say exact with a 9× wide interval).
+#[test]
+fn a_plan_with_epsilon_fixed_links_is_not_called_exact() {
+    let problem = paper_problem(0.1, linear());
+    let fixed = PlanOptions {
+        epsilon: 0.499_999_9,
+        ..PlanOptions::default()
+    };
+    let p = plan(&problem, &fixed, &Cancel::never()).unwrap();
+    assert!(p.cost_upper > p.cost_lower * 1.01, "{p:?}");
+    assert!(!p.cost_exact, "{p:?}");
+    assert!(p.unexplored_mass > 0.0);
+    // With nothing fixed the same team is summed exactly.
+    let summed = PlanOptions {
+        epsilon: 0.0,
+        ..PlanOptions::default()
+    };
+    let p = plan(&problem, &summed, &Cancel::never()).unwrap();
+    assert!(p.cost_exact && p.unexplored_mass == 0.0, "{p:?}");
+    assert!((p.cost_upper - p.cost_lower).abs() <= 1e-12 * p.cost_upper);
+}
