@@ -26,7 +26,7 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
     let metrics_addr: std::net::SocketAddr = ([127, 0, 0, 1], port).into();
     let server = TestServer::start_with(ServeConfig {
         metrics_addr: Some(metrics_addr),
-        limits: HOLDER_LIMITS,
+        connections: holder_connections(),
         ..single_permit()
     })
     .await;
@@ -47,18 +47,22 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
         .unwrap_err();
     assert_eq!(bad.code(), Code::InvalidArgument);
     // Shed by the admission layer before any handler runs: still a request with its code.
-    let holder = spawn_holder(&server, Duration::from_millis(1500));
-    // Let it be admitted before the probes start (a probe in flight could make it be shed).
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    wait_until_shedding(&server).await;
-    holder.await.unwrap().unwrap();
+    let holder = Holder::start(&server);
+    server.wait_for_admission(1, 0).await;
+    let shed = client
+        .predict_connectivity(small_request())
+        .await
+        .expect_err("the only permit is taken and there is no queue");
+    assert_eq!(shed.code(), Code::ResourceExhausted, "{shed:?}");
+    holder.release().await.expect("the holder completes");
     // Health/Check is counted too (never limited: it answers while the permit is taken).
     for _ in 0..2 {
         assert_eq!(health_status(&server, "").await, ServingStatus::Serving);
     }
 
     let mut body = String::new();
-    for _ in 0..100 {
+    let started = std::time::Instant::now();
+    loop {
         if let Ok(mut stream) = tokio::net::TcpStream::connect(metrics_addr).await {
             stream
                 .write_all(b"GET /metrics HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n")
@@ -67,6 +71,11 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
             stream.read_to_string(&mut body).await.unwrap();
             break;
         }
+        // The exporter listens from the server's start; the bound is for a hang.
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the metrics endpoint never accepted a connection"
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     assert!(body.starts_with("HTTP/1.1 200"), "{body}");
@@ -81,15 +90,15 @@ async fn metrics_endpoint_serves_clamp_metrics_after_a_request() {
             .find_map(|line| line.strip_prefix(name)?.trim().parse::<u64>().ok())
             .unwrap_or_else(|| panic!("no {name} in {body}"))
     };
-    // The first call, the holder, and any probe of wait_until_shedding answered before it:
-    // six links each.
+    // The first call and the holder: six links each.
     let ok = sample(
         r#"clamp_requests_total{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="OK"}"#,
     );
-    assert!(ok >= 2, "{body}");
+    assert_eq!(ok, 2, "{body}");
     assert_eq!(sample("clamp_links_predicted_total"), 6 * ok);
+    // The one probe sent while the holder held the permit.
     let shed = sample(r#"clamp_load_shed_total{rpc="PredictConnectivity"}"#);
-    assert!(shed >= 1);
+    assert_eq!(shed, 1, "{body}");
     // Series exist before their first event (no PlanFollowers call was made).
     assert_eq!(sample(r#"clamp_load_shed_total{rpc="PlanFollowers"}"#), 0);
     assert_eq!(sample("clamp_planner_states_evaluated_total"), 0);

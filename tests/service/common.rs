@@ -6,10 +6,10 @@ use std::time::Duration;
 
 use clamp_api::pb;
 use clamp_domain::table1;
-use clamp_server::{RunningServer, ServeConfig};
+use clamp_server::{AdmissionState, RunningServer, ServeConfig};
 use pb::planner_service_client::PlannerServiceClient;
-use tokio::sync::oneshot;
-use tonic::Code;
+use tokio::sync::{mpsc, oneshot};
+use tokio::task::JoinHandle;
 use tonic::transport::Channel;
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
@@ -18,9 +18,17 @@ use tonic_health::pb::health_client::HealthClient;
 pub(crate) struct TestServer {
     pub addr: SocketAddr,
     pub client: PlannerServiceClient<Channel>,
+    /// The connection of `client` (for calls built by hand, such as [`Holder`]'s).
+    channel: Channel,
+    /// The admission layer's counts, to wait on instead of sleeping.
+    admission: AdmissionState,
     shutdown: Option<oneshot::Sender<()>>,
     running: Option<RunningServer>,
 }
+
+/// How long [`TestServer::wait_for_admission`] waits before it calls the server stuck: a
+/// bound for a hang, not a claim about speed (a loaded machine may take seconds).
+const ADMISSION_HANG: Duration = Duration::from_secs(60);
 
 impl TestServer {
     /// Starts a server with the defaults.
@@ -38,15 +46,46 @@ impl TestServer {
         .await
         .expect("server starts");
         let addr = running.local_addr;
-        let client = PlannerServiceClient::connect(format!("http://{addr}"))
+        let admission = running.admission().clone();
+        let channel = Channel::from_shared(format!("http://{addr}"))
+            .unwrap()
+            .connect()
             .await
             .expect("client connects");
         Self {
             addr,
-            client,
+            client: PlannerServiceClient::new(channel.clone()),
+            channel,
+            admission,
             shutdown: Some(tx),
             running: Some(running),
         }
+    }
+
+    /// Waits until exactly `computing` PlannerService requests hold a compute permit and
+    /// `queued` wait in the admission queue; panics with the counts last seen if that does
+    /// not happen within [`ADMISSION_HANG`].
+    pub(crate) async fn wait_for_admission(&self, computing: usize, queued: usize) {
+        let started = std::time::Instant::now();
+        loop {
+            let seen = (self.admission.computing(), self.admission.queued());
+            if seen == (computing, queued) {
+                return;
+            }
+            assert!(
+                started.elapsed() < ADMISSION_HANG,
+                "waited {ADMISSION_HANG:?} for {computing} computing and {queued} queued; \
+                 seen {} computing and {} queued",
+                seen.0,
+                seen.1
+            );
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    }
+
+    /// The admission layer's counts right now.
+    pub(crate) fn admission(&self) -> &AdmissionState {
+        &self.admission
     }
 
     /// A new connection (its own HTTP/2 channel).
@@ -210,32 +249,6 @@ pub(crate) fn monte_carlo_request(links: usize, samples: u32) -> pb::PredictConn
     request
 }
 
-/// The default limits but any Monte Carlo sample count: for [`monte_carlo_lasting`].
-pub(crate) const HOLDER_LIMITS: clamp_api::limits::Limits = clamp_api::limits::Limits {
-    max_monte_carlo_samples: u32::MAX,
-    ..clamp_api::limits::Limits::DEFAULT
-};
-
-/// A Monte Carlo request of `links` links that takes about `duration` to compute in this
-/// build on this machine: a request that holds a permit for a while and then finishes, in a
-/// debug build (where 10⁶ samples take seconds) as in a release one (milliseconds). The
-/// server runs in the test's own process, so a probe timed here predicts its speed. The
-/// sample count may exceed the default limit: serve with [`HOLDER_LIMITS`].
-pub(crate) fn monte_carlo_lasting(
-    links: usize,
-    duration: Duration,
-) -> pb::PredictConnectivityRequest {
-    const PROBE_SAMPLES: u32 = 5_000;
-    let probe = monte_carlo_request(6, PROBE_SAMPLES);
-    let input = clamp_api::convert::predict_input(&probe, &HOLDER_LIMITS).expect("a valid probe");
-    let mut predictions = Vec::new();
-    let started = std::time::Instant::now();
-    clamp_domain::link::predict_batch(&input.queries, input.method, &mut predictions);
-    let per_sample = started.elapsed().as_secs_f64() / f64::from(6 * PROBE_SAMPLES);
-    let samples = duration.as_secs_f64() / (links as f64 * per_sample.max(1e-12));
-    monte_carlo_request(links, samples.clamp(1000.0, f64::from(u32::MAX)) as u32)
-}
-
 /// Work for minutes even in release: 1000 links × 10⁶ samples.
 pub(crate) fn heavy_request() -> pb::PredictConnectivityRequest {
     monte_carlo_request(1000, 1_000_000)
@@ -254,18 +267,6 @@ pub(crate) async fn health_status(server: &TestServer, service: &str) -> Serving
     ServingStatus::try_from(response.into_inner().status).unwrap()
 }
 
-/// Sends small requests until one is shed: proof that the heavy one holds the only permit.
-pub(crate) async fn wait_until_shedding(server: &TestServer) -> tonic::Status {
-    let mut client = server.client.clone();
-    for _ in 0..500 {
-        match client.predict_connectivity(small_request()).await {
-            Err(status) if status.code() == Code::ResourceExhausted => return status,
-            _ => tokio::time::sleep(Duration::from_millis(10)).await,
-        }
-    }
-    panic!("the server never shed load");
-}
-
 /// One compute permit and no queue: a second request is shed at once.
 pub(crate) fn single_permit() -> ServeConfig {
     ServeConfig {
@@ -275,24 +276,115 @@ pub(crate) fn single_permit() -> ServeConfig {
     }
 }
 
-/// A request that holds the server's permit for about `duration`.
-pub(crate) fn spawn_holder(
-    server: &TestServer,
-    duration: Duration,
-) -> tokio::task::JoinHandle<Result<tonic::Response<pb::PredictConnectivityResponse>, tonic::Status>>
-{
-    let mut client = server.client.clone();
-    tokio::spawn(async move {
-        client
-            .predict_connectivity(monte_carlo_lasting(6, duration))
-            .await
-    })
-}
-
 /// A request that takes microseconds once it has a permit.
 pub(crate) fn small_request() -> pb::PredictConnectivityRequest {
     predict_request(
         paper_links(PAPER_CONTROLS),
         pb::PredictionMethod::MeanDistance,
     )
+}
+
+/// A call to the PlannerService method `method` (a unary one) whose request body is the
+/// messages of `messages`, sent as they come: tonic's client streaming, so that the test
+/// decides when (and whether) the message goes out and the stream ends.
+pub(crate) async fn streamed_call(
+    channel: Channel,
+    method: &str,
+    messages: impl tokio_stream::Stream<Item = pb::PredictConnectivityRequest> + Send + 'static,
+) -> Result<pb::PredictConnectivityResponse, tonic::Status> {
+    streamed_request(channel, method, tonic::Request::new(messages)).await
+}
+
+/// [`streamed_call`] with a request of the caller's (its metadata, its timeout).
+async fn streamed_request(
+    channel: Channel,
+    method: &str,
+    request: tonic::Request<
+        impl tokio_stream::Stream<Item = pb::PredictConnectivityRequest> + Send + 'static,
+    >,
+) -> Result<pb::PredictConnectivityResponse, tonic::Status> {
+    let mut grpc = tonic::client::Grpc::new(channel);
+    grpc.ready().await.expect("the connection is ready");
+    let path = format!("/clamp.v1.PlannerService/{method}");
+    grpc.client_streaming(
+        request,
+        path.parse().unwrap(),
+        tonic_prost::ProstCodec::default(),
+    )
+    .await
+    .map(tonic::Response::into_inner)
+}
+
+/// A PredictConnectivity call that holds a compute permit for exactly as long as the test
+/// wants: its headers go out at once, so it takes a permit (or a place in the queue) on
+/// arrival, and its message only on [`Holder::release`]. Wait for it to be admitted with
+/// [`TestServer::wait_for_admission`]. Dropping it resets the stream, which frees the permit.
+///
+/// The server must not cut the held upload: serve with [`holder_connections`].
+pub(crate) struct Holder {
+    /// `Some(message)`: send it; `None`: end the request stream. Dropped without `None`, the
+    /// stream stays open, so only the reset on drop ends it (never an empty request).
+    messages: mpsc::Sender<Option<pb::PredictConnectivityRequest>>,
+    task: Option<JoinHandle<Result<pb::PredictConnectivityResponse, tonic::Status>>>,
+}
+
+impl Holder {
+    /// Starts a holder on `server`'s client connection.
+    pub(crate) fn start(server: &TestServer) -> Self {
+        Self::start_on(server.channel.clone())
+    }
+
+    /// Starts a holder on `channel`.
+    pub(crate) fn start_on(channel: Channel) -> Self {
+        use tokio_stream::StreamExt;
+        let (messages, received) = mpsc::channel(2);
+        let body = tokio_stream::wrappers::ReceiverStream::new(received)
+            .chain(tokio_stream::pending())
+            .map_while(|message| message);
+        let mut request = tonic::Request::new(body);
+        // Longer than any test: the server's default timeout (30 s) must not end a hold that
+        // a loaded machine stretches.
+        request.set_timeout(Duration::from_secs(3600));
+        let task = tokio::spawn(streamed_request(channel, "PredictConnectivity", request));
+        Self {
+            messages,
+            task: Some(task),
+        }
+    }
+
+    /// Whether its call has ended (it never does before [`Holder::release`] unless the
+    /// server ended it).
+    pub(crate) fn is_finished(&self) -> bool {
+        self.task.as_ref().is_none_or(JoinHandle::is_finished)
+    }
+
+    /// Sends [`small_request`], ends the request stream and returns the answer.
+    pub(crate) async fn release(
+        mut self,
+    ) -> Result<pb::PredictConnectivityResponse, tonic::Status> {
+        // The call may have ended already (the receiver is gone then): its answer says why.
+        let _ = self.messages.send(Some(small_request())).await;
+        let _ = self.messages.send(None).await;
+        let task = self.task.take().expect("a holder is released once");
+        task.await.expect("the holder's task does not panic")
+    }
+}
+
+impl Drop for Holder {
+    fn drop(&mut self) {
+        if let Some(task) = self.task.take() {
+            // Dropping the call's future makes hyper reset the stream (CANCEL).
+            task.abort();
+        }
+    }
+}
+
+/// Connection options under which a [`Holder`] may hold its upload as long as it likes: no
+/// idle bound on the request body, no upload rate bound (both 0 = off).
+pub(crate) fn holder_connections() -> clamp_server::config::ConnectionOptions {
+    clamp_server::config::ConnectionOptions {
+        body_idle_timeout: Duration::ZERO,
+        min_upload_rate: 0,
+        ..clamp_server::config::ConnectionOptions::default()
+    }
 }

@@ -22,7 +22,6 @@ fn one_permit(connections: ConnectionOptions) -> ServeConfig {
         max_concurrent_requests: 1,
         max_queued_requests: 0,
         connections,
-        limits: HOLDER_LIMITS,
         ..ServeConfig::default()
     }
 }
@@ -33,72 +32,93 @@ async fn stalled_call(channel: Channel) -> Result<pb::PredictConnectivityRespons
     streamed_call(channel, "PredictConnectivity", tokio_stream::pending()).await
 }
 
-/// A call to `method` whose request body is the messages of `messages`, sent as they come.
-async fn streamed_call(
-    channel: Channel,
-    method: &str,
-    messages: impl tokio_stream::Stream<Item = pb::PredictConnectivityRequest> + Send + 'static,
-) -> Result<pb::PredictConnectivityResponse, tonic::Status> {
-    let mut grpc = tonic::client::Grpc::new(channel);
-    grpc.ready().await.expect("the connection is ready");
-    let path = format!("/clamp.v1.PlannerService/{method}");
-    grpc.client_streaming(
-        tonic::Request::new(messages),
-        path.parse().unwrap(),
-        tonic_prost::ProstCodec::default(),
-    )
-    .await
-    .map(tonic::Response::into_inner)
-}
-
-/// A body that never ends: `message` every `interval`, each frame resetting the idle timer
-/// (the server reads a unary call's body to its end before the handler runs).
-fn dripping(
+/// A PredictConnectivity call whose one message goes out `chunk` bytes every `interval`,
+/// each frame resetting the idle timer, and its answer. Over a raw HTTP/2 connection: tonic's
+/// client sends a message whole, and a unary call's stream holds one message (the server
+/// refuses a second).
+async fn dripped_call(
+    addr: SocketAddr,
+    request: pb::PredictConnectivityRequest,
+    chunk: usize,
     interval: Duration,
-    message: pb::PredictConnectivityRequest,
-) -> impl tokio_stream::Stream<Item = pb::PredictConnectivityRequest> {
-    let ticks = tokio_stream::wrappers::IntervalStream::new(tokio::time::interval(interval));
-    tokio_stream::StreamExt::map(ticks, move |_| message.clone())
-}
-
-/// Small requests until one is shed, for at most `within`: the stalled call holds the only
-/// permit.
-async fn assert_the_permit_is_taken(
-    server: &TestServer,
-    within: Duration,
-    stalled: &mut tokio::task::JoinHandle<Result<pb::PredictConnectivityResponse, tonic::Status>>,
-) {
-    let mut client = server.client.clone();
-    let started = Instant::now();
-    while started.elapsed() < within {
-        match client.predict_connectivity(small_request()).await {
-            Err(status) if status.code() == Code::ResourceExhausted => return,
-            _ => tokio::time::sleep(Duration::from_millis(5)).await,
+) -> Result<pb::PredictConnectivityResponse, tonic::Status> {
+    use prost::Message;
+    use prost::bytes::Bytes;
+    let payload = request.encode_to_vec();
+    let mut message = vec![0];
+    message.extend_from_slice(&(payload.len() as u32).to_be_bytes());
+    message.extend_from_slice(&payload);
+    let tcp = TcpStream::connect(addr).await.unwrap();
+    let (client, connection) = h2::client::handshake(tcp).await.unwrap();
+    let connection = tokio::spawn(async move {
+        let _ = connection.await;
+    });
+    let mut client = client.ready().await.unwrap();
+    let post = tonic::codegen::http::Request::post(format!(
+        "http://{addr}/clamp.v1.PlannerService/PredictConnectivity"
+    ))
+    .header("content-type", "application/grpc")
+    .header("te", "trailers")
+    .body(())
+    .unwrap();
+    let (response, mut body) = client.send_request(post, false).unwrap();
+    let upload = tokio::spawn(async move {
+        let mut ticks = tokio::time::interval(interval);
+        let chunks: Vec<Bytes> = message.chunks(chunk).map(Bytes::copy_from_slice).collect();
+        let last = chunks.len() - 1;
+        for (i, data) in chunks.into_iter().enumerate() {
+            ticks.tick().await;
+            // The server may end the call mid-upload: its answer says why.
+            if body.send_data(data, i == last).is_err() {
+                return;
+            }
+        }
+    });
+    let answer = async {
+        let response = response
+            .await
+            .map_err(|error| tonic::Status::unknown(error.to_string()))?;
+        let (parts, mut body) = response.into_parts();
+        // A trailers-only answer (an error) has its status in the headers.
+        if let Some(status) = tonic::Status::from_header_map(&parts.headers) {
+            return Err(status);
+        }
+        let mut received = Vec::new();
+        while let Some(data) = body.data().await {
+            let data = data.map_err(|error| tonic::Status::unknown(error.to_string()))?;
+            let _ = body.flow_control().release_capacity(data.len());
+            received.extend_from_slice(&data);
+        }
+        let trailers = body
+            .trailers()
+            .await
+            .map_err(|error| tonic::Status::unknown(error.to_string()))?
+            .unwrap_or_default();
+        match tonic::Status::from_header_map(&trailers) {
+            Some(status) if status.code() != Code::Ok => Err(status),
+            _ => pb::PredictConnectivityResponse::decode(&received[5..])
+                .map_err(|error| tonic::Status::internal(error.to_string())),
         }
     }
-    let stalled = if stalled.is_finished() {
-        format!("{:?}", stalled.await)
-    } else {
-        "still running".to_owned()
-    };
-    panic!("the stalled call did not take the permit within {within:?}: {stalled:?}");
+    .await;
+    upload.abort();
+    connection.abort();
+    answer
 }
 
 /// Runs `call`, checks that it takes the only permit, that the server ends it with
-/// DEADLINE_EXCEEDED naming `reason` (within 10 s) and that the permit came back with that
-/// answer (the next request is computed, not shed). How long the call lasted.
+/// DEADLINE_EXCEEDED naming `reason` and that the permit came back with that answer (the next
+/// request is computed, not shed). How long the call lasted.
 async fn held_until_ended(
     server: &TestServer,
     call: impl Future<Output = Result<pb::PredictConnectivityResponse, tonic::Status>> + Send + 'static,
     reason: &str,
 ) -> Duration {
     let started = Instant::now();
-    let mut call = tokio::spawn(call);
-    // Admitted before the probes start (arriving while a probe holds the permit, it would be
-    // shed itself).
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    assert_the_permit_is_taken(server, Duration::from_secs(2), &mut call).await;
-    let status = tokio::time::timeout(Duration::from_secs(10), call)
+    let call = tokio::spawn(call);
+    server.wait_for_admission(1, 0).await;
+    // The server's bounds end it within seconds; this one is for a hang.
+    let status = tokio::time::timeout(Duration::from_secs(60), call)
         .await
         .expect("the server ends the call")
         .unwrap()
@@ -192,7 +212,8 @@ async fn a_peer_that_answers_no_ping_is_disconnected() {
     }))
     .await;
     let mut peer = silent_http2_peer(server.addr).await;
-    let (frames, closed) = frames_until_closed(&mut peer, Duration::from_secs(10)).await;
+    // Closed within a few hundred milliseconds; the bound is for a hang.
+    let (frames, closed) = frames_until_closed(&mut peer, Duration::from_secs(60)).await;
     assert!(frames.contains(&PING), "no PING among {frames:?}");
     assert!(
         closed,
@@ -205,40 +226,67 @@ async fn a_peer_that_answers_no_ping_is_disconnected() {
 async fn an_old_connection_gets_goaway_and_its_call_in_flight_completes() {
     let server = TestServer::start_with(one_permit(ConnectionOptions {
         max_connection_age: Duration::from_millis(300),
-        ..ConnectionOptions::default()
+        ..holder_connections()
     }))
     .await;
-    // A call that outlives its connection's age: GOAWAY lets it finish (drain_grace).
-    let mut client = pb::planner_service_client::PlannerServiceClient::new(server.channel().await);
-    let holder = tokio::spawn(async move {
-        client
-            .predict_connectivity(monte_carlo_lasting(6, Duration::from_millis(1500)))
-            .await
-    });
+    // A call that outlives its connection's age: GOAWAY lets it finish (drain_grace). It is
+    // on a connection of its own, opened before the peer's below.
+    let holder = Holder::start_on(server.channel().await);
+    server.wait_for_admission(1, 0).await;
     let mut peer = silent_http2_peer(server.addr).await;
-    let (frames, _) = frames_until_closed(&mut peer, Duration::from_secs(2)).await;
+    let frames = frames_until_goaway(&mut peer, Duration::from_secs(60)).await;
     assert!(frames.contains(&GOAWAY), "no GOAWAY among {frames:?}");
     // A silent peer never acknowledges the GOAWAY's PING, so only its keepalive or its
     // going away ends it; it goes away here so that the drain does not wait for it.
     drop(peer);
-    let answer = holder.await.unwrap().expect("the call in flight completes");
-    assert_eq!(answer.into_inner().links.len(), 6);
+    // The holder's connection is older than the peer's, so it is past its age too.
+    assert!(!holder.is_finished(), "the call in flight was ended");
+    let answer = holder
+        .release()
+        .await
+        .expect("the call in flight completes");
+    assert_eq!(answer.links.len(), 6);
     server.stop().await;
+}
+
+/// The types of the frames the server sends, until a GOAWAY (included), the connection's
+/// close or `limit` (a bound for a hang).
+async fn frames_until_goaway(tcp: &mut TcpStream, limit: Duration) -> Vec<u8> {
+    let mut types = Vec::new();
+    let read = async {
+        let mut header = [0u8; 9];
+        while !types.contains(&GOAWAY) {
+            if tcp.read_exact(&mut header).await.is_err() {
+                return;
+            }
+            let length = u32::from_be_bytes([0, header[0], header[1], header[2]]) as usize;
+            types.push(header[3]);
+            let mut payload = vec![0u8; length];
+            if tcp.read_exact(&mut payload).await.is_err() {
+                return;
+            }
+        }
+    };
+    let _ = tokio::time::timeout(limit, read).await;
+    types
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_dripping_upload_ends_after_the_grace_although_each_frame_comes_in_time() {
     let server = TestServer::start_with(one_permit(ConnectionOptions {
-        body_idle_timeout: Duration::from_secs(1),
+        // Ten times the interval between frames, so that a loaded machine cannot make the
+        // idle bound fire instead.
+        body_idle_timeout: Duration::from_secs(2),
         upload_grace: Duration::from_secs(3),
         ..ConnectionOptions::default()
     }))
     .await;
-    // A few hundred bytes every 200 ms: far under 64 KiB/s.
-    let call = streamed_call(
-        server.channel().await,
-        "PredictConnectivity",
-        dripping(Duration::from_millis(200), small_request()),
+    // A 10 kB message, 200 bytes of it every 200 ms: far under 64 KiB/s, 10 s long.
+    let call = dripped_call(
+        server.addr,
+        mean_distance_request(100),
+        200,
+        Duration::from_millis(200),
     );
     let elapsed = held_until_ended(
         &server,
@@ -250,8 +298,8 @@ async fn a_dripping_upload_ends_after_the_grace_although_each_frame_comes_in_tim
     server.stop().await;
 }
 
-/// The rate bound cuts slow uploads, not long ones: a message stream that keeps arriving
-/// faster than the rate completes well past the grace.
+/// The rate bound cuts slow uploads, not long ones: a message that keeps arriving faster
+/// than the rate completes well past the grace.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_steady_upload_longer_than_the_grace_completes() {
     let server = TestServer::start_with(one_permit(ConnectionOptions {
@@ -260,15 +308,14 @@ async fn a_steady_upload_longer_than_the_grace_completes() {
         ..ConnectionOptions::default()
     }))
     .await;
-    // 60 links (~6 kB) every 100 ms, ~60 kB/s, for 2 s: four times the grace.
-    let batch = mean_distance_request(60);
-    let messages = tokio_stream::StreamExt::take(dripping(Duration::from_millis(100), batch), 20);
+    // 1200 links (~120 kB), 6 kB every 100 ms, ~60 kB/s, for 2 s: four times the grace.
+    let batch = mean_distance_request(1200);
     let started = Instant::now();
-    let answer = streamed_call(server.channel().await, "PredictConnectivity", messages)
+    let answer = dripped_call(server.addr, batch, 6_000, Duration::from_millis(100))
         .await
         .expect("a steady upload is not cut");
     assert!(started.elapsed() >= Duration::from_millis(1800));
-    assert_eq!(answer.links.len(), 60);
+    assert_eq!(answer.links.len(), 1200);
     server.stop().await;
 }
 
@@ -284,12 +331,13 @@ async fn a_client_gone_mid_upload_is_cancelled_and_an_unknown_method_is_never_sh
     let metrics_addr: SocketAddr = ([127, 0, 0, 1], metrics_port).into();
     let server = TestServer::start_with(ServeConfig {
         metrics_addr: Some(metrics_addr),
-        ..one_permit(ConnectionOptions::default())
+        // Only the clients end these uploads (no idle or rate bound may end them first).
+        ..one_permit(holder_connections())
     })
     .await;
     // A client resets its call mid-upload; another closes its connection mid-upload.
     let (reset, _connection) = partial_upload(server.addr).await;
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    server.wait_for_admission(1, 0).await;
     // While the permit is taken, an unknown method is still UNIMPLEMENTED: only
     // PlannerService's own methods are admitted (and shed).
     let unknown = streamed_call(
@@ -303,8 +351,9 @@ async fn a_client_gone_mid_upload_is_cancelled_and_an_unknown_method_is_never_sh
     let mut reset = reset;
     reset.send_reset(h2::Reason::CANCEL);
     wait_for_metric(metrics_addr, "CANCELLED", 1).await;
+    server.wait_for_admission(0, 0).await;
     let (_upload, connection) = partial_upload(server.addr).await;
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    server.wait_for_admission(1, 0).await;
     connection.abort();
     let body = wait_for_metric(metrics_addr, "CANCELLED", 2).await;
     assert!(!body.contains(r#"code="INTERNAL""#), "{body}");
@@ -348,15 +397,19 @@ async fn wait_for_metric(addr: SocketAddr, code: &str, count: u64) -> String {
     let line = format!(
         r#"clamp_requests_total{{service="clamp.v1.PlannerService",rpc="PredictConnectivity",code="{code}"}} {count}"#
     );
-    let mut body = String::new();
-    for _ in 0..200 {
-        body = scrape(addr).await;
+    let started = Instant::now();
+    loop {
+        let body = scrape(addr).await;
         if body.lines().any(|l| l == line) {
             return body;
         }
+        // A bound for a hang, not for speed.
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "no `{line}` in\n{body}"
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    panic!("no `{line}` in\n{body}");
 }
 
 /// One GET of the exporter's text.

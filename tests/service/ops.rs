@@ -109,24 +109,21 @@ async fn client_deadline_gives_deadline_exceeded_and_stops_the_work() {
     );
 
     // The computation really stopped: the single permit comes back (it is held until the
-    // blocking work returns), so a small request soon succeeds instead of being shed.
+    // blocking work returns), and then a small request is computed instead of being shed.
     assert_permit_returns(&server).await;
     server.stop().await;
 }
 
-/// Small requests until one is admitted; panics if the single permit stays taken for ~5 s.
+/// Waits for the single permit to be free again (minutes of work would keep it far past the
+/// wait's bound), then checks that a small request is computed with it.
 async fn assert_permit_returns(server: &TestServer) {
-    let mut client = server.client.clone();
-    for _ in 0..500 {
-        match client.predict_connectivity(small_request()).await {
-            Ok(_) => return,
-            Err(status) => {
-                assert_eq!(status.code(), Code::ResourceExhausted, "{status:?}");
-                tokio::time::sleep(Duration::from_millis(10)).await;
-            }
-        }
-    }
-    panic!("the abandoned computation kept its permit");
+    server.wait_for_admission(0, 0).await;
+    server
+        .client
+        .clone()
+        .predict_connectivity(small_request())
+        .await
+        .expect("the abandoned computation gave its permit back");
 }
 
 /// A leader, seven followers and an anchor (36 possible links), planned with Monte Carlo
@@ -208,15 +205,16 @@ async fn overload_is_shed_with_resource_exhausted_while_health_answers() {
     let mut heavy = Request::new(heavy_request());
     heavy.set_timeout(Duration::from_secs(30));
     let heavy = tokio::spawn(async move { heavy_client.predict_connectivity(heavy).await });
-    // Let it be admitted before the probes start (a probe in flight could make it be shed).
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    // It computes now, on the blocking pool, with the only permit.
+    server.wait_for_admission(1, 0).await;
 
-    let shed = wait_until_shedding(&server).await;
-    assert!(
-        shed.message().contains("max_concurrent_requests = 1"),
-        "{}",
-        shed.message()
-    );
+    let shed = server
+        .client
+        .clone()
+        .predict_connectivity(small_request())
+        .await
+        .expect_err("the only permit is taken and there is no queue");
+    assert_shed_naming(&shed, &["max_concurrent_requests = 1"]);
     // Health is not behind the limit and its handler does not wait on the busy pool.
     assert_eq!(health_status(&server, "").await, ServingStatus::Serving);
     assert_eq!(
@@ -230,36 +228,31 @@ async fn overload_is_shed_with_resource_exhausted_while_health_answers() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_drains_in_flight_requests_and_refuses_new_connections() {
     let mut server = TestServer::start_with(ServeConfig {
-        limits: HOLDER_LIMITS,
+        // Longer than the test: the drain must wait for the in-flight request, however long
+        // a loaded machine takes to get to its release.
+        drain_grace: Duration::from_secs(600),
+        connections: holder_connections(),
         ..single_permit()
     })
     .await;
-    // A request that takes a while but finishes: about 2 s of Monte Carlo (the drain grace
-    // is the default 10 s).
-    let mut client = server.client.clone();
-    let request = monte_carlo_lasting(6, Duration::from_secs(2));
-    let expected_links = request.links.len();
-    let in_flight = tokio::spawn(async move { client.predict_connectivity(request).await });
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    wait_until_shedding(&server).await; // it is being computed now
+    // A request in flight (holding the permit) until the test releases it, mid-drain.
+    let in_flight = Holder::start(&server);
+    server.wait_for_admission(1, 0).await;
 
     let mut health = server.health().await; // an existing connection
     server.begin_shutdown();
     let running = server.take_running();
 
-    // New connections are refused once the listener is closed.
-    let mut refused = false;
-    for _ in 0..200 {
-        if tokio::net::TcpStream::connect(server.addr).await.is_err() {
-            refused = true;
-            break;
-        }
+    // New connections are refused once the listener is closed (the drain closes it soon;
+    // the bound is for a hang).
+    let started = std::time::Instant::now();
+    while tokio::net::TcpStream::connect(server.addr).await.is_ok() {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the listener still accepts connections while draining"
+        );
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
-    assert!(
-        refused,
-        "the listener still accepts connections while draining"
-    );
     // Health on an existing connection says NOT_SERVING (or the connection is already told
     // to go away) - it never says SERVING while draining.
     if let Ok(response) = health
@@ -274,12 +267,16 @@ async fn shutdown_drains_in_flight_requests_and_refuses_new_connections() {
         );
     }
 
+    assert!(
+        !in_flight.is_finished(),
+        "the drain ended the request in flight"
+    );
     let response = in_flight
+        .release()
         .await
-        .unwrap()
         .expect("the in-flight request completes");
-    assert_eq!(response.into_inner().links.len(), expected_links);
-    tokio::time::timeout(Duration::from_secs(20), running.wait())
+    assert_eq!(response.links.len(), small_request().links.len());
+    tokio::time::timeout(Duration::from_secs(60), running.wait())
         .await
         .expect("server stops after draining")
         .expect("clean stop");
@@ -336,18 +333,14 @@ async fn overload_is_decided_before_the_message_is_decoded() {
         max_queued_requests: 0,
         limits: clamp_api::limits::Limits {
             max_message_bytes: 1024,
-            ..HOLDER_LIMITS
+            ..clamp_api::limits::Limits::DEFAULT
         },
+        connections: holder_connections(),
         ..ServeConfig::default()
     })
     .await;
-    let mut heavy_client = server.client.clone();
-    // One link (the message must stay under 1024 bytes) computed for about 10 s.
-    let mut heavy = Request::new(monte_carlo_lasting(1, Duration::from_secs(10)));
-    heavy.set_timeout(Duration::from_secs(30));
-    let heavy = tokio::spawn(async move { heavy_client.predict_connectivity(heavy).await });
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    wait_until_shedding(&server).await;
+    let holder = Holder::start(&server);
+    server.wait_for_admission(1, 0).await;
 
     let oversized = mean_distance_request(60);
     let status = server
@@ -356,13 +349,10 @@ async fn overload_is_decided_before_the_message_is_decoded() {
         .predict_connectivity(oversized)
         .await
         .expect_err("shed");
-    assert_eq!(status.code(), Code::ResourceExhausted);
-    assert!(
-        status.message().contains("max_concurrent_requests = 1"),
-        "{}",
-        status.message()
-    );
-    heavy.abort();
+    assert_shed_naming(&status, &["max_concurrent_requests = 1"]);
+    // A holder that goes away (its stream reset) gives its permit back.
+    drop(holder);
+    server.wait_for_admission(0, 0).await;
     server.stop().await;
 }
 
@@ -372,7 +362,7 @@ async fn one_permit_server(queue: usize, max_queue_wait: Duration) -> TestServer
         max_concurrent_requests: 1,
         max_queued_requests: queue,
         max_queue_wait,
-        limits: HOLDER_LIMITS,
+        connections: holder_connections(),
         ..ServeConfig::default()
     })
     .await
@@ -386,45 +376,59 @@ fn assert_shed_naming(status: &tonic::Status, parts: &[&str]) {
     }
 }
 
-/// The queue's wait bound: once a finished request has shown that a permit is held for about
-/// a second, a request arriving while the only permit is taken would wait about a second,
+/// The queue's wait bound: once a finished request has shown that a permit is held for a
+/// second or more, a request arriving while the only permit is taken would wait that long,
 /// beyond max_queue_wait = 100 ms: it is shed at once, naming the bound, although the queue
-/// has room (the test above, without the bound, shows the same request queued and served).
+/// has room (the test below, without a mean hold time yet, shows the same request queued).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_request_whose_expected_wait_is_too_long_is_shed_at_once() {
     let server = one_permit_server(8, Duration::from_millis(100)).await;
-    spawn_holder(&server, Duration::from_secs(1))
+    // The teaching request: it holds the permit for at least a second (a loaded machine can
+    // only make that longer), so the mean hold time is at least that.
+    let teacher = Holder::start(&server);
+    server.wait_for_admission(1, 0).await;
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    teacher
+        .release()
         .await
-        .unwrap()
         .expect("the teaching request completes");
-    let holder = spawn_holder(&server, Duration::from_secs(2));
-    // Let it be admitted before the probes start: a probe holding the permit when the holder
-    // arrives would get the holder itself shed (its expected wait is a second), and nothing
-    // would hold the permit afterwards.
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let started = std::time::Instant::now();
-    let shed = wait_until_shedding(&server).await;
+    // Its hold time is recorded when its permit is released.
+    server.wait_for_admission(0, 0).await;
+
+    // Arriving at a free permit, the holder is admitted whatever the expected wait.
+    let holder = Holder::start(&server);
+    server.wait_for_admission(1, 0).await;
+    let shed = server
+        .client
+        .clone()
+        .predict_connectivity(small_request())
+        .await
+        .expect_err("its expected wait exceeds the bound");
     assert_shed_naming(
         &shed,
-        &["max_queue_wait = 100 ms", "max_concurrent_requests = 1"],
+        &[
+            "the expected wait for a permit exceeds max_queue_wait = 100 ms",
+            "max_concurrent_requests = 1",
+        ],
     );
     assert!(
-        started.elapsed() < Duration::from_secs(1),
-        "shed while the holder still runs, not after waiting for it"
+        !holder.is_finished(),
+        "shed while the holder still holds the permit, not after waiting for it"
     );
+    assert_eq!(server.admission().queued(), 0, "it was never queued");
     assert_eq!(health_status(&server, "").await, ServingStatus::Serving);
-    holder.await.unwrap().expect("the holder completes");
+    holder.release().await.expect("the holder completes");
     server.stop().await;
 }
 
 /// The queue's wait bound as a timeout: on a fresh server (no permit released yet, so no
-/// wait is expected) a request queued behind a second-long holder is shed once it has waited
-/// max_queue_wait = 200 ms, naming the bound, while the holder still runs.
+/// wait is expected) a request queued behind a holder is shed once it has waited
+/// max_queue_wait = 200 ms, naming the bound, while the holder still holds the permit.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_queued_request_is_shed_once_it_has_waited_max_queue_wait() {
     let server = one_permit_server(8, Duration::from_millis(200)).await;
-    let holder = spawn_holder(&server, Duration::from_secs(2));
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    let holder = Holder::start(&server);
+    server.wait_for_admission(1, 0).await;
     let started = std::time::Instant::now();
     let shed = server
         .client
@@ -434,37 +438,36 @@ async fn a_queued_request_is_shed_once_it_has_waited_max_queue_wait() {
         .expect_err("no permit within the bound");
     let waited = started.elapsed();
     assert_shed_naming(&shed, &["no permit freed within max_queue_wait = 200 ms"]);
+    // The bound the server enforces: never shed before it (later is only load).
     assert!(
-        waited >= Duration::from_millis(200) && waited < Duration::from_millis(1500),
-        "queued for the bound, then shed before the holder ended: {waited:?}"
+        waited >= Duration::from_millis(200),
+        "queued for the bound: {waited:?}"
     );
-    holder.await.unwrap().expect("the holder completes");
+    assert!(
+        !holder.is_finished(),
+        "shed while the holder still holds the permit"
+    );
+    holder.release().await.expect("the holder completes");
     server.stop().await;
 }
 
 /// With one permit and a queue of one: a request arriving while the permit is taken waits
 /// and is answered once the permit comes back; one more is shed at once (RESOURCE_EXHAUSTED,
 /// naming both bounds) while health answers; a queued request whose deadline passes before
-/// a permit frees is DEADLINE_EXCEEDED. (No wait bound here: the second-long holders would
-/// make every queued request's expected wait too long.)
+/// a permit frees is DEADLINE_EXCEEDED. (No wait bound here: it is the count that is full.)
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_bounded_queue_waits_for_a_permit_and_sheds_past_it() {
     let server = one_permit_server(1, Duration::from_secs(3600)).await;
-    // Holds the permit for about a second and then finishes.
-    let first = spawn_holder(&server, Duration::from_secs(1));
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    let first = Holder::start(&server);
+    server.wait_for_admission(1, 0).await;
 
-    // The queued request: sent while the permit is taken, answered OK later.
+    // The queued request: sent while the permit is taken, answered OK after the release.
     let mut queued_client = server.client.clone();
-    let queued = tokio::spawn(async move {
-        let started = std::time::Instant::now();
-        let answer = queued_client.predict_connectivity(small_request()).await;
-        (answer, started.elapsed())
-    });
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    let queued =
+        tokio::spawn(async move { queued_client.predict_connectivity(small_request()).await });
+    server.wait_for_admission(1, 1).await;
 
     // Permit and queue taken: shed at once, naming both bounds.
-    let started = std::time::Instant::now();
     let shed = server
         .client
         .clone()
@@ -475,38 +478,23 @@ async fn a_bounded_queue_waits_for_a_permit_and_sheds_past_it() {
         &shed,
         &["max_concurrent_requests = 1", "max_queued_requests = 1"],
     );
-    assert!(
-        started.elapsed() < Duration::from_secs(1),
-        "shedding is not fast"
-    );
     assert_eq!(health_status(&server, "").await, ServingStatus::Serving);
-
-    let first = first.await.unwrap().expect("the first request completes");
-    assert_eq!(first.into_inner().links.len(), 6);
-    let (queued, waited) = queued.await.unwrap();
-    assert_eq!(
-        queued
-            .expect("the queued request is served")
-            .into_inner()
-            .links
-            .len(),
-        6
-    );
     assert!(
-        waited > Duration::from_millis(50),
-        "it did wait: {waited:?}"
+        !queued.is_finished(),
+        "the queued request waits for the permit"
     );
+
+    let first = first.release().await.expect("the first request completes");
+    assert_eq!(first.links.len(), 6);
+    let queued = queued.await.unwrap().expect("the queued request is served");
+    assert_eq!(queued.into_inner().links.len(), 6);
 
     // A queued request whose deadline passes while waiting.
-    let mut holder_client = server.client.clone();
-    let holder = tokio::spawn(async move {
-        let mut request = Request::new(heavy_request());
-        request.set_timeout(Duration::from_secs(3));
-        holder_client.predict_connectivity(request).await
-    });
-    tokio::time::sleep(Duration::from_millis(200)).await;
+    server.wait_for_admission(0, 0).await;
+    let holder = Holder::start(&server);
+    server.wait_for_admission(1, 0).await;
     let mut request = Request::new(small_request());
-    request.set_timeout(Duration::from_millis(500));
+    request.set_timeout(Duration::from_secs(2));
     let status = server
         .client
         .clone()
@@ -514,9 +502,7 @@ async fn a_bounded_queue_waits_for_a_permit_and_sheds_past_it() {
         .await
         .expect_err("the permit stays taken past the deadline");
     assert_eq!(status.code(), Code::DeadlineExceeded, "{status:?}");
-    assert_eq!(
-        holder.await.unwrap().unwrap_err().code(),
-        Code::DeadlineExceeded
-    );
+    assert!(!holder.is_finished(), "the holder still holds the permit");
+    holder.release().await.expect("the holder completes");
     server.stop().await;
 }
