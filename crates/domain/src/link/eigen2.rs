@@ -24,10 +24,13 @@ impl Eigen2 {
         let radius = (0.5 * (a - c)).hypot(b);
         let major = (half_trace + radius).max(0.0);
         let det = difference_of_products(a, c, b, b);
-        let minor = if major > 0.0 {
+        // `major` is never NaN (`max(0.0)` maps NaN to 0).
+        let minor = if major <= 0.0 {
+            0.0
+        } else if det_is_safe(det) {
             (det / major).clamp(0.0, major)
         } else {
-            0.0
+            minor_at_unit_scale(a, b, c, major)
         };
         Self {
             minor,
@@ -37,6 +40,46 @@ impl Eigen2 {
             c,
         }
     }
+}
+
+/// Whether |det| lies in [2^−960, 2^960) (about 1e-289 to 1e289), from its exponent bits (one
+/// comparison): outside it the determinant is recomputed at unit scale (see
+/// [`Eigen2::new`]): below, the products of entries may have lost bits to underflow (or it is
+/// 0, or NaN's exponent); above, they may have overflowed.
+#[inline(always)]
+fn det_is_safe(det: f64) -> bool {
+    const LOW: u64 = 1023 - 960;
+    const HIGH: u64 = 1023 + 960;
+    let biased_exponent = (det.to_bits() >> 52) & 0x7ff;
+    biased_exponent.wrapping_sub(LOW) < HIGH - LOW
+}
+
+/// λ_min = det/λ_max when the determinant (a product of entries) under- or overflowed, or
+/// is 0: entries near 1e-300 made an isotropic Σ look singular (λ_min = 0), entries near
+/// 1e200 gave NaN. Recomputed on the matrix scaled by a power of two (exact) to unit size.
+/// Out of line: rare, and it kept [`Eigen2::new`] from being inlined into its callers (+50
+/// instructions per link on the Fig. 4 bench).
+#[cold]
+#[inline(never)]
+fn minor_at_unit_scale(a: f64, b: f64, c: f64, major: f64) -> f64 {
+    let scale = unit_power_of_two(a.abs().max(b.abs()).max(c.abs()));
+    let det = difference_of_products(a * scale, c * scale, b * scale, b * scale);
+    (det / (major * scale) / scale).clamp(0.0, major)
+}
+
+/// A power of two 2^k with 2^k·x in [1, 2) for a finite x > 0 (1 for 0, and clamped to the
+/// normal range, so that scaling is exact).
+fn unit_power_of_two(x: f64) -> f64 {
+    if !(x > 0.0 && x.is_finite()) {
+        return 1.0;
+    }
+    let exponent = if x.is_normal() {
+        ((x.to_bits() >> 52) & 0x7ff) as i64 - 1023
+    } else {
+        -1023
+    };
+    let k = (-exponent).clamp(-1022, 1023);
+    f64::from_bits(((k + 1023) as u64) << 52)
 }
 
 /// a·b − c·d to within ~1.5 ulp of the result (Kahan's algorithm with FMA).
@@ -63,6 +106,28 @@ impl Eigen2 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Entries near the ends of the f64 range: the determinant is taken at unit scale.
+    #[test]
+    fn eigen_survives_tiny_and_huge_entries() {
+        for scale in [1e-300, 1e-160, 1e160, 1e300] {
+            let eig = Eigen2::new(2.0 * scale, 0.5 * scale, 1.0 * scale);
+            // Eigenvalues of [[2, 0.5], [0.5, 1]]: 1.5 ± √0.5.
+            let (minor, major) = (1.5 - 0.5f64.sqrt(), 1.5 + 0.5f64.sqrt());
+            assert!(
+                (eig.major / scale - major).abs() < 1e-14,
+                "{scale}: {}",
+                eig.major
+            );
+            assert!(
+                (eig.minor / scale - minor).abs() < 1e-14,
+                "{scale}: {}",
+                eig.minor
+            );
+        }
+        assert_eq!(Eigen2::new(1e-300, 1e-300, 1e-300).minor, 0.0);
+        assert_eq!(Eigen2::new(0.0, 0.0, 0.0).minor, 0.0);
+    }
 
     #[test]
     fn eigen_keeps_relative_accuracy_of_tiny_eigenvalue() {

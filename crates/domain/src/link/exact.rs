@@ -62,11 +62,17 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
     if distance - tail >= range {
         return 0.0;
     }
+    // The exits above are safe at any magnitude (no squares); what follows squares lengths.
+    if let Some(scaled) = unit_scaled(relative, range) {
+        // P is invariant under (μ, Σ, ρ) → (kμ, k²Σ, kρ); k a power of two, so exact.
+        return exact_probability(&scaled.0, scaled.1);
+    }
     if eig.minor <= 0.0 {
-        // Rank 1: y₁ = m₁ surely, so the probability is that of y₂ on the chord. (m₁, m₂):
-        // the mean along the minor and major axes.
-        let (m1, m2) = eig.coordinates(&mean);
-        return chord_probability(m1, m2, s2, range);
+        // Rank 1: y₁ = m₁ surely, so the probability is that of y₂ on the chord: the closed
+        // form Φ(z₂) − Φ(z₁) between the roots of the quadratic ‖μ + y u‖² = ρ², from the
+        // cancellation-free geometry of [`Frame`].
+        let frame = Frame::new(&eig, &mean, range);
+        return frame.chord_probability(0.0, s2);
     }
     // Well-conditioned links near the boundary (the common hard case of a real team) first try
     // the cheap tangential Gauss–Hermite rule; it falls back when its check fails.
@@ -84,34 +90,209 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
             return p;
         }
     }
-    let (m1, m2) = eig.coordinates(&mean);
-    eigenbasis_quadrature(&eig, m1, m2, range)
+    eigenbasis_quadrature(&eig, &Frame::new(&eig, &mean, range))
 }
 
-/// The general method: adaptive G7K15 over the minor-axis coordinate (full rank, λ₁ > 0).
-fn eigenbasis_quadrature(eig: &Eigen2, m1: f64, m2: f64, range: f64) -> f64 {
+/// Lengths beyond this (or, all of them, below its inverse) are rescaled by
+/// [`unit_scaled`]: the slow paths square them (ρ² − ‖μ‖², the determinant), which must
+/// neither overflow nor underflow.
+const SCALE_LIMIT: f64 = 1e120;
+
+/// The problem scaled by a power of two k, (kμ, k²Σ, kρ), so that its largest length
+/// max(ρ, |μ_x|, |μ_y|, √max|Σ_ij|) is about 1, when that length is beyond [`SCALE_LIMIT`] or
+/// below its inverse; `None` otherwise (the common case: a few comparisons). Parts that are
+/// below 2⁻¹⁰⁷⁴ of the largest after scaling flush to 0: a relative size far below the input's
+/// own rounding.
+#[inline(always)]
+fn unit_scaled(relative: &RelativeGaussian, range: f64) -> Option<(RelativeGaussian, f64)> {
+    let (mean, cov) = (relative.mean, relative.covariance);
+    // Sums instead of maxima (cheaper, and within a factor 3 of them, which the limits'
+    // margin absorbs); |Σ_xy| ≤ (Σ_xx + Σ_yy)/2 for a PSD Σ.
+    let length = range + mean.x.abs() + mean.y.abs();
+    let trace = cov[(0, 0)].abs() + cov[(1, 1)].abs();
+    let big = length > SCALE_LIMIT || trace > SCALE_LIMIT * SCALE_LIMIT;
+    let small = length < 1.0 / SCALE_LIMIT
+        && trace < 1.0 / (SCALE_LIMIT * SCALE_LIMIT)
+        && length + trace > 0.0;
+    if big || small {
+        Some(scaled_to_unit(relative, range))
+    } else {
+        None
+    }
+}
+
+/// The scaling of [`unit_scaled`], out of line (rare).
+#[cold]
+#[inline(never)]
+fn scaled_to_unit(relative: &RelativeGaussian, range: f64) -> (RelativeGaussian, f64) {
+    let (mean, cov) = (relative.mean, relative.covariance);
+    let largest = range
+        .max(mean.x.abs())
+        .max(mean.y.abs())
+        .max(cov.amax().sqrt());
+    // 2^−e with e the binary exponent of the largest length (clamped to the normal range).
+    let exponent = libm::ilogb(largest).clamp(-1000, 1000);
+    let k = libm::ldexp(1.0, -exponent);
+    (
+        RelativeGaussian {
+            mean: relative.mean * k,
+            // k² may be out of range by itself: multiply twice.
+            covariance: relative.covariance * k * k,
+        },
+        range * k,
+    )
+}
+
+/// The general method: adaptive G7K15 over the minor-axis coordinate (λ₁ > 0), in the offset
+/// δ = y₁ − m₁ from the mean (see [`Frame`]: the chord is computed from ρ − m₁ and ρ² − ‖μ‖²
+/// directly, so that a near-singular Σ whose major axis runs along the circle keeps its
+/// accuracy).
+fn eigenbasis_quadrature(eig: &Eigen2, frame: &Frame) -> f64 {
     let s1 = eig.minor.sqrt();
     let s2 = eig.major.sqrt();
+    let inv_two_var1 = 0.5 / eig.minor;
+    let density_scale = FRAC_1_SQRT_2PI / s1;
+    if !(inv_two_var1.is_finite() && density_scale.is_finite())
+        || frame.point_mass_error_bound(s1, s2) <= POINT_MASS_TOLERANCE
+    {
+        // σ₁ so small that y₁ = m₁ is a point mass to within the bound (or λ₁ subnormal,
+        // where the density's scale overflows): the rank-1 closed form.
+        return frame.chord_probability(0.0, s2);
+    }
     let problem = Outer {
-        m1,
-        inv_two_var1: 0.5 / eig.minor,
-        density_scale: FRAC_1_SQRT_2PI / s1,
-        m2,
+        frame: *frame,
+        inv_two_var1,
+        density_scale,
         s2,
-        range,
     };
-    let lo = (m1 - WINDOW_SIGMAS * s1).max(-range);
-    let hi = (m1 + WINDOW_SIGMAS * s1).min(range);
+    // δ ∈ [−9σ₁, 9σ₁] ∩ [−ρ − m₁, ρ − m₁] (y₁ ∈ [−ρ, ρ]).
+    let lo = (-WINDOW_SIGMAS * s1).max(frame.left());
+    let hi = (WINDOW_SIGMAS * s1).min(frame.gap);
     if lo >= hi {
         // The disk lies beyond 9σ₁ of the mean along the minor axis: P < Q(9) ≈ 1.1e-19.
         return 0.0;
     }
-    let resolution = 8.0 * f64::EPSILON * m1.abs().max(range);
-    if hi - lo <= resolution {
-        // The window is below f64 resolution: y₁ is a point mass as far as f64 can tell.
-        return chord_probability(m1.clamp(-range, range), m2, s2, range);
-    }
     problem.integrate(lo, hi).clamp(0.0, 1.0)
+}
+
+/// Largest error bound at which [`eigenbasis_quadrature`] takes y₁ = m₁ as a point mass.
+const POINT_MASS_TOLERANCE: f64 = 1e-15;
+
+/// The link in Σ's eigenbasis, reflected so that the mean's coordinates m₁ (minor axis) and
+/// m₂ (major axis) are ≥ 0 (the disk is symmetric under both reflections), with the
+/// quantities that cancel computed without cancellation.
+///
+/// Why: when the major axis runs along the circle (a rank-1 or near-rank-1 Σ whose spread is
+/// tangential, with m₁ ≈ ρ), the chord y₂ ∈ [−h, h], h² = ρ² − y₁², is short, and P depends on
+/// ρ − m₁ on the scale σ₂²/ρ: with ρ = 50, σ₂ = 5e-3 and P ≈ 0.5, ρ − m₁ ≈ 1e-7, so the
+/// rounding of m₁ = μ·n (ε‖μ‖ ≈ 1e-14 absolute) is a 1e-7 relative error of ρ − m₁ and a
+/// 4e-8 error of P (1e-4 seen where the line only just misses or touches the circle). Here
+/// nothing is taken as a difference of rounded coordinates:
+/// - c = ρ² − ‖μ‖² in double-double (FMA products, compensated sums) from the inputs
+///   themselves: to ~ε|c|;
+/// - ρ² − m₁² = c + m₂² (exact identity; m₂ is small exactly when it matters, its rounding
+///   enters as 2m₂·δm₂) and ρ − m₁ = (ρ² − m₁²)/(ρ + m₁);
+/// - the quadrature runs over the offset δ = y₁ − m₁ (so y₁ = m₁ + δ is never rounded), with
+///   ρ − y₁ = (ρ − m₁) − δ and h² − m₂² = c − δ(2m₁ + δ);
+/// - the chord's near end h − m₂ = (h² − m₂²)/(h + m₂) when that is the more accurate of the
+///   two forms (it removes the ε‖μ‖/σ₂ floor of the radial case too).
+#[derive(Clone, Copy)]
+struct Frame {
+    m1: f64,
+    m2: f64,
+    range: f64,
+    /// ρ² − ‖μ‖².
+    c: f64,
+    /// ρ − m₁ (negative when the minor-axis coordinate of the mean lies beyond the circle).
+    gap: f64,
+}
+
+impl Frame {
+    fn new(eig: &Eigen2, mean: &nalgebra::Vector2<f64>, range: f64) -> Self {
+        let (m1, m2) = eig.coordinates(mean);
+        let (m1, m2) = (m1.abs(), m2.abs());
+        let c = range_squared_minus_norm_squared(range, mean.x, mean.y);
+        let d1 = m2.mul_add(m2, c);
+        let sum = range + m1;
+        let gap = if sum > 0.0 { d1 / sum } else { 0.0 };
+        Self {
+            m1,
+            m2,
+            range,
+            c,
+            gap,
+        }
+    }
+
+    /// δ at y₁ = −ρ.
+    fn left(&self) -> f64 {
+        -(self.range + self.m1)
+    }
+
+    /// A rigorous bound on |P − P(|y₂| ≤ h(m₁))| for y₁ ~ N(m₁, σ₁²): the interval
+    /// probability is (2φ(0)/σ₂)-Lipschitz in h, and h(y) = √max(0, ρ² − y²) is Hölder-½,
+    /// |h(m₁ + δ) − h(m₁)| ≤ √(|δ|(2m₁ + |δ|)), so by Jensen the error is at most
+    /// (0.8/σ₂)·√(2m₁·E|δ| + E δ²) = (0.8/σ₂)·√(1.6 m₁σ₁ + σ₁²).
+    fn point_mass_error_bound(&self, s1: f64, s2: f64) -> f64 {
+        0.8 / s2 * (1.6 * self.m1 * s1 + s1 * s1).sqrt()
+    }
+
+    /// P(|y₂| ≤ h) at y₁ = m₁ + δ from the half chord h (≥ 0) and
+    /// h² − m₂² = c − δ(2m₁ + δ), y₂ ~ N(m₂, s₂²). `h` comes from the caller's
+    /// parametrisation of y₁ (see [`Map`]).
+    fn interval(&self, delta: f64, h: f64, s2: f64) -> f64 {
+        IntervalTails::combine_plan(self.tails(delta, h, 1.0 / s2))
+    }
+
+    /// The tail arguments of [`Self::interval`], given 1/s₂.
+    fn tails(&self, delta: f64, h: f64, inv_s2: f64) -> IntervalTails {
+        let sum = h + self.m2;
+        let near = if sum > 0.0 {
+            let h2_minus_m2 = (-delta).mul_add(2.0f64.mul_add(self.m1, delta), self.c);
+            // The quotient's rounding is ~ε(|c| + |δ(2m₁ + δ)|)/(h + m₂), the difference's
+            // ~ε(h + m₂) (and m₂'s own rounding): take the quotient when it is the smaller.
+            if self.c.abs() + (delta * 2.0f64.mul_add(self.m1, delta)).abs() <= sum * sum {
+                h2_minus_m2 / sum
+            } else {
+                h - self.m2
+            }
+        } else {
+            0.0
+        };
+        // y₂ ∈ [−h, h], mean m₂ ≥ 0: lower bound −(h + m₂)/s₂ ≤ 0, upper (h − m₂)/s₂.
+        IntervalTails::from_bounds(-sum * inv_s2, near * inv_s2)
+    }
+
+    /// P(|y₂| ≤ h(m₁ + δ)) with the half chord from ρ − y₁ = gap − δ, ρ + y₁ = ρ + m₁ + δ:
+    /// the rank-1 closed form at δ = 0.
+    fn chord_probability(&self, delta: f64, s2: f64) -> f64 {
+        let h_sq = (self.gap - delta) * (self.range + self.m1 + delta);
+        if h_sq.is_nan() || h_sq < 0.0 {
+            // The line y₁ = m₁ + δ misses the disk (or touches it: a null set).
+            return 0.0;
+        }
+        self.interval(delta, h_sq.sqrt(), s2)
+    }
+}
+
+/// ρ² − x² − y² with the three squares exact (FMA) and the sums compensated: to about
+/// ε·|result| + 4ε²·(ρ² + x² + y²) instead of the naive ε·(ρ² + x² + y²).
+fn range_squared_minus_norm_squared(range: f64, x: f64, y: f64) -> f64 {
+    let two_product = |a: f64| {
+        let p = a * a;
+        (p, a.mul_add(a, -p))
+    };
+    let two_sum = |a: f64, b: f64| {
+        let s = a + b;
+        let bb = s - a;
+        (s, (a - (s - bb)) + (b - bb))
+    };
+    let (r2, r2_low) = two_product(range);
+    let (x2, x2_low) = two_product(x);
+    let (y2, y2_low) = two_product(y);
+    let (s1, e1) = two_sum(r2, -x2);
+    let (s2, e2) = two_sum(s1, -y2);
+    s2 + (((e1 + e2) + r2_low) - (x2_low + y2_low))
 }
 
 /// Largest λ_max/λ_min for which the Gauss–Hermite fast path is tried: beyond it the
@@ -471,16 +652,6 @@ fn hermite_rules() -> &'static HermiteRules {
     })
 }
 
-/// P(|y₂| ≤ √(ρ² − y₁²)) for y₂ ~ N(m₂, s₂²): the rank-1 closed form.
-fn chord_probability(y1: f64, m2: f64, s2: f64, range: f64) -> f64 {
-    let y1 = y1.abs();
-    if y1 > range {
-        return 0.0;
-    }
-    let half_chord = ((range - y1) * (range + y1)).sqrt();
-    interval_probability(half_chord, m2, s2)
-}
-
 /// Beyond this many σ a tail, Q(9) ≈ 1.13e-19, is left out of an interval's probability: a
 /// 1e-19 absolute error against the 1e-10 budget, and one `erfc` less on most scalar
 /// evaluations (near the circle the interval's far end lies ~2ρ/σ away; on the trapezoid's
@@ -503,8 +674,11 @@ struct IntervalTails {
 impl IntervalTails {
     /// For the interval of half-width h around 0 and Y ~ N(m, s²), given as 1/s.
     fn new(h: f64, m: f64, inv_s: f64) -> Self {
-        let a = (-h - m) * inv_s;
-        let b = (h - m) * inv_s;
+        Self::from_bounds((-h - m) * inv_s, (h - m) * inv_s)
+    }
+
+    /// For the standardised interval [a, b], a ≤ b.
+    fn from_bounds(a: f64, b: f64) -> Self {
         let cut = |t: f64| {
             if t > TAIL_CUTOFF_SIGMAS {
                 f64::INFINITY
@@ -524,6 +698,11 @@ impl IntervalTails {
     fn combine(straddles: bool, q1: f64, q2: f64) -> f64 {
         if straddles { 1.0 - q1 - q2 } else { q1 - q2 }
     }
+
+    /// The probability, evaluating the tails one at a time.
+    fn combine_plan(self) -> f64 {
+        Self::combine(self.straddles, tail(self.t1), tail(self.t2))
+    }
 }
 
 /// Q(t), 0 at t = +∞ without calling `erfc`.
@@ -536,20 +715,22 @@ fn tail(t: f64) -> f64 {
 }
 
 /// P(−h ≤ Y ≤ h) for Y ~ N(m, s²), s ≥ 0, without cancellation (see [`IntervalTails`]); a
-/// tail beyond [`TAIL_CUTOFF_SIGMAS`] counts as 0 (absolute error < 2.3e-19).
+/// tail beyond [`TAIL_CUTOFF_SIGMAS`] counts as 0 (absolute error < 2.3e-19). The scalar
+/// form of [`interval_probabilities`] (the eigenbasis quadrature has its own,
+/// [`Frame::interval`]); the unit tests use it.
+#[cfg(test)]
 fn interval_probability(h: f64, m: f64, s: f64) -> f64 {
     if s == 0.0 {
         return if m.abs() <= h { 1.0 } else { 0.0 };
     }
-    let tails = IntervalTails::new(h, m, 1.0 / s);
-    IntervalTails::combine(tails.straddles, tail(tails.t1), tail(tails.t2))
+    IntervalTails::new(h, m, 1.0 / s).combine_plan()
 }
 
 /// Most intervals [`interval_probabilities`] takes at once (a Hermite rule's nodes, a
 /// trapezoid level's node pairs in chunks).
 const INTERVAL_BATCH: usize = 32;
 
-/// [`interval_probability`] of each [h, m] in `intervals` (at most [`INTERVAL_BATCH`]) with
+/// P(−h ≤ Y ≤ h), Y ~ N(m, s²), of each [h, m] in `intervals` (at most [`INTERVAL_BATCH`]) with
 /// the common s > 0, into `out`: the tails of all of them in one [`upper_tails`] batch.
 /// `intervals` is the scratch: each [h, m] is overwritten by its two tails, so that no
 /// zero-filled tail buffer is needed (a 512-byte memset per call was ~2 % of a paper-team
@@ -568,24 +749,24 @@ fn interval_probabilities(intervals: &mut [[f64; 2]], s: f64, out: &mut [f64]) {
     }
 }
 
-/// The outer integral's data: y₁ ~ N(m₁, λ₁), inner y₂ ~ N(m₂, s₂²), range ρ.
+/// The outer integral's data: the offset δ = y₁ − m₁ ~ N(0, λ₁), inner y₂ ~ N(m₂, s₂²), in
+/// the cancellation-free geometry of [`Frame`].
 struct Outer {
-    m1: f64,
+    frame: Frame,
     inv_two_var1: f64,
     density_scale: f64,
-    m2: f64,
     s2: f64,
-    range: f64,
 }
 
 /// How a piece of the outer interval is parametrised. Near y₁ = ±ρ, h = √(ρ² − y₁²) has a
 /// square-root endpoint singularity; y₁ = ±(ρ − u²) makes the integrand smooth in u.
 #[derive(Clone, Copy)]
 enum Map {
+    /// The variable is δ itself; h² = (ρ − m₁ − δ)(ρ + m₁ + δ).
     Direct,
-    /// y₁ = ρ − u².
+    /// y₁ = ρ − u², i.e. δ = (ρ − m₁) − u²; h = u√(2ρ − u²).
     NearRight,
-    /// y₁ = −ρ + u².
+    /// y₁ = −ρ + u², i.e. δ = u² − (ρ + m₁); h = u√(2ρ − u²).
     NearLeft,
 }
 
@@ -599,33 +780,33 @@ struct Piece {
 }
 
 impl Outer {
-    /// Integrand in y₁ with the inner half-chord h already known.
-    fn integrand(&self, y1: f64, half_chord: f64) -> f64 {
-        let d = y1 - self.m1;
-        let density = self.density_scale * (-d * d * self.inv_two_var1).exp();
+    /// Integrand in δ with the inner half-chord h already known.
+    fn integrand(&self, delta: f64, half_chord: f64) -> f64 {
+        let density = self.density_scale * (-delta * delta * self.inv_two_var1).exp();
         if density == 0.0 {
             return 0.0;
         }
-        density * interval_probability(half_chord, self.m2, self.s2)
+        density * self.frame.interval(delta, half_chord, self.s2)
     }
 
-    /// Integrand in the piece's own variable t (y₁ for Direct, u for the endpoint maps).
+    /// Integrand in the piece's own variable t (δ for Direct, u for the endpoint maps).
     fn mapped(&self, map: Map, t: f64) -> f64 {
-        let rho = self.range;
+        let frame = &self.frame;
+        let rho = frame.range;
         match map {
             Map::Direct => {
-                let h = ((rho - t) * (rho + t)).max(0.0).sqrt();
-                self.integrand(t, h)
+                let h_sq = (frame.gap - t) * (rho + frame.m1 + t);
+                self.integrand(t, h_sq.max(0.0).sqrt())
             }
             Map::NearRight | Map::NearLeft => {
                 let u2 = t * t;
-                let y1 = if matches!(map, Map::NearRight) {
-                    rho - u2
+                let delta = if matches!(map, Map::NearRight) {
+                    frame.gap - u2
                 } else {
-                    u2 - rho
+                    u2 + frame.left()
                 };
                 let h = t * (2.0 * rho - u2).max(0.0).sqrt();
-                2.0 * t * self.integrand(y1, h)
+                2.0 * t * self.integrand(delta, h)
             }
         }
     }
@@ -641,22 +822,23 @@ impl Outer {
         }
     }
 
-    /// The piece [c, d] of y₁ in its best parametrisation: an endpoint map when the piece lies
-    /// on one side of 0 and is closer to ±ρ than it is wide.
+    /// The piece [c, d] of δ in its best parametrisation: an endpoint map when the piece lies
+    /// on one side of y₁ = 0 and is closer to y₁ = ±ρ than it is wide.
     fn initial_piece(&self, c: f64, d: f64) -> Piece {
-        let rho = self.range;
-        if c >= 0.0 && rho - d < d - c {
-            // u runs from √(ρ − d) to √(ρ − c); orientation is preserved up to sign, so
-            // integrate in increasing u (dy₁ = −2u du flips the limits back).
+        let frame = &self.frame;
+        let zero = -frame.m1;
+        if c >= zero && frame.gap - d < d - c {
+            // u runs from √(ρ − y₁(d)) to √(ρ − y₁(c)); orientation is preserved up to sign,
+            // so integrate in increasing u (dy₁ = −2u du flips the limits back).
             self.piece(
-                (rho - d).max(0.0).sqrt(),
-                (rho - c).max(0.0).sqrt(),
+                (frame.gap - d).max(0.0).sqrt(),
+                (frame.gap - c).max(0.0).sqrt(),
                 Map::NearRight,
             )
-        } else if d <= 0.0 && c + rho < d - c {
+        } else if d <= zero && c - frame.left() < d - c {
             self.piece(
-                (c + rho).max(0.0).sqrt(),
-                (d + rho).max(0.0).sqrt(),
+                (c - frame.left()).max(0.0).sqrt(),
+                (d - frame.left()).max(0.0).sqrt(),
                 Map::NearLeft,
             )
         } else {
@@ -664,19 +846,23 @@ impl Outer {
         }
     }
 
-    /// ∫_lo^hi of the integrand: split at the density peak m₁, at 0 (sides of the endpoint
-    /// maps) and at the kinks ±√(ρ² − m₂²) where the inner probability switches on, then
-    /// global adaptive G7K15 bisection of the worst piece until the summed error estimate
-    /// is within the budget. Everything lives in fixed-size arrays.
+    /// ∫_lo^hi of the integrand over δ: split at the density peak δ = 0, at y₁ = 0 (sides of
+    /// the endpoint maps) and at the kinks y₁ = ±√(ρ² − m₂²) where the inner probability
+    /// switches on, then global adaptive G7K15 bisection of the worst piece until the summed
+    /// error estimate is within the budget. Everything lives in fixed-size arrays.
     fn integrate(&self, lo: f64, hi: f64) -> f64 {
+        let frame = &self.frame;
         let mut cuts = [0.0_f64; 6];
         let mut n_cuts = 0;
-        let kink = if self.m2.abs() < self.range {
-            ((self.range - self.m2.abs()) * (self.range + self.m2.abs())).sqrt()
+        // Kinks: y₁² = ρ² − m₂² = c + m₁², in δ: k − m₁ = c/(k + m₁) and −k − m₁.
+        let (kink_right, kink_left) = if frame.m2 < frame.range {
+            let k = frame.m1.mul_add(frame.m1, frame.c).max(0.0).sqrt();
+            let sum = k + frame.m1;
+            (if sum > 0.0 { frame.c / sum } else { 0.0 }, -sum)
         } else {
-            f64::NAN
+            (f64::NAN, f64::NAN)
         };
-        for cut in [self.m1, 0.0, kink, -kink] {
+        for cut in [0.0, -frame.m1, kink_right, kink_left] {
             if cut > lo && cut < hi {
                 cuts[n_cuts] = cut;
                 n_cuts += 1;
@@ -836,8 +1022,7 @@ mod tests {
         range: f64,
     ) {
         let eig = Eigen2::of(cov);
-        let (m1, m2) = eig.coordinates(mean);
-        let slow = eigenbasis_quadrature(&eig, m1, m2, range);
+        let slow = eigenbasis_quadrature(&eig, &Frame::new(&eig, mean, range));
         assert!(
             (fast - slow).abs() <= 1e-12,
             "case {case}: fast {fast}, adaptive {slow}"

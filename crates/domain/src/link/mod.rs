@@ -18,7 +18,7 @@ use nalgebra::{Matrix2, SymmetricEigen, Vector2};
 pub use exact::exact_probability;
 pub use monte_carlo::monte_carlo_probability;
 pub use paper::{PaperOutcome, THREE_DELTA_RADIUS, paper_probability, three_delta_band_of};
-pub use series::{MAX_SERIES_DEGREE, SeriesValue, series_probability};
+pub use series::{MAX_SERIES_DEGREE, SeriesError, SeriesValue, series_probability};
 
 /// Default series degree for [`Method::Paper`] and [`Method::Series`] (paper Section V.B).
 pub const DEFAULT_SERIES_DEGREE: u32 = 150;
@@ -99,9 +99,18 @@ pub struct RelativeGaussian {
 }
 
 impl RelativeGaussian {
-    /// Distance between the predicted means.
+    /// Distance between the predicted means. The sum of squares (`norm()`) overflowed to
+    /// +inf once the distance passed ~1.34e154 (and lost tiny distances to underflow): where
+    /// it would, the scaled `hypot` computes it; elsewhere the square root of the sum of
+    /// squares is kept, so that ordinary answers (and `reproduce`'s files) do not change in
+    /// their last bit.
     pub fn mean_distance(&self) -> f64 {
-        self.mean.norm()
+        let squared = self.mean.norm_squared();
+        if squared.is_finite() && squared >= f64::MIN_POSITIVE {
+            squared.sqrt()
+        } else {
+            self.mean.x.hypot(self.mean.y)
+        }
     }
 }
 
@@ -117,7 +126,10 @@ pub enum Method {
         degree: u32,
     },
     /// The raw truncated Provost–Mathai sum, eq. (10), clamped to [0, 1]; degree at most
-    /// [`MAX_SERIES_DEGREE`] (larger is clamped). Singular Σ gives raw NaN, probability 0.
+    /// [`MAX_SERIES_DEGREE`] (larger is clamped). A sum without a finite f64 value (singular
+    /// Σ, |F| beyond f64 range, or not computable in f64) is reported in
+    /// [`LinkPrediction::series_error`] (probability 0 for singular Σ and not computable, the
+    /// clamped sign for out of range).
     Series {
         /// Series degree `deg` of eq. (10).
         degree: u32,
@@ -158,9 +170,15 @@ pub struct LinkPrediction {
     pub mean_distance: f64,
     /// For [`Method::Paper`]: the regulation that decided the value.
     pub regulation: Option<Regulation>,
-    /// For [`Method::Paper`] and [`Method::Series`]: the series value before clamping
-    /// (`None` when a regulation returned before the series was summed).
+    /// For [`Method::Paper`] and [`Method::Series`]: the series value before clamping, always
+    /// finite (`None` when a regulation returned before the series was summed, or when
+    /// `series_error` says why the sum has no finite f64 value).
     pub raw_series: Option<f64>,
+    /// For [`Method::Paper`] and [`Method::Series`]: the series was to be summed but has no
+    /// finite float64 value (never a NaN or ±∞ in `raw_series`). The prediction then rests on
+    /// a number float64 cannot hold: a caller serving it should refuse the link instead
+    /// (the service answers INVALID_ARGUMENT naming the link).
+    pub series_error: Option<SeriesError>,
 }
 
 /// Predicts one link.
@@ -176,6 +194,7 @@ pub fn predict_relative(relative: &RelativeGaussian, range: f64, method: Method)
         mean_distance,
         regulation: None,
         raw_series: None,
+        series_error: None,
     };
     prediction.probability = match method {
         Method::Exact => exact_probability(relative, range),
@@ -183,11 +202,15 @@ pub fn predict_relative(relative: &RelativeGaussian, range: f64, method: Method)
             let outcome = paper_probability(relative, range, degree);
             prediction.regulation = Some(outcome.regulation);
             prediction.raw_series = outcome.raw_series;
+            prediction.series_error = outcome.series_error;
             outcome.probability
         }
         Method::Series { degree } => {
             let value = series_probability(relative, range, degree);
-            prediction.raw_series = Some(value.raw);
+            match value.finite() {
+                Ok(raw) => prediction.raw_series = Some(raw),
+                Err(error) => prediction.series_error = Some(error),
+            }
             value.clamped()
         }
         Method::MonteCarlo { samples, seed } => {

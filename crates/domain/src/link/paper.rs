@@ -4,7 +4,7 @@
 //! the comments marked "Decision" below point there.
 
 use super::eigen2::Eigen2;
-use super::series::truncated_sum;
+use super::series::{SeriesError, truncated_sum};
 use super::{Regulation, RelativeGaussian, exact_probability};
 
 /// Mahalanobis radius of the "3δ area" (Decision 1: the 3σ confidence ellipse of Δ).
@@ -17,8 +17,13 @@ pub struct PaperOutcome {
     pub probability: f64,
     /// The regulation that decided the value.
     pub regulation: Regulation,
-    /// The series value before clamping, when the series was summed.
+    /// The series value before clamping, when the series was summed and its value is a
+    /// finite f64 (always finite when present).
     pub raw_series: Option<f64>,
+    /// When the series was summed but has no finite f64 value (`raw_series` is then `None`):
+    /// why. The probability is still Algorithm 1's (lines 28–30 use only the sign, which an
+    /// out-of-range sum keeps), but it rests on a sum that float64 cannot represent.
+    pub series_error: Option<SeriesError>,
 }
 
 /// Algorithm 1 from line 6 on (the motion update has produced `relative`).
@@ -69,7 +74,14 @@ pub fn paper_probability(relative: &RelativeGaussian, range: f64, degree: u32) -
     } else {
         0.0
     };
-    let raw = truncated_sum(lambda, b, y, degree).raw;
+    let value = truncated_sum(lambda, b, y, degree);
+    let raw = value.raw;
+    // Decision 7: a sum beyond f64 range (near-singular Σ: ACE's co = 1/λ_min makes y huge)
+    // keeps its sign for lines 28–30, but is reported as `series_error`, not as ±∞.
+    let (raw_series, series_error) = match value.finite() {
+        Ok(raw) => (Some(raw), None),
+        Err(error) => (None, Some(error)),
+    };
 
     // Lines 28–30: saltation regulation. Decision 6: otherwise the value is clamped to [0, 1]
     // (the paper leaves F > 1, and F < 0 with ρ ≤ d_mean, unspecified).
@@ -77,13 +89,15 @@ pub fn paper_probability(relative: &RelativeGaussian, range: f64, degree: u32) -
         return PaperOutcome {
             probability: 1.0,
             regulation: Regulation::Saltation,
-            raw_series: Some(raw),
+            raw_series,
+            series_error,
         };
     }
     PaperOutcome {
         probability: super::clamp_probability(raw),
         regulation: Regulation::None,
-        raw_series: Some(raw),
+        raw_series,
+        series_error,
     }
 }
 
@@ -92,6 +106,7 @@ fn regulated(probability: f64, regulation: Regulation) -> PaperOutcome {
         probability,
         regulation,
         raw_series: None,
+        series_error: None,
     }
 }
 

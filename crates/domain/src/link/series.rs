@@ -12,7 +12,17 @@
 //! - each term is assembled as a log-magnitude, ln c₀ + ln|c̃_k| + k ln(y/s) + ln y − lnΓ(k+2),
 //!   and the alternating sum is taken relative to the largest term.
 //!
+//! - ln c₀ = −½Σb_j² − ½Σ ln 2λ_j, which can be huge (−1e297 for ‖μ‖ = 0.1 at Σ = 1e-300·I),
+//!   is a common factor: the terms are compared and summed relative to each other without it
+//!   and it is added to the log-magnitude at the end (it used to swamp the terms' differences,
+//!   so that the alternating sum was taken of equal, meaningless magnitudes).
+//!
 //! What remains is f64 rounding of the alternating sum, ≈ ε · max|term|.
+//!
+//! A sum that f64 cannot hold is reported as a [`SeriesError`], never as a silent NaN or ±∞:
+//! a singular Σ (eq. 7 undefined), a sum beyond f64 range (|F| > f64::MAX; its sign and
+//! log-magnitude are kept), or an intermediate beyond f64 range (b_j² = m_j²/λ_j or the
+//! recursion's products overflow: no value).
 
 use super::RelativeGaussian;
 use super::eigen2::Eigen2;
@@ -24,12 +34,15 @@ pub const MAX_SERIES_DEGREE: u32 = 1000;
 /// A truncated series value.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SeriesValue {
-    /// The truncated sum itself; may lie far outside [0, 1] (Fig. 2E–H). ±∞ when the sum's
-    /// magnitude exceeds f64 range (its natural log is in `ln_abs`); NaN when Σ is singular,
-    /// where b = PᵀΣ^{−½}μ and c₀ in eq. (7) are undefined.
+    /// The truncated sum itself; may lie far outside [0, 1] (Fig. 2E–H). Finite exactly when
+    /// `error` is `None`; otherwise ±∞ when the sum's magnitude exceeds f64 range (its natural
+    /// log is in `ln_abs`), NaN when Σ is singular, where b = PᵀΣ^{−½}μ and c₀ in eq. (7) are
+    /// undefined, or when the sum is not computable in f64.
     pub raw: f64,
-    /// ln|raw|, finite even when `raw` overflowed (−∞ for 0, NaN for singular Σ).
+    /// ln|raw|, finite even when `raw` overflowed (−∞ for 0, NaN when there is no value).
     pub ln_abs: f64,
+    /// Why `raw` is not a finite number, if it is not.
+    pub error: Option<SeriesError>,
 }
 
 impl SeriesValue {
@@ -37,20 +50,90 @@ impl SeriesValue {
     pub fn clamped(&self) -> f64 {
         super::clamp_probability(self.raw)
     }
+
+    /// The raw value if it is a finite number, else why not.
+    pub fn finite(&self) -> Result<f64, SeriesError> {
+        match self.error {
+            None => Ok(self.raw),
+            Some(error) => Err(error),
+        }
+    }
+
+    fn failed(error: SeriesError) -> Self {
+        Self {
+            raw: f64::NAN,
+            ln_abs: f64::NAN,
+            error: Some(error),
+        }
+    }
+
+    fn zero() -> Self {
+        Self {
+            raw: 0.0,
+            ln_abs: f64::NEG_INFINITY,
+            error: None,
+        }
+    }
 }
+
+/// Why a truncated series (eq. 10) has no finite float64 value: [`Method::Series`] and
+/// [`Method::Paper`] report it in [`LinkPrediction::series_error`] instead of a NaN or ±∞
+/// `raw_series`.
+///
+/// [`Method::Series`]: super::Method::Series
+/// [`Method::Paper`]: super::Method::Paper
+/// [`LinkPrediction::series_error`]: super::LinkPrediction::series_error
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SeriesError {
+    /// Σ is singular: b = PᵀΣ^{−½}μ and c₀ in eq. (7) are undefined (the series does not
+    /// exist).
+    SingularCovariance,
+    /// The truncated sum is finite but its magnitude exceeds f64::MAX: it is
+    /// ±exp(`ln_abs`).
+    OutOfRange {
+        /// ln|F|, > ln(f64::MAX) ≈ 709.78.
+        ln_abs: f64,
+        /// F < 0.
+        negative: bool,
+    },
+    /// An intermediate of the sum exceeds f64 range (b_j² = m_j²/λ_j, the mean's squared
+    /// Mahalanobis coordinate, or the coefficient recursion's products): the sum has no
+    /// float64 value.
+    NotComputable,
+}
+
+impl std::fmt::Display for SeriesError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::SingularCovariance => write!(
+                f,
+                "the series is undefined for a singular covariance (eq. 7 needs its inverse \
+                 square root)"
+            ),
+            Self::OutOfRange { ln_abs, negative } => write!(
+                f,
+                "the truncated series is {}exp({ln_abs:.1}), beyond float64 range",
+                if *negative { "-" } else { "" }
+            ),
+            Self::NotComputable => write!(
+                f,
+                "the series is not computable in float64 for this covariance (the mean's \
+                 squared Mahalanobis length or the coefficients exceed float64 range)"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for SeriesError {}
 
 /// Eq. (10) summed to `degree` (at most [`MAX_SERIES_DEGREE`]) at y = ρ².
 pub fn series_probability(relative: &RelativeGaussian, range: f64, degree: u32) -> SeriesValue {
     let eig = Eigen2::of(&relative.covariance);
-    if eig.minor.is_nan()
-        || eig.minor <= 0.0
-        || !range.is_finite()
-        || !relative.mean.iter().all(|v| v.is_finite())
-    {
-        return SeriesValue {
-            raw: f64::NAN,
-            ln_abs: f64::NAN,
-        };
+    if !range.is_finite() || !relative.mean.iter().all(|v| v.is_finite()) {
+        return SeriesValue::failed(SeriesError::NotComputable);
+    }
+    if eig.minor.is_nan() || eig.minor <= 0.0 {
+        return SeriesValue::failed(SeriesError::SingularCovariance);
     }
     let (m1, m2) = eig.coordinates(&relative.mean);
     let lambda = [eig.minor, eig.major];
@@ -60,17 +143,26 @@ pub fn series_probability(relative: &RelativeGaussian, range: f64, degree: u32) 
 
 /// Eq. (10) for eigenvalues `lambda` (λ[0] = λ_min > 0), non-centrality `b`, at `y`.
 pub(super) fn truncated_sum(lambda: [f64; 2], b: [f64; 2], y: f64, degree: u32) -> SeriesValue {
-    if y.is_nan() || y <= 0.0 {
+    if y.is_nan() {
+        return SeriesValue::failed(SeriesError::NotComputable);
+    }
+    if y <= 0.0 {
         // Every term carries y^{1+k}: the sum at y = 0 is exactly 0 (and F is a CDF of Y ≥ 0).
-        return SeriesValue {
-            raw: 0.0,
-            ln_abs: f64::NEG_INFINITY,
-        };
+        return SeriesValue::zero();
+    }
+    if !lambda.iter().all(|l| *l > 0.0) {
+        return SeriesValue::failed(SeriesError::SingularCovariance);
+    }
+    if !lambda.iter().all(|l| l.is_finite()) {
+        return SeriesValue::failed(SeriesError::NotComputable);
     }
     let degree = degree.min(MAX_SERIES_DEGREE) as usize;
     let lambda_min = lambda[0].min(lambda[1]);
     let ratio = [lambda_min / lambda[0], lambda_min / lambda[1]];
     let b_sq = [b[0] * b[0], b[1] * b[1]];
+    if !(b_sq.iter().all(|v| v.is_finite()) && y.is_finite()) {
+        return SeriesValue::failed(SeriesError::NotComputable);
+    }
 
     // d̃_k, k = 1..=degree.
     let mut d = [0.0_f64; MAX_SERIES_DEGREE as usize + 1];
@@ -94,6 +186,9 @@ pub(super) fn truncated_sum(lambda: [f64; 2], b: [f64; 2], y: f64, degree: u32) 
                 sum += d[k - r] * mantissa[r] * pow2(exponent[r] - max_exponent);
             }
         }
+        if !sum.is_finite() {
+            return SeriesValue::failed(SeriesError::NotComputable);
+        }
         let (m, e) = libm::frexp(sum / k as f64);
         mantissa[k] = m;
         exponent[k] = if m == 0.0 { 0 } else { e + max_exponent };
@@ -102,9 +197,13 @@ pub(super) fn truncated_sum(lambda: [f64; 2], b: [f64; 2], y: f64, degree: u32) 
         }
     }
 
-    // Log-magnitudes of the terms (−1)^k c_k y^{1+k}/Γ(k+2).
+    // Log-magnitudes of the terms (−1)^k c_k y^{1+k}/Γ(k+2), relative to the common factor
+    // c₀ (added back at the end: it can be far larger than the terms' differences).
     let ln_c0 =
         -0.5 * (b_sq[0] + b_sq[1]) - 0.5 * ((2.0 * lambda[0]).ln() + (2.0 * lambda[1]).ln());
+    if !ln_c0.is_finite() {
+        return SeriesValue::failed(SeriesError::NotComputable);
+    }
     let ln_y = y.ln();
     let ln_y_over_s = ln_y - (2.0 * lambda_min).ln();
     let mut ln_terms = [f64::NEG_INFINITY; MAX_SERIES_DEGREE as usize + 1];
@@ -114,15 +213,15 @@ pub(super) fn truncated_sum(lambda: [f64; 2], b: [f64; 2], y: f64, degree: u32) 
         ln_gamma += ((k + 1) as f64).ln();
         if mantissa[k] != 0.0 {
             let ln_ck = mantissa[k].abs().ln() + f64::from(exponent[k]) * std::f64::consts::LN_2;
-            ln_terms[k] = ln_c0 + ln_ck + k as f64 * ln_y_over_s + ln_y - ln_gamma;
+            ln_terms[k] = ln_ck + k as f64 * ln_y_over_s + ln_y - ln_gamma;
             ln_max = ln_max.max(ln_terms[k]);
         }
     }
     if ln_max == f64::NEG_INFINITY {
-        return SeriesValue {
-            raw: 0.0,
-            ln_abs: f64::NEG_INFINITY,
-        };
+        return SeriesValue::zero();
+    }
+    if !ln_max.is_finite() {
+        return SeriesValue::failed(SeriesError::NotComputable);
     }
     let mut scaled = 0.0;
     for k in 0..=degree {
@@ -132,15 +231,19 @@ pub(super) fn truncated_sum(lambda: [f64; 2], b: [f64; 2], y: f64, degree: u32) 
         }
     }
     if scaled == 0.0 {
-        return SeriesValue {
-            raw: 0.0,
-            ln_abs: f64::NEG_INFINITY,
-        };
+        return SeriesValue::zero();
     }
-    let ln_abs = scaled.abs().ln() + ln_max;
-    // exp overflows to +∞ past f64::MAX: the documented ±∞ for an out-of-range sum.
+    if !scaled.is_finite() {
+        return SeriesValue::failed(SeriesError::NotComputable);
+    }
+    let ln_abs = scaled.abs().ln() + ln_max + ln_c0;
+    // exp overflows to +∞ past f64::MAX: then the value is kept as its sign and log-magnitude.
     let raw = scaled.signum() * ln_abs.exp();
-    SeriesValue { raw, ln_abs }
+    let error = (!raw.is_finite()).then_some(SeriesError::OutOfRange {
+        ln_abs,
+        negative: scaled < 0.0,
+    });
+    SeriesValue { raw, ln_abs, error }
 }
 
 /// 2^n as f64; 0 below the normal range (such a term is < 2^−1022 of the largest, far
