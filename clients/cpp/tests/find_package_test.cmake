@@ -1,0 +1,25 @@
+# ctest's package.find_package_consumer: installs the client built in CLIENT_BUILD_DIR into
+# WORK_DIR/prefix, then builds CONSUMER_SOURCE_DIR against it with find_package and runs it.
+file(REMOVE_RECURSE "${WORK_DIR}")
+set(prefix "${WORK_DIR}/prefix")
+function(run)
+  execute_process(COMMAND ${ARGN} RESULT_VARIABLE status OUTPUT_VARIABLE out ERROR_VARIABLE out)
+  if(NOT status EQUAL 0)
+    message(FATAL_ERROR "failed (${status}): ${ARGN}\n${out}")
+  endif()
+  set(last_output "${out}" PARENT_SCOPE)
+endfunction()
+if(CONFIG)
+  set(config_args --config "${CONFIG}")
+endif()
+run("${CMAKE_COMMAND}" --install "${CLIENT_BUILD_DIR}" --prefix "${prefix}" ${config_args})
+run("${CMAKE_COMMAND}" -S "${CONSUMER_SOURCE_DIR}" -B "${WORK_DIR}/build"
+    "-DCMAKE_PREFIX_PATH=${prefix}" -DCMAKE_BUILD_TYPE=Release)
+run("${CMAKE_COMMAND}" --build "${WORK_DIR}/build" ${config_args})
+find_program(consumer clamp_consumer PATHS "${WORK_DIR}/build" "${WORK_DIR}/build/${CONFIG}"
+             NO_DEFAULT_PATH REQUIRED)
+run("${consumer}")
+if(NOT last_output MATCHES "clamp_planner_client [0-9.]+ found; UNAVAILABLE as expected")
+  message(FATAL_ERROR "unexpected output of the consumer:\n${last_output}")
+endif()
+message(STATUS "consumer: ${last_output}")
