@@ -77,6 +77,9 @@ pub(crate) struct LoadArgs {
     /// the run may not last more than 24h.
     #[arg(long)]
     pub rate: Option<f64>,
+    /// Planning-time budget of every PlanFollowers request (`planning_time`); absent: none.
+    #[arg(long, value_parser = clamp_server::parse_duration)]
+    pub planning_time: Option<Duration>,
     /// Per-call deadline, sent as grpc-timeout (at most 1h).
     #[arg(long, value_parser = clamp_server::parse_duration, default_value = "20s")]
     pub timeout: Duration,
@@ -113,6 +116,9 @@ impl LoadArgs {
         let mut workload = Workload::build(rpc, self.links, method, self.team, self.seed);
         if self.wire == WireArg::Columnar {
             workload = workload.columnar();
+        }
+        if let Some(budget) = self.planning_time {
+            workload = workload.with_planning_time(budget);
         }
         LoadConfig {
             target,

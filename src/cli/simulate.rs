@@ -21,6 +21,10 @@ pub(crate) struct SimulateArgs {
     /// Per-request deadline when planning through a server.
     #[arg(long, default_value = "30s", value_parser = clamp_server::parse_duration)]
     pub timeout: Duration,
+    /// Planning-time budget per step (overrides the scenario's `planning_time`); plans then
+    /// depend on the machine's speed.
+    #[arg(long, value_parser = clamp_server::parse_duration)]
+    pub planning_time: Option<Duration>,
     /// Write the run as CSV here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -44,7 +48,10 @@ fn describe(record: &StepRecord, ids: &[String]) -> String {
 }
 
 pub(super) fn run(args: SimulateArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let scenario = Scenario::from_path(&args.scenario)?;
+    let mut scenario = Scenario::from_path(&args.scenario)?;
+    if let Some(budget) = args.planning_time {
+        scenario.planning_time = Some(budget.as_secs_f64());
+    }
     let mut backend: Box<dyn PlannerBackend> = if args.server.is_empty() {
         Box::new(InProcess)
     } else {

@@ -8,5 +8,8 @@ mod connections;
 mod errors;
 mod load_generator;
 mod ops;
+mod planning_time;
 mod simulation_balanced;
 mod simulation_grpc;
+mod transport_limits;
+mod validation_defects;

@@ -163,3 +163,20 @@ def test_responses_become_numpy_and_dataclasses():
     assert plan.diagnostics.states_evaluated == 64
     assert plan.diagnostics.links[0].node_b == "A"
     assert Policy("expected-cost") is Policy.EXPECTED_COST
+
+
+def test_planning_time_is_sent_as_a_duration_and_absent_by_default():
+    assert not convert.plan_request(_team()).HasField("planning_time")
+    request = convert.plan_request(_team(planning_time=0.05))
+    assert (request.planning_time.seconds, request.planning_time.nanos) == (0, 50_000_000)
+    request = convert.plan_request(_team(planning_time=2.5))
+    assert (request.planning_time.seconds, request.planning_time.nanos) == (2, 500_000_000)
+    for bad in (-1.0, math.inf, math.nan):
+        with pytest.raises(ValueError, match="planning_time"):
+            convert.plan_request(_team(planning_time=bad))
+
+
+def test_budget_exhausted_comes_back_in_the_diagnostics():
+    response = pb.PlanFollowersResponse(expected_cost=0.1, budget_exhausted=True)
+    assert convert.plan_from_proto(response).diagnostics.budget_exhausted
+    assert not convert.plan_from_proto(pb.PlanFollowersResponse()).diagnostics.budget_exhausted

@@ -151,3 +151,93 @@ pub fn bench_options() -> PlanOptions {
         ..PlanOptions::default()
     }
 }
+
+/// The fleet benchmark's team sizes (leaders, followers, anchors): 20, 32 and 48 nodes, the
+/// last with 32 robots (the service's default robot limit).
+pub const FLEET_SIZES: [(usize, usize, usize); 3] = [(4, 8, 8), (6, 14, 12), (8, 24, 16)];
+
+/// A random fleet layout nobody tuned the planner to: the nodes on a jittered square grid
+/// whose spacing is drawn from 2.5–4 m (ρ = 5 m), roles shuffled over the grid, robot
+/// standard deviations 0.1–0.5 m with random cross-correlations, Q = 0.04 I, the five 1 m
+/// actions, every leader heading 1 m in a random direction. Deterministic in `seed`.
+pub fn fleet_team(
+    leaders: usize,
+    followers: usize,
+    anchors: usize,
+    model: MeasurementModel,
+    seed: u64,
+) -> PlanningProblem {
+    use rand::seq::SliceRandom;
+    use rand::{Rng, SeedableRng};
+    use rand_distr::{Distribution, StandardNormal};
+
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let total = leaders + followers + anchors;
+    let side = (total as f64).sqrt().ceil() as usize;
+    let spacing = rng.random_range(2.5..=4.0);
+    let mut cells: Vec<usize> = (0..side * side).collect();
+    cells.shuffle(&mut rng);
+    let mut point = |cell: usize| {
+        let jitter = 0.3 * spacing;
+        (
+            spacing * (cell % side) as f64 + rng.random_range(-jitter..=jitter),
+            spacing * (cell / side) as f64 + rng.random_range(-jitter..=jitter),
+        )
+    };
+    let anchor_points: Vec<(f64, f64)> = cells[..anchors].iter().map(|&c| point(c)).collect();
+    let robot_points: Vec<(f64, f64)> = cells[anchors..total].iter().map(|&c| point(c)).collect();
+    let mut roles: Vec<Role> = (0..leaders + followers)
+        .map(|i| {
+            if i < leaders {
+                Role::Leader
+            } else {
+                Role::Follower
+            }
+        })
+        .collect();
+    roles.shuffle(&mut rng);
+    let mut problem = build(&robot_points, &roles, &anchor_points);
+    problem.model = model;
+    for robot in &mut problem.team.robots {
+        if robot.role == Role::Leader {
+            let angle = rng.random_range(0.0..std::f64::consts::TAU);
+            robot.control = Vector2::new(angle.cos(), angle.sin());
+        }
+    }
+    // Σ = S C S with C a random correlation matrix (a Gram matrix of random vectors plus a
+    // ridge, normalised to a unit diagonal) and S = diag(σ) per coordinate.
+    let n = 2 * robot_points.len();
+    let sigma: Vec<f64> = (0..robot_points.len())
+        .flat_map(|_| {
+            let s = rng.random_range(0.1..=0.5);
+            [s, s]
+        })
+        .collect();
+    let factors: DMatrix<f64> = DMatrix::from_fn(n, 3, |_, _| StandardNormal.sample(&mut rng));
+    let gram: DMatrix<f64> = &factors * factors.transpose() * 0.3 + DMatrix::identity(n, n);
+    let correlation = DMatrix::from_fn(n, n, |i, j| {
+        gram[(i, j)] / (gram[(i, i)] * gram[(j, j)]).sqrt()
+    });
+    problem.team.covariance =
+        DMatrix::from_fn(n, n, |i, j| sigma[i] * correlation[(i, j)] * sigma[j]);
+    problem
+}
+
+/// The two measurement models of the fleet benchmark: relative position with 0.01 I noise
+/// (eq. 22) and range with variance 0.01 (eq. 23).
+pub fn fleet_models() -> [(&'static str, MeasurementModel); 2] {
+    [
+        (
+            "linear",
+            MeasurementModel::RelativePosition {
+                noise: Matrix2::identity() * 0.01,
+            },
+        ),
+        (
+            "range",
+            MeasurementModel::Range {
+                noise_variance: 0.01,
+            },
+        ),
+    ]
+}

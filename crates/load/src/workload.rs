@@ -125,6 +125,25 @@ impl Workload {
         }
     }
 
+    /// The same PlanFollowers requests, each with the planning-time budget `budget`; other
+    /// workloads are returned as they are.
+    pub fn with_planning_time(self, budget: std::time::Duration) -> Self {
+        match self {
+            Workload::PlanFollowers(pool) => Workload::PlanFollowers(
+                pool.into_iter()
+                    .map(|request| PlanFollowersRequest {
+                        planning_time: Some(prost_types::Duration {
+                            seconds: budget.as_secs().min(i64::MAX as u64) as i64,
+                            nanos: budget.subsec_nanos() as i32,
+                        }),
+                        ..request
+                    })
+                    .collect(),
+            ),
+            other => other,
+        }
+    }
+
     /// The same PredictConnectivity requests with their links sent as `link_columns` (the
     /// compact wire form); other workloads are returned as they are.
     pub fn columnar(self) -> Self {

@@ -70,6 +70,26 @@ pub struct ConnectionOptions {
     /// over a headless Service never sees the replicas added after it connected. 0: never.
     #[arg(long, env = "CLAMP_MAX_CONNECTION_AGE", default_value = "0s", value_parser = parse_duration)]
     pub max_connection_age: Duration,
+    /// Streams one connection may have open at once (HTTP/2 SETTINGS_MAX_CONCURRENT_STREAMS):
+    /// a client queues its calls past it, and a stream opened anyway is refused
+    /// (RST_STREAM REFUSED_STREAM). An open stream costs ~11 kB even with headers only, so
+    /// this bounds a connection's memory; without it 10,000 streams opened with their headers
+    /// only took ~105 MB on one connection.
+    // 256: the order of Go's net/http2 (250), hyper's own default (200) and nginx (128), and
+    // more than a client needs to fill the server's admission (permits and queue, 34 per core)
+    // on up to 7 cores over one connection; past it its calls wait in its HTTP/2 layer.
+    #[arg(long, env = "CLAMP_HTTP2_MAX_CONCURRENT_STREAMS", default_value_t = 256, value_parser = clap::value_parser!(u32).range(1..))]
+    pub http2_max_concurrent_streams: u32,
+    /// Time a new connection gets to deliver the 24-byte HTTP/2 connection preface (with TLS:
+    /// to finish the TLS handshake, and to deliver its first 24 bytes); one that has not is
+    /// closed. Without it a socket that sent nothing stayed open for ever (> 0).
+    #[arg(long, env = "CLAMP_HTTP2_HANDSHAKE_TIMEOUT", default_value = "10s", value_parser = parse_positive_duration)]
+    pub http2_handshake_timeout: Duration,
+    /// Open connections at most, those still in their handshake included: past it a new
+    /// connection is accepted and closed at once (a warning, at most once a second, says how
+    /// many). With `http2_max_concurrent_streams` it bounds the memory connections can take.
+    #[arg(long, env = "CLAMP_MAX_CONNECTIONS", default_value_t = 1024, value_parser = parse_positive_count)]
+    pub max_connections: usize,
 }
 
 impl Default for ConnectionOptions {
@@ -209,6 +229,12 @@ mod tests {
         assert_eq!(d.max_queue_wait, Duration::from_millis(50));
         assert_eq!(d.connections.body_idle_timeout, Duration::from_secs(5));
         assert_eq!(d.connections.min_upload_rate, 65536);
+        assert_eq!(d.connections.http2_max_concurrent_streams, 256);
+        assert_eq!(
+            d.connections.http2_handshake_timeout,
+            Duration::from_secs(10)
+        );
+        assert_eq!(d.connections.max_connections, 1024);
         assert_eq!(d.limits, Limits::DEFAULT);
     }
 
@@ -245,6 +271,17 @@ mod tests {
                 .to_string()
                 .contains("must be at least 1")
         );
+        for (flag, message) in [
+            ("--http2-handshake-timeout", "must be more than 0"),
+            ("--max-connections", "must be at least 1"),
+            ("--http2-max-concurrent-streams", "not in 1.."),
+        ] {
+            let value = if flag.contains("timeout") { "0s" } else { "0" };
+            let error = Wrapper::try_parse_from(["serve", flag, value])
+                .unwrap_err()
+                .to_string();
+            assert!(error.contains(message), "{flag}: {error}");
+        }
         // Zero is "off" for these.
         let off = Wrapper::try_parse_from([
             "serve",

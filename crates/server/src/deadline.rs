@@ -6,6 +6,8 @@ use std::time::{Duration, Instant};
 use tonic::body::Body;
 use tonic::codegen::http;
 
+use super::errors::ServiceError;
+
 /// Answer this much before the client's deadline so that our `DEADLINE_EXCEEDED` wins the
 /// race against the transports' own timers (tonic's server and client timers both fire at
 /// the deadline itself and answer `CANCELLED`), leaving time to encode and send the status:
@@ -44,19 +46,45 @@ pub(crate) struct ClientTimeout(pub Duration);
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct Arrival(pub Instant);
 
+/// A `grpc-timeout` header that does not parse, carried as a request extension so that the
+/// PlannerService handler answers `INVALID_ARGUMENT` naming the header ([`check_timeout`]);
+/// ignoring it silently gave the client the default timeout instead of the one it meant.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct MalformedTimeout(pub String);
+
 /// Request mapper (a `tower` `map_request` layer on the server) that records the arrival time
-/// and the client's `grpc-timeout` as [`Arrival`] and [`ClientTimeout`] extensions.
+/// and the client's `grpc-timeout` as [`Arrival`] and [`ClientTimeout`] extensions, or a
+/// header that does not parse as [`MalformedTimeout`] (a request with one runs under the
+/// default timeout until the handler refuses it).
 pub(crate) fn capture_client_timeout(mut request: http::Request<Body>) -> http::Request<Body> {
     request.extensions_mut().insert(Arrival(Instant::now()));
-    let timeout = request
-        .headers()
-        .get("grpc-timeout")
-        .and_then(|v| v.to_str().ok())
-        .and_then(parse_grpc_timeout);
-    if let Some(timeout) = timeout {
-        request.extensions_mut().insert(ClientTimeout(timeout));
+    let Some(header) = request.headers().get("grpc-timeout") else {
+        return request;
+    };
+    match header.to_str().ok().and_then(parse_grpc_timeout) {
+        Some(timeout) => {
+            request.extensions_mut().insert(ClientTimeout(timeout));
+        }
+        None => {
+            let value = String::from_utf8_lossy(header.as_bytes()).into_owned();
+            request.extensions_mut().insert(MalformedTimeout(value));
+        }
     }
     request
+}
+
+/// `INVALID_ARGUMENT` naming `grpc-timeout` if the request's header did not parse.
+pub(crate) fn check_timeout(extensions: &http::Extensions) -> Result<(), ServiceError> {
+    match extensions.get::<MalformedTimeout>() {
+        None => Ok(()),
+        Some(MalformedTimeout(value)) => Err(ServiceError::invalid(
+            "grpc-timeout",
+            format!(
+                "malformed {value:?} (expected at most 8 digits and a unit: H, M, S, m, u or n; \
+                 e.g. 500m)"
+            ),
+        )),
+    }
 }
 
 /// When the request arrived, if [`capture_client_timeout`] saw it.
@@ -94,7 +122,7 @@ mod tests {
     }
 
     #[test]
-    fn malformed_grpc_timeouts_are_ignored() {
+    fn malformed_grpc_timeouts_do_not_parse() {
         for bad in ["", "S", "123456789S", "10x", "-5S", "1.5S", "१S"] {
             assert_eq!(parse_grpc_timeout(bad), None, "{bad:?}");
         }
@@ -114,15 +142,34 @@ mod tests {
     }
 
     #[test]
-    fn missing_or_malformed_header_uses_the_default() {
+    fn missing_header_uses_the_default() {
+        let request = capture_client_timeout(http::Request::new(Body::empty()));
+        assert_eq!(
+            request_timeout(request.extensions(), Duration::from_secs(30)),
+            Duration::from_secs(30)
+        );
+        assert_eq!(check_timeout(request.extensions()), Ok(()));
+    }
+
+    #[test]
+    fn malformed_header_is_invalid_argument_naming_it() {
         let request = http::Request::builder()
             .header("grpc-timeout", "soon")
             .body(Body::empty())
             .unwrap();
         let request = capture_client_timeout(request);
+        // Until the handler refuses it, the request runs under the default timeout.
         assert_eq!(
             request_timeout(request.extensions(), Duration::from_secs(30)),
             Duration::from_secs(30)
+        );
+        let error = check_timeout(request.extensions()).unwrap_err();
+        assert_eq!(error.code(), tonic::Code::InvalidArgument);
+        assert!(
+            error
+                .to_string()
+                .starts_with("grpc-timeout: malformed \"soon\""),
+            "{error}"
         );
     }
 

@@ -6,6 +6,10 @@
 //! - `deadline`: `grpc-timeout` parsing and the server-side deadline;
 //! - `planner_service`: the thin `clamp.v1.PlannerService` handlers;
 //! - `message_limit`: over-size messages → `RESOURCE_EXHAUSTED`;
+//! - `grpc_protocol`: requests that are not gRPC (415, 405) and unary calls with more than
+//!   one message, refused before anything reads them;
+//! - `incoming`: the accepted connections, bounded in number and handshake time, and an
+//!   accept loop that backs off when file descriptors run out;
 //! - `server`: startup, health, reflection, TLS and graceful shutdown;
 //! - `health_watch`: the health service, whose watches end when the server drains;
 //! - [`telemetry`], `metrics`, `request_metrics`: logs/spans, Prometheus metrics, and the
@@ -15,7 +19,9 @@ mod admission;
 pub mod config;
 mod deadline;
 mod errors;
+mod grpc_protocol;
 mod health_watch;
+mod incoming;
 mod message_limit;
 mod metrics;
 mod planner_service;
@@ -25,5 +31,6 @@ pub mod telemetry;
 
 pub use admission::AdmissionState;
 pub use config::{ServeConfig, parse_duration};
+pub use planner_service::PlannerService;
 pub use planner_service::predict_links;
 pub use server::{RunningServer, ServeError, bind_and_start, runtime, start};

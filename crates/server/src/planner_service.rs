@@ -42,7 +42,7 @@ enum Placement {
 
 /// The PlannerService implementation; cheap to clone.
 #[derive(Debug, Clone)]
-pub(crate) struct PlannerService {
+pub struct PlannerService {
     limits: Limits,
     default_timeout: Duration,
     /// Admission: the server's [`AdmissionLayer`](super::admission::AdmissionLayer) takes a
@@ -57,7 +57,7 @@ pub(crate) struct PlannerService {
 }
 
 impl PlannerService {
-    pub(crate) fn new(config: &ServeConfig) -> Self {
+    pub fn new(config: &ServeConfig) -> Self {
         Self {
             limits: config.limits,
             default_timeout: config.default_timeout,
@@ -84,6 +84,9 @@ impl PlannerService {
         T: Send + 'static,
         F: FnOnce(&Cancel) -> Result<T, ServiceError> + Send + 'static,
     {
+        // A `grpc-timeout` that does not parse is refused before any work (not run under the
+        // default timeout, which the client did not ask for).
+        deadline::check_timeout(extensions)?;
         // The clock starts when the request's headers arrived, before the message was decoded.
         let start = deadline::arrival(extensions).unwrap_or_else(Instant::now);
         let admitted = extensions
@@ -371,6 +374,25 @@ impl pb::planner_service_server::PlannerService for PlannerService {
                 let predictions = predict_links(&input.queries, input.method, cancel, threads)
                     .map_err(|i| errors::from_interrupted(i, Duration::ZERO, Duration::ZERO))?;
                 metrics::record_links_predicted(predictions.len());
+                // SERIES answers with the raw sum: one float64 cannot hold is an error, not a
+                // NaN or ±inf on the wire. (PAPER keeps its probability: Algorithm 1 only uses
+                // the sum's sign there, and leaves raw_series unset.)
+                if matches!(input.method, Method::Series { .. })
+                    && let Some((i, error)) = predictions
+                        .iter()
+                        .enumerate()
+                        .find_map(|(i, p)| p.series_error.as_ref().map(|e| (i, e)))
+                {
+                    let field = if input.columnar {
+                        format!("link_columns.range[{i}]")
+                    } else {
+                        format!("links[{i}]")
+                    };
+                    return Err(ServiceError::invalid(
+                        field,
+                        format!("the SERIES sum has no float64 value for this link: {error}"),
+                    ));
+                }
                 Ok(convert::predict_response(
                     &predictions,
                     input.columnar,

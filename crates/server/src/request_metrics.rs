@@ -2,12 +2,22 @@
 //! (PlannerService's and `Health/Check`), recorded around the whole stack: calls shed by
 //! admission, over-size or undecodable messages and deadlines spent in the queue end before
 //! the handler runs, and they are exactly the ones an operator's error rate must not miss.
+//!
+//! A call whose request stream failed (the client reset it, its connection closed or broke
+//! the protocol) counts as `CANCELLED`, whatever the stack answered: nobody reads that answer,
+//! and tonic's would be a server error. A `Health/Check` abandoned with its headers sent and
+//! its connection then closed was answered `UNKNOWN` (`error reading a body from
+//! connection`), one whose stream was reset `INTERNAL` (`Missing request message`).
+//! (PlannerService calls were answered `CANCELLED` by the admission layer already.)
 
 use std::future::Future;
 use std::pin::Pin;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::task::{Context, Poll};
 use std::time::Instant;
 
+use http_body_util::BodyExt;
 use tonic::Status;
 use tonic::body::Body;
 use tonic::codegen::http;
@@ -46,9 +56,9 @@ pub(crate) struct RequestMetrics<S> {
     enabled: bool,
 }
 
-impl<S, B> Service<http::Request<B>> for RequestMetrics<S>
+impl<S> Service<http::Request<Body>> for RequestMetrics<S>
 where
-    S: Service<http::Request<B>, Response = http::Response<Body>>,
+    S: Service<http::Request<Body>, Response = http::Response<Body>>,
     S::Future: Send + 'static,
 {
     type Response = http::Response<Body>;
@@ -59,7 +69,7 @@ where
         self.inner.poll_ready(cx)
     }
 
-    fn call(&mut self, request: http::Request<B>) -> Self::Future {
+    fn call(&mut self, request: http::Request<Body>) -> Self::Future {
         let counted = self
             .enabled
             .then(|| metrics::counted_rpc(request.uri().path()))
@@ -73,13 +83,27 @@ where
             start: Instant::now(),
             recorded: false,
         };
+        // Outermost, this sees the transport's errors only: the layers below make their own
+        // (a stalled upload, a second message) on bodies wrapped around this one.
+        let failed = Arc::new(AtomicBool::new(false));
+        let noted = failed.clone();
+        let request = request.map(|body| {
+            Body::new(body.map_err(move |status| {
+                noted.store(true, Ordering::Relaxed);
+                status
+            }))
+        });
         let future = self.inner.call(request);
         Box::pin(async move {
             let response = future.await?;
             // A failed unary call is a trailers-only response: its status is in the headers.
             // A successful one carries `grpc-status: 0` in trailers after its message.
-            let code = Status::from_header_map(response.headers())
-                .map_or(tonic::Code::Ok, |status| status.code());
+            let code = if failed.load(Ordering::Relaxed) {
+                tonic::Code::Cancelled
+            } else {
+                Status::from_header_map(response.headers())
+                    .map_or(tonic::Code::Ok, |status| status.code())
+            };
             outcome.record(code);
             Ok(response)
         })
@@ -119,7 +143,7 @@ mod tests {
     use super::*;
 
     /// What the stack below answers, by path: a message, a trailers-only error, or never.
-    async fn stack(request: http::Request<()>) -> Result<http::Response<Body>, Infallible> {
+    async fn stack(request: http::Request<Body>) -> Result<http::Response<Body>, Infallible> {
         match request.uri().path() {
             "/clamp.v1.PlannerService/PredictConnectivity" => {
                 Ok(Status::resource_exhausted("server overloaded").into_http())
@@ -131,8 +155,11 @@ mod tests {
         }
     }
 
-    fn request(path: &str) -> http::Request<()> {
-        http::Request::builder().uri(path).body(()).unwrap()
+    fn request(path: &str) -> http::Request<Body> {
+        http::Request::builder()
+            .uri(path)
+            .body(Body::empty())
+            .unwrap()
     }
 
     /// The metrics text after `drive` ran on a local recorder.
@@ -178,6 +205,36 @@ mod tests {
         }
         // A stream is not a call with one latency.
         assert!(!text.contains("Watch"), "{text}");
+    }
+
+    /// tonic-health's Check, its request stream failing as hyper's does when the client
+    /// goes away: the connection closed (an error tonic answers `UNKNOWN`) or the stream
+    /// reset (`CANCELLED`, which tonic takes for the end of the stream, then answers
+    /// `INTERNAL`, "Missing request message").
+    #[test]
+    fn a_check_whose_client_went_away_is_cancelled() {
+        let text = rendered(|| async {
+            let (_reporter, health) = tonic_health::server::health_reporter();
+            let mut service = RequestMetricsLayer::new(true).layer(health);
+            for failure in [
+                Status::unknown("error reading a body from connection"),
+                Status::cancelled("stream reset"),
+            ] {
+                let frame: <http_body_util::BodyStream<Body> as tokio_stream::Stream>::Item =
+                    Err(failure);
+                let body = http_body_util::StreamBody::new(tokio_stream::iter([frame]));
+                let check = http::Request::post("/grpc.health.v1.Health/Check")
+                    .header("content-type", "application/grpc")
+                    .body(Body::new(body))
+                    .unwrap();
+                let answer = service.call(check).await.unwrap();
+                // What tonic answered, which nobody reads.
+                assert_ne!(answer.headers().get("grpc-status").unwrap(), "0");
+            }
+        });
+        let check = r#"clamp_requests_total{service="grpc.health.v1.Health",rpc="Check",code="#;
+        let counted: Vec<_> = text.lines().filter(|l| l.starts_with(check)).collect();
+        assert_eq!(counted, [format!(r#"{check}"CANCELLED"}} 2"#)], "{text}");
     }
 
     #[test]

@@ -8,11 +8,10 @@ use std::pin::Pin;
 use std::task::{Context, Poll};
 use std::time::Duration;
 
-use tokio::net::{TcpListener, TcpStream};
+use tokio::net::TcpListener;
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
 use tokio_stream::Stream;
-use tokio_stream::wrappers::TcpListenerStream;
 use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
 use tonic_health::ServingStatus;
 use tonic_health::server::HealthReporter;
@@ -22,7 +21,9 @@ use clamp_api::pb::planner_service_server::{PlannerServiceServer, SERVICE_NAME};
 use super::admission::{AdmissionLayer, AdmissionState};
 use super::config::ServeConfig;
 use super::deadline;
+use super::grpc_protocol::{GrpcOnlyLayer, OneMessageLayer};
 use super::health_watch;
+use super::incoming::{Connection, Incoming};
 use super::message_limit;
 use super::metrics;
 use super::planner_service::PlannerService;
@@ -161,7 +162,10 @@ where
         // A peer that vanished (a robot out of radio range) is found by its unanswered PING,
         // not left holding its connection and streams.
         .http2_keepalive_interval(non_zero(connections.http2_keepalive_interval))
-        .http2_keepalive_timeout(Some(connections.http2_keepalive_timeout));
+        .http2_keepalive_timeout(Some(connections.http2_keepalive_timeout))
+        // tonic's default is no limit (it overrides hyper's 200): 10,000 streams opened with
+        // their headers only took ~105 MB on one connection.
+        .max_concurrent_streams(connections.http2_max_concurrent_streams);
     if let Some(age) = non_zero(connections.max_connection_age) {
         // GOAWAY at `age`; calls in flight finish within their deadlines. Not
         // `max_connection_age_grace`: in tonic 0.14.9 it replaces the GOAWAY by an abrupt
@@ -169,19 +173,24 @@ where
         builder = builder.max_connection_age(age);
     }
     if let Some(tls) = tls {
-        builder = builder.tls_config(tls)?;
+        // tonic's TLS handshakes have no time bound of their own.
+        builder = builder.tls_config(tls.timeout(connections.http2_handshake_timeout))?;
     }
     let router = builder
         .layer(
             tower::ServiceBuilder::new()
                 // Outermost: it sees the final status of every call, shed ones included.
                 .layer(RequestMetricsLayer::new(config.metrics_addr.is_some()))
+                // Not gRPC (content-type, method): 415/405 before admission reads anything.
+                .layer(GrpcOnlyLayer)
                 .map_response(message_limit::over_size_as_resource_exhausted(
                     max_message_bytes,
                 ))
                 // Arrival and grpc-timeout first: the admission queue waits until the deadline.
                 .map_request(deadline::capture_client_timeout)
                 .layer(AdmissionLayer::new(permits.clone()))
+                // Below admission, which would take its failure for a broken stream.
+                .layer(OneMessageLayer)
                 .into_inner(),
         )
         .add_service(health_service)
@@ -198,7 +207,7 @@ where
         let _ = drain_tx.send(true);
     });
     let incoming = UntilDrain {
-        listener: Some(TcpListenerStream::new(listener)),
+        listener: Some(Incoming::new(listener, &connections)),
         drain: Box::pin(drained(drain_rx.clone())),
     };
 
@@ -282,14 +291,16 @@ async fn drained(mut rx: watch::Receiver<bool>) {
 }
 
 /// Accepted connections until drain begins; then the listener is dropped (closed), so new
-/// connections are refused rather than left in the backlog.
+/// connections are refused rather than left in the backlog. Each is bounded by
+/// `max_connections` and `http2_handshake_timeout`, and the accept loop backs off when
+/// descriptors run out ([`Incoming`]).
 struct UntilDrain {
-    listener: Option<TcpListenerStream>,
+    listener: Option<Incoming>,
     drain: Pin<Box<dyn Future<Output = ()> + Send>>,
 }
 
 impl Stream for UntilDrain {
-    type Item = std::io::Result<TcpStream>;
+    type Item = std::io::Result<Connection>;
 
     fn poll_next(mut self: Pin<&mut Self>, cx: &mut Context<'_>) -> Poll<Option<Self::Item>> {
         if self.listener.is_none() {
@@ -300,14 +311,7 @@ impl Stream for UntilDrain {
             return Poll::Ready(None);
         }
         let listener = self.listener.as_mut().expect("checked above");
-        match Pin::new(listener).poll_next(cx) {
-            Poll::Ready(Some(Ok(stream))) => {
-                // Small unary messages: do not wait for Nagle.
-                let _ = stream.set_nodelay(true);
-                Poll::Ready(Some(Ok(stream)))
-            }
-            other => other,
-        }
+        Pin::new(listener).poll_next(cx)
     }
 }
 

@@ -1,6 +1,8 @@
 //! The CLAMP-LF loop: leaders head for their goal, a planner moves the followers, the world
 //! moves everyone with noise, the robots' EKF predicts and updates with what was measured.
 
+use std::time::Duration;
+
 use nalgebra::{DMatrix, DVector, Vector2};
 
 use clamp_domain::belief::{Anchor, Robot, Role, TeamBelief};
@@ -167,6 +169,7 @@ impl Simulation {
             method: scenario.method.method(),
             assume_independent: !scenario.correlated_links,
             tie_break: scenario.tie_break,
+            planning_time: scenario.planning_time.map(Duration::from_secs_f64),
             ..PlanOptions::default()
         };
         let problem_template = PlanningProblem {
@@ -353,6 +356,7 @@ mod tests {
                 tied_actions: 1,
                 unexplored_mass: 0.0,
                 uncertain_links: 0,
+                budget_exhausted: false,
             })
         }
     }

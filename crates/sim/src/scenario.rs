@@ -153,6 +153,11 @@ pub struct Scenario {
     pub correlated_links: bool,
     /// Seed of every random draw of the run (initial estimate, motion, measurements).
     pub seed: u64,
+    /// Planning-time budget per step, in seconds (the planner answers its best plan so far
+    /// when it runs out); absent: none. With a budget the plans depend on the machine's
+    /// speed, so a run is no longer reproducible bit for bit from its seed.
+    #[serde(default)]
+    pub planning_time: Option<f64>,
 }
 
 fn default_leader_speed() -> f64 {
@@ -183,6 +188,8 @@ pub enum ScenarioError {
     DuplicateId(String),
     #[error("{what} must be finite")]
     NotFinite { what: String },
+    #[error("{what}")]
+    OutOfRange { what: String },
     #[error("{what}: {source}")]
     Covariance {
         what: String,
@@ -253,6 +260,15 @@ impl Scenario {
         positive("range", self.range)?;
         positive("leader_speed", self.leader_speed)?;
         finite("leader_goal", &self.leader_goal)?;
+        if let Some(seconds) = self.planning_time {
+            // Zero is a budget too (the first joint action, unrefined).
+            finite("planning_time", &[seconds])?;
+            if !(0.0..=3600.0).contains(&seconds) {
+                return Err(ScenarioError::OutOfRange {
+                    what: format!("planning_time must be between 0 and 3600 s (got {seconds})"),
+                });
+            }
+        }
         Ok(())
     }
 
@@ -312,6 +328,7 @@ impl Scenario {
             tie_break: TieBreak::First,
             correlated_links: true,
             seed: 1,
+            planning_time: None,
         }
     }
 }

@@ -7,6 +7,7 @@ as is, so that the server's validation and its message reach the caller.
 
 from __future__ import annotations
 
+import math
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -222,6 +223,10 @@ def plan_request(team: Team) -> pb.PlanFollowersRequest:
         request.epsilon = float(team.epsilon)
     if team.delta is not None:
         request.delta = float(team.delta)
+    if team.planning_time is not None:
+        if not (math.isfinite(team.planning_time) and team.planning_time >= 0):
+            raise ValueError(f"planning_time must be a finite number of seconds >= 0, got {team.planning_time}")
+        request.planning_time.FromNanoseconds(round(team.planning_time * 1e9))
     return request
 
 
@@ -240,6 +245,7 @@ def plan_from_proto(response: pb.PlanFollowersResponse) -> Plan:
             states_evaluated=response.states_evaluated,
             actions_evaluated=response.actions_evaluated,
             tied_actions=response.tied_actions,
+            budget_exhausted=response.budget_exhausted,
             links=tuple(
                 PlannedLink(node_a=l.node_a, node_b=l.node_b, probability=l.probability, mean_distance=l.mean_distance)
                 for l in response.links

@@ -56,6 +56,8 @@ class PlanDiagnostics:
     actions_evaluated: int
     tied_actions: int
     links: tuple[PlannedLink, ...]
+    # The request's planning_time ran out: the best plan found so far, its interval rigorous.
+    budget_exhausted: bool = False
 
 
 @dataclass(frozen=True)

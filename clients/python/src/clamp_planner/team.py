@@ -62,6 +62,9 @@ class Team:
     action_budget: int = 0
     assume_independent: bool = False
     tie_break: TieBreak | str = TieBreak.FIRST
+    # Planning-time budget in seconds: the server answers its best plan so far when it runs
+    # out (PlanDiagnostics.budget_exhausted). None: no budget.
+    planning_time: float | None = None
 
     def covariance_matrix(self) -> np.ndarray:
         return np.asarray(self.covariance, dtype=float)

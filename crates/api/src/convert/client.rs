@@ -120,6 +120,10 @@ pub fn plan_request(
         }
     } as i32;
     request.seed = seed.unwrap_or(0);
+    request.planning_time = options.planning_time.map(|budget| prost_types::Duration {
+        seconds: budget.as_secs().min(i64::MAX as u64) as i64,
+        nanos: budget.subsec_nanos() as i32,
+    });
     Ok(request)
 }
 
@@ -169,6 +173,7 @@ pub fn plan_from_response(
             })
             .collect::<Result<_, String>>()?,
         tied_actions: response.tied_actions,
+        budget_exhausted: response.budget_exhausted,
         unexplored_mass: 0.0,
         uncertain_links: 0,
     })
@@ -382,6 +387,7 @@ mod tests {
                 mean_distance: 4.0,
             }],
             tied_actions: 2,
+            budget_exhausted: true,
             unexplored_mass: 1e-6,
             uncertain_links: 1,
         };

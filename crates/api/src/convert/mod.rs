@@ -5,6 +5,7 @@
 pub mod client;
 
 use std::collections::HashSet;
+use std::time::Duration;
 
 use nalgebra::{DMatrix, DVector, Matrix2, SymmetricEigen, Vector2};
 
@@ -105,13 +106,35 @@ fn invalid(path: Path<'_>, reason: impl Into<String>) -> RequestError {
     RequestError::invalid(path.to_string(), reason)
 }
 
+// ---------------------------------------------------------------- numbers in messages
+
+/// A number as every validation message prints it: scientific (`1e300`, `-1.5e-7`) when its
+/// magnitude is at least 1e6 or below 1e-4, plain (`-5`, `0.25`) between, and `0`, `NaN`,
+/// `inf` as such. `{}` of an f64 prints every digit: 1e300 came out as 301 characters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Compact(pub f64);
+
+impl std::fmt::Display for Compact {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let v = self.0;
+        if v.is_finite() && v != 0.0 && !(1e-4..1e6).contains(&v.abs()) {
+            write!(f, "{v:e}")
+        } else {
+            write!(f, "{v}")
+        }
+    }
+}
+
 // ---------------------------------------------------------------- scalars, vectors, matrices
 
 fn finite(path: Path<'_>, value: f64) -> Result<f64> {
     if value.is_finite() {
         Ok(value)
     } else {
-        Err(invalid(path, format!("must be finite (got {value})")))
+        Err(invalid(
+            path,
+            format!("must be finite (got {})", Compact(value)),
+        ))
     }
 }
 
@@ -121,7 +144,7 @@ fn positive_range(path: Path<'_>, value: f64) -> Result<f64> {
     } else {
         Err(invalid(
             path,
-            format!("must be finite and > 0 (got {value})"),
+            format!("must be finite and > 0 (got {})", Compact(value)),
         ))
     }
 }
@@ -161,20 +184,68 @@ fn cov2(path: Path<'_>, c: Option<&pb::Cov2>) -> Result<Matrix2<f64>> {
 }
 
 fn psd2(path: Path<'_>, m: &Matrix2<f64>) -> Result<()> {
+    covariance2(m).map_err(|reason| invalid(path, reason))
+}
+
+/// The power of two 2⁻ᵉ that brings `amax` (the largest magnitude of a finite matrix) into
+/// [1, 4) when it is above 1, else 1. Multiplying by a power of two is exact (bar entries
+/// pushed below 2⁻¹⁰²² · amax, far inside any tolerance), so a scaled matrix has the same
+/// eigenvalues, symmetry and verdicts as the original, divided by 2ᵉ, and
+/// `max(1, scaled amax)` is exactly `max(1, amax)` · 2⁻ᵉ: the tolerances keep their meaning.
+/// Unscaled, the products and sums of the checks overflowed near the largest double (a
+/// component of −1e308 gave an infinite determinant, then NaN eigenvalues, and was accepted).
+fn unit_scale(amax: f64) -> f64 {
+    if !(amax.is_finite() && amax > 1.0) {
+        return 1.0;
+    }
+    // A finite amax > 1 is normal, with a biased exponent in 1023..=2046; 2⁻¹⁰²² is the
+    // smallest normal power of two, so e stops at 1022 (and the scaled amax below 4).
+    let exponent = ((amax.to_bits() >> 52) & 0x7ff).min(2045);
+    f64::from_bits((2046 - exponent) << 52)
+}
+
+/// Checks that the 2×2 `m` is a finite, symmetric, positive semi-definite matrix within
+/// [`link::check_covariance`]'s tolerance, on `m` scaled by [`unit_scale`] so that no step
+/// overflows; the reason is in `m`'s own units, numbers [`Compact`].
+fn covariance2(m: &Matrix2<f64>) -> std::result::Result<(), String> {
+    if m.iter().any(|v| !v.is_finite()) {
+        return Err(covariance_reason(link::CovarianceError::NotFinite, 1.0));
+    }
+    let unit = unit_scale(m.amax());
+    let scaled = m * unit;
     // A finite symmetric 2×2 with non-negative diagonal and determinant is positive
     // semi-definite; rounding in the determinant is far inside the eigenvalue tolerance of
     // `check_covariance`, which decides (and explains) every other case. Skipping its
     // eigen-decomposition for the common valid matrix saves ~0.1 µs per matrix, four per link.
-    let (xx, xy, yx, yy) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
-    if xy == yx
-        && xx >= 0.0
-        && yy >= 0.0
-        && xx * yy - xy * xy >= 0.0
-        && m.iter().all(|v| v.is_finite())
-    {
+    // Scaled, the entries are below 4: the products cannot overflow.
+    let (xx, xy, yx, yy) = (
+        scaled[(0, 0)],
+        scaled[(0, 1)],
+        scaled[(1, 0)],
+        scaled[(1, 1)],
+    );
+    if xy == yx && xx >= 0.0 && yy >= 0.0 && xx * yy - xy * xy >= 0.0 {
         return Ok(());
     }
-    link::check_covariance(m).map_err(|e| invalid(path, e.to_string()))
+    link::check_covariance(&scaled).map_err(|e| covariance_reason(e, unit.recip()))
+}
+
+/// The message of a [`link::CovarianceError`] found on a matrix scaled by `1 / back`, with
+/// its numbers multiplied back into the caller's units and printed [`Compact`].
+fn covariance_reason(error: link::CovarianceError, back: f64) -> String {
+    match error {
+        link::CovarianceError::NotFinite => "must be finite".to_owned(),
+        link::CovarianceError::NotSymmetric { xy, yx } => format!(
+            "not symmetric (xy {}, yx {})",
+            Compact(xy * back),
+            Compact(yx * back)
+        ),
+        link::CovarianceError::NotPositiveSemiDefinite(larger, smaller) => format!(
+            "not positive semi-definite (eigenvalues {}, {})",
+            Compact(larger * back),
+            Compact(smaller * back)
+        ),
+    }
 }
 
 fn mat2(path: Path<'_>, m: &pb::Mat2) -> Result<Matrix2<f64>> {
@@ -215,33 +286,48 @@ fn method(
     limits: &Limits,
 ) -> Result<Method> {
     let method: pb::PredictionMethod = enumeration(Path::Root(method_field), method)?;
-    let degree = if series_degree == 0 {
-        DEFAULT_SERIES_DEGREE
-    } else {
-        series_degree
+    // Each limit applies only to the methods that use its field (the degree to PAPER and
+    // SERIES, the samples to MONTE_CARLO): the others ignore it, so a lowered limit must not
+    // refuse them. 0 means the method's default (150, 1000), and the default is held to the
+    // limit like a sent value: refused if over it, never lowered to it, so an answer is
+    // always computed as asked. The flags refuse a limit below the default at start-up
+    // (`limits::parse_max_series_degree`); only a `Limits` built in code gets here with one.
+    let degree = || {
+        let degree = if series_degree == 0 {
+            DEFAULT_SERIES_DEGREE
+        } else {
+            series_degree
+        };
+        limit(
+            Path::Root("series_degree"),
+            "max_series_degree",
+            limits.max_series_degree as usize,
+            degree as usize,
+        )
+        .map(|()| degree)
     };
-    let samples = if monte_carlo_samples == 0 {
-        DEFAULT_MONTE_CARLO_SAMPLES
-    } else {
-        monte_carlo_samples
+    let samples = || {
+        let samples = if monte_carlo_samples == 0 {
+            DEFAULT_MONTE_CARLO_SAMPLES
+        } else {
+            monte_carlo_samples
+        };
+        limit(
+            Path::Root("monte_carlo_samples"),
+            "max_monte_carlo_samples",
+            limits.max_monte_carlo_samples as usize,
+            samples as usize,
+        )
+        .map(|()| samples)
     };
-    limit(
-        Path::Root("series_degree"),
-        "max_series_degree",
-        limits.max_series_degree as usize,
-        degree as usize,
-    )?;
-    limit(
-        Path::Root("monte_carlo_samples"),
-        "max_monte_carlo_samples",
-        limits.max_monte_carlo_samples as usize,
-        samples as usize,
-    )?;
     Ok(match method {
         pb::PredictionMethod::Unspecified | pb::PredictionMethod::Exact => Method::Exact,
-        pb::PredictionMethod::Paper => Method::Paper { degree },
-        pb::PredictionMethod::Series => Method::Series { degree },
-        pb::PredictionMethod::MonteCarlo => Method::MonteCarlo { samples, seed },
+        pb::PredictionMethod::Paper => Method::Paper { degree: degree()? },
+        pb::PredictionMethod::Series => Method::Series { degree: degree()? },
+        pb::PredictionMethod::MonteCarlo => Method::MonteCarlo {
+            samples: samples()?,
+            seed,
+        },
         pb::PredictionMethod::MeanDistance => Method::MeanDistance,
     })
 }
@@ -513,10 +599,17 @@ fn collect_n<T>(n: usize, mut item: impl FnMut(usize) -> Result<T>) -> Result<Ve
 /// inconsistent with the nodes' own covariances.
 fn consistent_cross(query: &link::LinkQuery, path: impl FnOnce() -> String) -> Result<()> {
     let delta = query.relative().covariance;
-    link::check_covariance(&delta).map_err(|e| {
+    if delta.iter().any(|v| !v.is_finite()) {
+        // Finite nodes whose sum Σa⁺ + Σb⁺ − C − Cᵀ overflows.
+        return Err(RequestError::invalid(
+            path(),
+            "the covariance of a - b is not finite (its sum overflows)",
+        ));
+    }
+    covariance2(&delta).map_err(|reason| {
         RequestError::invalid(
             path(),
-            format!("inconsistent with a and b: the covariance of a - b is {e}"),
+            format!("inconsistent with a and b: the covariance of a - b is {reason}"),
         )
     })
 }
@@ -627,64 +720,93 @@ fn joint_covariance(values: &[f64], robots: usize) -> Result<DMatrix<f64>> {
         finite(Path::Root("covariance").index(i), v)?;
     }
     let m = DMatrix::from_row_slice(dim, dim, values);
-    let scale = m.amax().max(1.0);
+    // Checked scaled by a power of two (exact, see `unit_scale`): near the largest double the
+    // sums of the symmetrisation overflowed to infinities, the eigenvalues came out NaN and
+    // the matrix was accepted, for the planner to refuse without a field path.
+    let amax = m.amax();
+    let unit = unit_scale(amax);
+    let scaled = &m * unit;
+    let scale = amax.max(1.0) * unit;
     for r in 0..dim {
         for c in r + 1..dim {
-            if (m[(r, c)] - m[(c, r)]).abs() > MATRIX_TOLERANCE * scale {
+            if (scaled[(r, c)] - scaled[(c, r)]).abs() > MATRIX_TOLERANCE * scale {
                 return Err(RequestError::invalid(
                     "covariance",
                     format!(
                         "not symmetric (row {r} column {c} is {}, row {c} column {r} is {})",
-                        m[(r, c)],
-                        m[(c, r)]
+                        Compact(m[(r, c)]),
+                        Compact(m[(c, r)])
                     ),
                 ));
             }
         }
     }
-    let m = (&m + m.transpose()) * 0.5;
-    if let Some(smallest) = indefinite(&m, scale) {
+    let symmetric = (&scaled + scaled.transpose()) * 0.5;
+    if let Some(smallest) = indefinite(&symmetric, scale) {
         return Err(RequestError::invalid(
             "covariance",
-            format!("not positive semi-definite (smallest eigenvalue {smallest})"),
+            format!(
+                "not positive semi-definite (smallest eigenvalue {})",
+                Compact(smallest / unit)
+            ),
         ));
     }
-    Ok(m)
+    Ok(if unit == 1.0 {
+        symmetric
+    } else {
+        // Halved before the sum, which cannot overflow; the same values as (m + mᵀ) / 2.
+        m.scale(0.5) + m.transpose().scale(0.5)
+    })
 }
 
 fn measurement_model(request: &pb::PlanFollowersRequest) -> Result<MeasurementModel> {
-    match enumeration::<pb::MeasurementModel>(
+    let model = enumeration::<pb::MeasurementModel>(
         Path::Root("measurement_model"),
         request.measurement_model,
-    )? {
+    )?;
+    // Both noises are validated whichever model is chosen (every number in a request is
+    // checked, docs/service.md): the unused one was accepted even when infinite or NaN.
+    let relative_position_noise =
+        relative_position_noise(request.relative_position_noise.as_ref())?;
+    let v = request.range_noise_variance;
+    let range_noise_variance = if v == 0.0 {
+        DEFAULT_RANGE_NOISE_VARIANCE
+    } else {
+        positive_range(Path::Root("range_noise_variance"), v)?
+    };
+    Ok(match model {
         pb::MeasurementModel::Unspecified | pb::MeasurementModel::RelativePosition => {
-            let noise = match &request.relative_position_noise {
-                None => Matrix2::identity() * DEFAULT_RELATIVE_POSITION_NOISE,
-                Some(noise) => {
-                    let m = cov2(Path::Root("relative_position_noise"), Some(noise))?;
-                    // The EKF update inverts R (eq. 5): a singular noise is not a sensor.
-                    let (l, _) = link::eigen_sorted(&m);
-                    if l[0] <= 0.0 {
-                        return Err(RequestError::invalid(
-                            "relative_position_noise",
-                            format!("must be positive definite (eigenvalues {}, {})", l[1], l[0]),
-                        ));
-                    }
-                    m
-                }
-            };
-            Ok(MeasurementModel::RelativePosition { noise })
+            MeasurementModel::RelativePosition {
+                noise: relative_position_noise,
+            }
         }
-        pb::MeasurementModel::Range => {
-            let v = request.range_noise_variance;
-            let noise_variance = if v == 0.0 {
-                DEFAULT_RANGE_NOISE_VARIANCE
-            } else {
-                positive_range(Path::Root("range_noise_variance"), v)?
-            };
-            Ok(MeasurementModel::Range { noise_variance })
-        }
+        pb::MeasurementModel::Range => MeasurementModel::Range {
+            noise_variance: range_noise_variance,
+        },
+    })
+}
+
+/// `relative_position_noise`: absent means 0.01 I; else finite and positive definite.
+fn relative_position_noise(noise: Option<&pb::Cov2>) -> Result<Matrix2<f64>> {
+    let Some(noise) = noise else {
+        return Ok(Matrix2::identity() * DEFAULT_RELATIVE_POSITION_NOISE);
+    };
+    let m = cov2(Path::Root("relative_position_noise"), Some(noise))?;
+    // The EKF update inverts R (eq. 5): a singular noise is not a sensor. Scaled like the
+    // PSD check, so that the eigenvalues of a huge noise do not overflow.
+    let unit = unit_scale(m.amax());
+    let (l, _) = link::eigen_sorted(&(m * unit));
+    if l[0] <= 0.0 {
+        return Err(RequestError::invalid(
+            "relative_position_noise",
+            format!(
+                "must be positive definite (eigenvalues {}, {})",
+                Compact(l[1] / unit),
+                Compact(l[0] / unit)
+            ),
+        ));
     }
+    Ok(m)
 }
 
 fn unit_interval(path: Path<'_>, value: Option<f64>, default: f64, upper: f64) -> Result<f64> {
@@ -693,9 +815,41 @@ fn unit_interval(path: Path<'_>, value: Option<f64>, default: f64, upper: f64) -
         Some(v) if v.is_finite() && (0.0..upper).contains(&v) => Ok(v),
         Some(v) => Err(invalid(
             path,
-            format!("must be finite and in [0, {upper}) (got {v})"),
+            format!(
+                "must be finite and in [0, {}) (got {})",
+                Compact(upper),
+                Compact(v)
+            ),
         )),
     }
+}
+
+/// A `google.protobuf.Duration` budget: normalised (seconds and nanos of one sign, |nanos| <
+/// 10⁹), not negative, at most the server's `max_planning_time`.
+fn planning_time(
+    value: Option<&prost_types::Duration>,
+    limits: &Limits,
+) -> Result<Option<Duration>> {
+    let Some(value) = value else { return Ok(None) };
+    let path = Path::Root("planning_time");
+    let max = limits.max_planning_time;
+    if value.seconds < 0 || value.nanos < 0 || value.nanos >= 1_000_000_000 {
+        return Err(invalid(
+            path,
+            format!(
+                "must be a non-negative duration (got {} s {} ns)",
+                value.seconds, value.nanos
+            ),
+        ));
+    }
+    let duration = Duration::new(value.seconds as u64, value.nanos as u32);
+    if duration > max {
+        return Err(invalid(
+            path,
+            format!("{duration:?} exceeds max_planning_time = {max:?}"),
+        ));
+    }
+    Ok(Some(duration))
 }
 
 /// Validates a PlanFollowers request.
@@ -827,6 +981,7 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
         state_budget: budget(request.state_budget, defaults.state_budget),
         action_budget: budget(request.action_budget, defaults.action_budget),
         tie_break,
+        planning_time: planning_time(request.planning_time.as_ref(), limits)?,
     };
 
     Ok(PlanInput {
@@ -894,6 +1049,7 @@ pub fn plan_response(team: &TeamBelief, plan: &Plan) -> pb::PlanFollowersRespons
             })
             .collect(),
         tied_actions: plan.tied_actions,
+        budget_exhausted: plan.budget_exhausted,
     }
 }
 
@@ -947,6 +1103,164 @@ mod tests {
         }
         // Both verdicts occur.
         assert!(verdicts[0] > 500 && verdicts[1] > 500, "{verdicts:?}");
+    }
+
+    #[test]
+    fn numbers_in_messages_are_compact() {
+        let shown = |v: f64| Compact(v).to_string();
+        assert_eq!(shown(1e300), "1e300");
+        assert_eq!(shown(-1e308), "-1e308");
+        assert_eq!(shown(1e-300), "1e-300");
+        assert_eq!(shown(-1.5e-7), "-1.5e-7");
+        assert_eq!(shown(1e6), "1e6");
+        assert_eq!(shown(999_999.5), "999999.5");
+        assert_eq!(shown(1e-4), "0.0001");
+        assert_eq!(shown(-5.0), "-5");
+        assert_eq!(shown(0.25), "0.25");
+        assert_eq!(shown(0.0), "0");
+        assert_eq!(shown(f64::NAN), "NaN");
+        assert_eq!(shown(f64::NEG_INFINITY), "-inf");
+        assert_eq!(shown(f64::MAX), "1.7976931348623157e308");
+    }
+
+    /// `unit_scale` brings any finite magnitude above 1 into [1, 4) by an exact power of two.
+    #[test]
+    fn unit_scale_is_an_exact_power_of_two() {
+        for amax in [
+            0.0,
+            0.5,
+            1.0,
+            1.5,
+            2.0,
+            3.9,
+            1e6,
+            1e154,
+            1e300,
+            1e308,
+            f64::MAX,
+        ] {
+            let unit = unit_scale(amax);
+            let scaled = amax * unit;
+            assert_eq!(
+                unit.to_bits() & ((1 << 52) - 1),
+                0,
+                "{amax}: a power of two"
+            );
+            if amax > 1.0 {
+                assert!((1.0..4.0).contains(&scaled), "{amax} -> {scaled}");
+                assert_eq!(scaled / unit, amax, "exact");
+            } else {
+                assert_eq!(unit, 1.0);
+            }
+        }
+        assert_eq!(unit_scale(f64::INFINITY), 1.0);
+        assert_eq!(unit_scale(f64::NAN), 1.0);
+    }
+
+    /// The PSD check gives the same verdict at every magnitude: the random matrices of
+    /// `fast_psd_check_agrees_with_check_covariance` scaled up to the largest double, where
+    /// the unscaled arithmetic overflowed (a component of −1e308 was accepted).
+    #[test]
+    fn psd_verdicts_do_not_depend_on_the_magnitude() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let path = Path::Root("m");
+        for _ in 0..5_000 {
+            let a: f64 = rng.random_range(-0.1..2.0);
+            let c: f64 = rng.random_range(-0.1..2.0);
+            let rho: f64 = rng.random_range(-1.02..1.02);
+            let b = rho * (a.abs() * c.abs()).sqrt();
+            // Largest entry at least 1, where the tolerance is relative (1e-12 · ‖m‖).
+            let base = Matrix2::new(a, b, b, c) * 1024.0;
+            if base.amax() < 1.0 {
+                continue;
+            }
+            let verdict = psd2(path, &base).is_ok();
+            // Powers of two: the scaled matrices are exactly the same matrix.
+            for scale in [
+                2f64.powi(20),
+                2f64.powi(511),
+                2f64.powi(900),
+                2f64.powi(1012),
+            ] {
+                let m = base * scale;
+                assert!(m.iter().all(|v| v.is_finite()), "{m:?}");
+                assert_eq!(psd2(path, &m).is_ok(), verdict, "{base:?} × {scale:e}");
+            }
+        }
+        for bad in [
+            Matrix2::new(-1e308, 0.0, 0.0, 0.1),
+            Matrix2::new(0.1, -1e308, -1e308, 0.1),
+            Matrix2::new(0.1, 1e308, 1e308, 0.1),
+            Matrix2::new(-f64::MAX, 0.0, 0.0, -f64::MAX),
+            Matrix2::new(1e308, f64::MAX, f64::MAX, 1e308),
+        ] {
+            let error = psd2(path, &bad).unwrap_err().to_string();
+            assert!(
+                error.starts_with("m: not positive semi-definite"),
+                "{error}"
+            );
+        }
+        for good in [
+            Matrix2::new(f64::MAX, 0.0, 0.0, f64::MAX),
+            Matrix2::new(f64::MAX, f64::MAX, f64::MAX, f64::MAX),
+            Matrix2::new(1e308, -1e308, -1e308, 1e308),
+        ] {
+            assert_eq!(psd2(path, &good), Ok(()), "{good:?}");
+        }
+    }
+
+    /// The joint covariance's check does not overflow either, and the matrix it returns is
+    /// (m + mᵀ)/2 without the sums' overflow.
+    #[test]
+    fn joint_covariance_near_the_largest_double() {
+        let diagonal = |d: f64| vec![d, 0.0, 0.0, d];
+        assert!(joint_covariance(&diagonal(-1e308), 1).is_err());
+        let m = joint_covariance(&[1e308, 1e308, 1e308, 1e308], 1).unwrap();
+        assert_eq!(m, DMatrix::from_element(2, 2, 1e308));
+        let error = joint_covariance(&[0.1, 1e308, 1e308, 0.1], 1).unwrap_err();
+        assert!(
+            error
+                .to_string()
+                .starts_with("covariance: not positive semi-definite (smallest eigenvalue -1e308)"),
+            "{error}"
+        );
+        let error = joint_covariance(&[0.1, f64::MAX, -f64::MAX, 0.1], 1).unwrap_err();
+        assert!(error.to_string().contains("not symmetric"), "{error}");
+        // Unchanged below the overflow: the halves of the sum as before, bit for bit.
+        let values = [2.5, 0.3, 0.3 + 1e-12, 7.0];
+        let m = joint_covariance(&values, 1).unwrap();
+        let plain = DMatrix::from_row_slice(2, 2, &values);
+        assert_eq!(m, (&plain + plain.transpose()) * 0.5);
+    }
+
+    /// A cross-covariance whose Cov(a − b) overflows is refused saying so.
+    #[test]
+    fn an_overflowing_relative_covariance_is_named() {
+        let node = |mean: f64| pb::NodeState {
+            mean: Some(pb::Vec2 { x: mean, y: 0.0 }),
+            covariance: Some(pb::Cov2 {
+                xx: 1e308,
+                xy: 0.0,
+                yy: 1e308,
+            }),
+            control: None,
+            motion_noise: None,
+        };
+        let query = pb::LinkQuery {
+            a: Some(node(0.0)),
+            b: Some(node(1.0)),
+            range: 5.0,
+            cross_covariance: Some(pb::Mat2 {
+                xx: 0.0,
+                xy: 0.0,
+                yx: 0.0,
+                yy: 0.0,
+            }),
+        };
+        assert_eq!(
+            link_query(2, &query).unwrap_err().to_string(),
+            "links[2].cross_covariance: the covariance of a - b is not finite (its sum overflows)"
+        );
     }
 
     #[test]

@@ -34,11 +34,12 @@
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
+use std::time::Instant;
 
 use nalgebra::{DMatrix, Matrix2, Vector2};
 
 use super::kalman::{CovarianceUpdate, leader_cost, relative_block, spd_inverse};
-use super::outcome::{PlanError, beyond};
+use super::outcome::{PlanError, beyond, within};
 use crate::cancel::Cancel;
 use crate::measurement::LinkJacobian;
 
@@ -77,6 +78,8 @@ pub(super) struct TreeResult {
     pub unexplored_mass: f64,
     /// Stopped because the lower bound exceeded the bar.
     pub pruned: bool,
+    /// Stopped because the planning-time budget ran out.
+    pub out_of_time: bool,
 }
 
 /// Stop rules of one refinement.
@@ -84,6 +87,8 @@ pub(super) struct Refinement {
     pub target_width: f64,
     pub node_budget: u64,
     pub bar: Option<f64>,
+    /// The planning-time budget's end: refinement stops there with the bounds it has.
+    pub stop_at: Option<Instant>,
 }
 
 /// One node's bounds and the link it would be split on (`None`: nothing left to branch).
@@ -248,7 +253,7 @@ impl<'a> TreeProblem<'a> {
         let joint = leader_cost(variational, self.leader_coords).unwrap_or(decoupled);
         let lower = decoupled.max(joint);
         let upper = self.sequential_upper(p_fixed, &free)?.max(lower);
-        let estimate = (jensen + mid).clamp(lower, upper);
+        let estimate = within(jensen + mid, lower, upper);
         (lower.is_finite() && upper.is_finite()).then_some(Bounds {
             lower,
             upper,
@@ -294,6 +299,7 @@ impl<'a> TreeProblem<'a> {
         }
         let (mut sum_lower, mut sum_upper) = (root.lower, root.upper);
         let mut pruned = false;
+        let mut out_of_time = false;
         // A target below the running sums' rounding means "expand completely".
         let exhaust = rules.target_width <= 1e-14 * root.upper.abs();
         loop {
@@ -310,12 +316,17 @@ impl<'a> TreeProblem<'a> {
             if evaluated + 2 > rules.node_budget.max(1) {
                 break;
             }
-            let Some(Key(_, index)) = heap.pop() else {
-                break;
-            };
             if evaluated % 64 == 1 {
                 cancel.check()?;
             }
+            // Every node: a node costs microseconds, reading the clock tens of nanoseconds.
+            if rules.stop_at.is_some_and(|at| Instant::now() >= at) {
+                out_of_time = !heap.is_empty();
+                break;
+            }
+            let Some(Key(_, index)) = heap.pop() else {
+                break;
+            };
             let parent = std::mem::replace(
                 &mut nodes[index],
                 Node {
@@ -374,11 +385,12 @@ impl<'a> TreeProblem<'a> {
         Ok(Some(TreeResult {
             lower,
             upper,
-            estimate: estimate.clamp(lower, upper),
+            estimate: within(estimate, lower, upper),
             nodes: evaluated,
             complete,
             unexplored_mass: unexplored.clamp(0.0, 1.0),
             pruned,
+            out_of_time,
         }))
     }
 }

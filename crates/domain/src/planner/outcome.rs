@@ -51,6 +51,9 @@ pub struct Plan {
     pub unexplored_mass: f64,
     /// Links of the chosen action whose state was enumerated (not ε-fixed).
     pub uncertain_links: u32,
+    /// The planning-time budget ran out: the search or the chosen action's refinement
+    /// stopped early; the action is the best found so far and its interval is rigorous.
+    pub budget_exhausted: bool,
 }
 
 /// Why planning failed.
@@ -93,11 +96,16 @@ pub struct CostEstimate {
     /// Refinement stopped early because the lower bound exceeded the caller's bar (see
     /// `expected_cost_below`): the interval is rigorous but wider than the target.
     pub pruned: bool,
+    /// Refinement stopped because the planning-time budget ran out: the interval is
+    /// rigorous but may be wider than the target.
+    pub budget_exhausted: bool,
 }
 
 /// What an enumeration summed: Σ mass·cost and Σ mass over the evaluated states, and the mass
 /// left out (ε-links' deviations plus any cut).
 pub(super) struct Enumerated {
+    /// Stopped early because the planning-time budget ran out.
+    pub out_of_time: bool,
     pub weighted: f64,
     pub explored: f64,
     pub missing: f64,
@@ -108,10 +116,14 @@ pub(super) struct Enumerated {
 
 /// The interval [Σ p·c + m·C_all, Σ p·c + m·C_none] and the explored states' renormalised mean.
 pub(super) fn enumerated_estimate(sums: Enumerated, cost_all: f64, cost_none: f64) -> CostEstimate {
-    let lower = sums.weighted + sums.missing * cost_all;
-    let upper = sums.weighted + sums.missing * cost_none;
+    // C_all ≤ C_none, up to rounding: take the hull, so that the interval stays one.
+    let (lower, upper) = (
+        sums.weighted + sums.missing * cost_all,
+        sums.weighted + sums.missing * cost_none,
+    );
+    let (lower, upper) = (lower.min(upper), lower.max(upper));
     let expected = if sums.explored > 0.0 {
-        (sums.weighted / sums.explored).clamp(lower, upper)
+        within(sums.weighted / sums.explored, lower, upper)
     } else {
         0.5 * (lower + upper)
     };
@@ -127,7 +139,15 @@ pub(super) fn enumerated_estimate(sums: Enumerated, cost_all: f64, cost_none: f6
         unexplored_mass: sums.missing,
         uncertain_links: sums.uncertain_links,
         pruned: false,
+        budget_exhausted: sums.out_of_time,
     }
+}
+
+/// `value` limited to `[lo, hi]`. Not `f64::clamp`, which panics when rounding leaves `lo` a
+/// hair above `hi` or a bound is NaN (the fuzzer found `min = 0.4700000000000001, max =
+/// 0.47000000000000003`): then the result is `lo`, and a NaN bound is ignored.
+pub(super) fn within(value: f64, lo: f64, hi: f64) -> f64 {
+    value.min(hi).max(lo)
 }
 
 /// A link probability worth enumerating or branching on: min(p, 1 − p) is positive and at least ε.

@@ -1,6 +1,8 @@
 //! [`plan`]: the followers' joint action of least expected cost (eq. 20) or the baseline's,
 //! from the link predictions, the expectation methods and the action search.
 
+use std::time::Instant;
+
 use nalgebra::Vector2;
 
 use super::cost::PredictedPrior;
@@ -28,6 +30,10 @@ pub fn plan(
     options: &PlanOptions,
     cancel: &Cancel,
 ) -> Result<Plan, PlanError> {
+    // The budget counts from here; `checked_add`: an absurd budget is no budget.
+    let stop_at = options
+        .planning_time
+        .and_then(|budget| Instant::now().checked_add(budget));
     validate(problem)?;
     cancel.check()?;
     let team = &problem.team;
@@ -39,6 +45,7 @@ pub fn plan(
         delta: options.delta,
         state_budget: options.state_budget,
         screen: false,
+        stop_at,
     };
     // Candidates are compared on screened estimates; only the chosen one is refined.
     let screen_options = StateOptions {
@@ -71,6 +78,7 @@ pub fn plan(
     let mut states_evaluated = table.as_ref().map_or(0, StateCostTable::states);
     let mut baseline_actions = 0u64;
     let mut table_actions = 0usize;
+    let mut search_cut = false;
     let seen = {
         let evaluate = |joint: &[usize], bar: Option<f64>| {
             if let Some(table) = &mut table {
@@ -92,20 +100,25 @@ pub fn plan(
             Ok(estimate)
         };
         if exhaustive {
-            let mut memo = search::Memo::for_exhaustive(evaluate, followers.len(), action_count);
+            let mut memo = search::Memo::for_exhaustive(evaluate, followers.len(), action_count)
+                .until(stop_at);
             memo.exhaustive(followers.len(), action_count)?;
+            search_cut = memo.out_of_time;
             memo.seen
         } else {
-            let mut memo = search::Memo::new(evaluate);
+            let mut memo = search::Memo::new(evaluate).until(stop_at);
             let mut seeds = vec![all_stay.clone()];
             if options.policy == Policy::ExpectedCost {
-                let (seed, evaluated) = baseline_descent(problem, &prior, &all_stay, cancel)?;
+                let (seed, evaluated, cut) =
+                    baseline_descent(problem, &prior, &all_stay, stop_at, cancel)?;
                 baseline_actions = evaluated;
+                search_cut |= cut;
                 seeds.push(seed);
             }
             for seed in seeds {
                 memo.descend(&seed, action_count)?;
             }
+            search_cut |= memo.out_of_time;
             memo.seen
         }
     };
@@ -144,19 +157,21 @@ pub fn plan(
         cost_lower: estimate.lower,
         cost_upper: estimate.upper,
         cost_exact: estimate.exact,
-        actions_exhaustive: exhaustive,
+        actions_exhaustive: exhaustive && !search_cut,
         states_evaluated,
         actions_evaluated: seen.len() as u64 + baseline_actions,
         links,
         tied_actions,
         unexplored_mass: estimate.unexplored_mass,
         uncertain_links: estimate.uncertain_links as u32,
+        budget_exhausted: search_cut || estimate.budget_exhausted,
     };
     tracing::debug!(
         actions = plan.actions_evaluated,
         states = plan.states_evaluated,
         exhaustive,
         exact = plan.cost_exact,
+        budget_exhausted = plan.budget_exhausted,
         "planned"
     );
     Ok(plan)
@@ -231,8 +246,9 @@ fn baseline_descent(
     problem: &PlanningProblem,
     prior: &PredictedPrior,
     start: &[usize],
+    stop_at: Option<Instant>,
     cancel: &Cancel,
-) -> Result<(Vec<usize>, u64), PlanError> {
+) -> Result<(Vec<usize>, u64, bool), PlanError> {
     let mut predictor = LinkPredictor::new(
         &problem.team,
         problem.model,
@@ -246,13 +262,15 @@ fn baseline_descent(
         delta: 0.0,
         state_budget: 1,
         screen: false,
+        stop_at: None,
     };
     let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
         cancel.check()?;
         evaluate_joint_below(&mut predictor, prior, joint, &options, bar, cancel)
-    });
+    })
+    .until(stop_at);
     let end = memo.descend(start, problem.follower_actions.len())?;
-    Ok((end, memo.seen.len() as u64))
+    Ok((end, memo.seen.len() as u64, memo.out_of_time))
 }
 
 /// Shape and value checks the planner relies on (the service validates earlier too).

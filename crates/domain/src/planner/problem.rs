@@ -1,6 +1,8 @@
 //! What a plan is asked: the problem (team belief, range, measurement model, actions) and
 //! the options (policy, link prediction, budgets, tie-break).
 
+use std::time::{Duration, Instant};
+
 use nalgebra::Vector2;
 
 use crate::belief::TeamBelief;
@@ -79,6 +81,11 @@ pub struct PlanOptions {
     pub action_budget: usize,
     /// How ties between joint actions of equal expected cost are broken.
     pub tie_break: TieBreak,
+    /// Planning-time budget: once it has passed, the search evaluates no further joint
+    /// action and the chosen one's refinement stops; the plan is the best action found so far
+    /// with its rigorous interval (`Plan::budget_exhausted`). `None`: no budget (the
+    /// caller's deadline, through [`crate::cancel::Cancel`], stays the hard limit).
+    pub planning_time: Option<Duration>,
 }
 
 impl Default for PlanOptions {
@@ -92,6 +99,7 @@ impl Default for PlanOptions {
             state_budget: 4096,
             action_budget: 625,
             tie_break: TieBreak::First,
+            planning_time: None,
         }
     }
 }
@@ -110,4 +118,14 @@ pub struct StateOptions {
     /// its root — closed-form bounds and the second-order estimate — whatever the budget.
     /// The enumeration of few uncertain links is unaffected.
     pub screen: bool,
+    /// Refinement stops at this instant (the plan's time budget) with the bounds it has,
+    /// which stay rigorous; `None`: no time limit.
+    pub stop_at: Option<Instant>,
+}
+
+impl StateOptions {
+    /// The time budget has run out.
+    pub fn out_of_time(&self) -> bool {
+        self.stop_at.is_some_and(|at| Instant::now() >= at)
+    }
 }

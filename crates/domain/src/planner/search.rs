@@ -7,6 +7,7 @@
 //! Ties are decided by [`super::outcome`]'s tolerance; [`choose`] breaks them.
 
 use std::collections::BTreeMap;
+use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -123,6 +124,11 @@ impl Seen {
 pub(super) struct Memo<F> {
     pub evaluate: F,
     pub seen: Seen,
+    /// The planning-time budget's end: no new joint action is evaluated after it (at least
+    /// one always is, so that there is an answer).
+    pub stop_at: Option<Instant>,
+    /// The search stopped because the budget ran out.
+    pub out_of_time: bool,
 }
 
 impl<F> Memo<F>
@@ -134,6 +140,8 @@ where
         Self {
             evaluate,
             seen: Seen::Sparse(BTreeMap::new()),
+            stop_at: None,
+            out_of_time: false,
         }
     }
 
@@ -156,7 +164,26 @@ where
                 slots: vec![None; total],
                 filled: 0,
             },
+            stop_at: None,
+            out_of_time: false,
         }
+    }
+
+    /// Stops the search at the planning-time budget's end.
+    pub(super) fn until(mut self, stop_at: Option<Instant>) -> Self {
+        self.stop_at = stop_at;
+        self
+    }
+
+    /// The budget has run out (and something has been evaluated): the search stops here.
+    fn time_is_up(&mut self) -> bool {
+        if !self.out_of_time
+            && self.seen.len() > 0
+            && self.stop_at.is_some_and(|at| Instant::now() >= at)
+        {
+            self.out_of_time = true;
+        }
+        self.out_of_time
     }
 
     /// The estimate of `joint`, refined at least until it is final or beyond `bar`
@@ -187,6 +214,9 @@ where
         // The least first-pass upper bound: the best action costs at most this.
         let mut best_upper = f64::INFINITY;
         'enumerate: loop {
+            if self.time_is_up() {
+                return Ok(());
+            }
             let root = self.get(&joint, Some(f64::NEG_INFINITY))?;
             best_upper = best_upper.min(root.upper);
             // Increment the last digit first: lexicographic order.
@@ -212,7 +242,7 @@ where
         let mut all: Vec<(f64, Joint)> = self.seen.iter().map(|(j, e)| (e.lower, j)).collect();
         all.sort_by(|x, y| x.0.total_cmp(&y.0).then_with(|| x.1.cmp(&y.1)));
         for (lower, joint) in all {
-            if beyond(lower, best_upper) {
+            if beyond(lower, best_upper) || self.time_is_up() {
                 break;
             }
             let estimate = self.get(&joint, Some(best_upper))?;
@@ -239,6 +269,9 @@ where
             for f in 0..current.len() {
                 let mut best = (current[f], current_cost);
                 for a in 0..actions {
+                    if self.time_is_up() {
+                        return Ok(current);
+                    }
                     let mut candidate = current.clone();
                     candidate[f] = a;
                     // Refined only until it is known not to beat the best so far.
@@ -266,15 +299,19 @@ where
 /// it. Pruned estimates are left out: their lower bound is beyond a final estimate's upper
 /// bound.
 pub(super) fn choose(seen: &Seen, tie_break: TieBreak) -> (Vec<usize>, CostEstimate, u32) {
+    // A search cut short by its time budget may hold pruned estimates only (the exhaustive
+    // search's first pass): then the choice is among them, by their estimates.
+    let final_only = seen.estimates().any(|e| !e.pruned);
+    let candidate = |e: &CostEstimate| !(final_only && e.pruned);
     let min = seen
         .estimates()
-        .filter(|e| !e.pruned)
+        .filter(|e| candidate(e))
         .map(|e| e.expected)
         .fold(f64::INFINITY, f64::min);
     // `iter` is in enumeration order.
     let tied: Vec<(Joint, CostEstimate)> = seen
         .iter()
-        .filter(|(_, e)| !e.pruned && ties(e.expected, min))
+        .filter(|(_, e)| candidate(e) && ties(e.expected, min))
         .map(|(k, e)| (k, *e))
         .collect();
     let pick = match tie_break {
@@ -299,6 +336,7 @@ mod tests {
             unexplored_mass: 0.0,
             uncertain_links: 0,
             pruned: false,
+            budget_exhausted: false,
         }
     }
 

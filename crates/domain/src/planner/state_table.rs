@@ -13,7 +13,9 @@
 //! to rounding.
 
 use super::cost::PredictedPrior;
-use super::outcome::{CostEstimate, Enumerated, enumerated_estimate, is_uncertain_probability};
+use super::outcome::{
+    CostEstimate, Enumerated, enumerated_estimate, is_uncertain_probability, within,
+};
 use super::problem::StateOptions;
 use super::state_walk::walk_states;
 use crate::measurement::LinkJacobian;
@@ -67,7 +69,7 @@ impl StateCostTable {
             if !c.is_finite() {
                 return None;
             }
-            *c = c.clamp(all, none);
+            *c = within(*c, all, none);
         }
         Some(Self {
             scratch: Vec::with_capacity(costs.len() / 2),
@@ -113,6 +115,7 @@ impl StateCostTable {
         let (all, none) = (self.costs[self.costs.len() - 1], self.costs[0]);
         enumerated_estimate(
             Enumerated {
+                out_of_time: false,
                 weighted: kept * value,
                 explored: kept,
                 missing: -fixed_log_mode.exp_m1(),

@@ -25,6 +25,7 @@ use super::cost::PredictedPrior;
 use super::kalman::leader_cost;
 use super::outcome::{
     CostEstimate, Enumerated, PlanError, beyond, enumerated_estimate, is_uncertain_probability,
+    within,
 };
 use super::problem::StateOptions;
 use super::state_walk::walk_states;
@@ -127,6 +128,7 @@ pub fn expected_cost_below(
             unexplored_mass: 1.0,
             uncertain_links: branchable,
             pruned: true,
+            budget_exhausted: false,
         });
     }
     if enumerate
@@ -284,12 +286,13 @@ fn tree_estimate(
             options.state_budget.max(1) as u64
         },
         bar,
+        stop_at: options.stop_at,
     };
     let Some(result) = problem.refine(&rules, cancel)? else {
         return Ok(None);
     };
     Ok(Some(CostEstimate {
-        expected: result.estimate.clamp(result.lower, result.upper),
+        expected: within(result.estimate, result.lower, result.upper),
         lower: result.lower,
         upper: result.upper,
         // As for the enumeration: every leaf complete and no ε-link's deviation bounded.
@@ -298,6 +301,7 @@ fn tree_estimate(
         unexplored_mass: result.unexplored_mass,
         uncertain_links: problem.branchable(),
         pruned: result.pruned,
+        budget_exhausted: result.out_of_time,
     }))
 }
 
@@ -347,7 +351,7 @@ fn enumerate_depth_first(
             .enumerate()
             .map(|(i, &(_, p))| if state >> i & 1 == 1 { p } else { 1.0 - p })
             .product();
-        weighted += mass * cost.clamp(cost_all, cost_none);
+        weighted += mass * within(cost, cost_all, cost_none);
         explored += mass;
         Ok(())
     };
@@ -357,6 +361,7 @@ fn enumerate_depth_first(
     let fixed_mode_mass = fixed_log_mode.exp();
     Ok(Some(enumerated_estimate(
         Enumerated {
+            out_of_time: false,
             weighted: fixed_mode_mass * weighted,
             explored: fixed_mode_mass * explored,
             missing: -fixed_log_mode.exp_m1(),
@@ -425,7 +430,7 @@ fn enumerate_states(
                 .map(|(j, _)| j),
         )
         .map_err(numerical)?;
-    let cost_mode = prior.leader_trace(&p_mode).clamp(cost_all, cost_none);
+    let cost_mode = within(prior.leader_trace(&p_mode), cost_all, cost_none);
 
     // Stacked H_U P_mode (rows_total × dim), W = H_U P H_Uᵀ, V = H_U P Lᵀ.
     let dim = prior.covariance.nrows();
@@ -467,7 +472,7 @@ fn enumerate_states(
                     .map_err(numerical)?
             }
         };
-        Ok(cost.clamp(cost_all, cost_none))
+        Ok(within(cost, cost_all, cost_none))
     };
 
     let mut explored = 0.0; // uncertain-state mass explored
@@ -484,11 +489,16 @@ fn enumerate_states(
     }
     let unexplored = |explored: f64| fixed_neglected + fixed_mode_mass * (1.0 - explored).max(0.0);
     let budget = options.state_budget.max(1) as u64;
+    let mut out_of_time = false;
     while unexplored(explored) > options.delta && states < budget {
-        let Some(entry) = heap.pop() else { break };
         if states.is_multiple_of(256) {
             cancel.check()?;
+            if options.out_of_time() {
+                out_of_time = !heap.is_empty();
+                break;
+            }
         }
+        let Some(entry) = heap.pop() else { break };
         let mass = uncertain_mode_mass
             * entry
                 .flips
@@ -526,6 +536,7 @@ fn enumerate_states(
     };
     Ok(enumerated_estimate(
         Enumerated {
+            out_of_time,
             weighted: fixed_mode_mass * weighted,
             explored: fixed_mode_mass * explored,
             missing,
@@ -701,6 +712,7 @@ mod tests {
                     delta: 0.0,
                     state_budget: usize::MAX,
                     screen: false,
+                    stop_at: None,
                 };
                 let cancel = Cancel::never();
                 let walk =

@@ -80,6 +80,7 @@ fn root_bounds_bracket_the_exact_expectation() {
                     delta: 0.0,
                     state_budget: 1,
                     screen: false,
+                    stop_at: None,
                 },
             );
             assert_eq!(est.states_evaluated, 1);
@@ -112,6 +113,7 @@ fn cut_trees_contain_the_exact_expectation() {
                 delta: [0.0, 1e-3, 1e-2][case % 3],
                 state_budget: rng.random_range(3..60),
                 screen: false,
+                stop_at: None,
             };
             let est = estimate(&t, &model, &probs, &options);
             let slack = 1e-12 * brute;
@@ -145,6 +147,7 @@ fn fully_expanded_tree_equals_brute_force() {
                     delta: 1e-300,
                     state_budget: usize::MAX,
                     screen: false,
+                    stop_at: None,
                 },
             );
             assert!(est.exact, "{model:?}");
@@ -172,6 +175,7 @@ fn a_pruned_estimate_is_beyond_its_bar_and_still_rigorous() {
         delta: 1e-6,
         state_budget: 4096,
         screen: false,
+        stop_at: None,
     };
     let jac = link_jacobians(&t, &model);
     let bar = 0.5 * brute;
@@ -244,6 +248,7 @@ fn root_bounds_bracket_brute_force_on_varied_teams_and_beat_jensen() {
                 delta: 1e-3,
                 state_budget: 1,
                 screen: false,
+                stop_at: None,
             },
         );
         let slack = 1e-11 * brute;

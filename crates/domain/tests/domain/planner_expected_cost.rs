@@ -13,6 +13,7 @@ const NO_CUT: StateOptions = StateOptions {
     delta: 0.0,
     state_budget: usize::MAX,
     screen: false,
+    stop_at: None,
 };
 
 /// 1 leader (robot 0), 1 follower (robot 1), 1 anchor, linear model, independent isotropic
@@ -169,6 +170,7 @@ fn interval_contains_brute_force_when_states_are_cut() {
                 delta,
                 state_budget: budget,
                 screen: false,
+                stop_at: None,
             };
             let est = expected_cost(
                 &prior,
@@ -207,6 +209,7 @@ fn epsilon_fixing_keeps_the_neglected_mass_inside_the_interval() {
         delta: 0.0,
         state_budget: usize::MAX,
         screen: false,
+        stop_at: None,
     };
     let est = expected_cost(
         &prior,

@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use crate::support::{correlate, team};
 use clamp_domain::belief::Role;
@@ -354,4 +354,64 @@ fn a_plan_with_epsilon_fixed_links_is_not_called_exact() {
     let p = plan(&problem, &summed, &Cancel::never()).unwrap();
     assert!(p.cost_exact && p.unexplored_mass == 0.0, "{p:?}");
     assert!((p.cost_upper - p.cost_lower).abs() <= 1e-12 * p.cost_upper);
+}
+
+/// Two leaders, four followers (625 joint actions, exhaustive) and three anchors on a 3 m grid.
+fn grid_problem() -> PlanningProblem {
+    let t = team(
+        &[
+            (0.0, 0.0, Role::Leader),
+            (3.0, 0.0, Role::Follower),
+            (6.0, 0.0, Role::Follower),
+            (0.0, 3.0, Role::Follower),
+            (3.0, 3.0, Role::Leader),
+            (6.0, 3.0, Role::Follower),
+        ],
+        &[(0.0, 6.0), (3.0, 6.0), (6.0, 6.0)],
+        0.2,
+        0.04,
+    );
+    PlanningProblem {
+        team: t,
+        range: 5.0,
+        model: linear(),
+        follower_actions: default_follower_actions(),
+    }
+}
+
+/// A zero planning-time budget stops the search after its first joint action and the
+/// refinement at once: the plan says so, its interval is still an interval around its
+/// estimate, and it is no narrower than the unbudgeted plan's.
+#[test]
+fn an_exhausted_planning_time_budget_answers_the_best_so_far() {
+    let problem = grid_problem();
+    let full = plan(&problem, &PlanOptions::default(), &Cancel::never()).unwrap();
+    assert!(!full.budget_exhausted && full.actions_exhaustive);
+    assert_eq!(full.actions_evaluated, 625);
+    let rushed = PlanOptions {
+        planning_time: Some(Duration::ZERO),
+        ..PlanOptions::default()
+    };
+    let p = plan(&problem, &rushed, &Cancel::never()).unwrap();
+    assert!(p.budget_exhausted, "{p:?}");
+    assert!(!p.actions_exhaustive, "the search was cut");
+    assert!(p.actions_evaluated < 625, "{}", p.actions_evaluated);
+    assert_eq!(p.follower_controls.len(), 4);
+    assert!(
+        p.cost_lower <= p.expected_cost && p.expected_cost <= p.cost_upper,
+        "{p:?}"
+    );
+    assert!(p.cost_upper - p.cost_lower >= full.cost_upper - full.cost_lower);
+}
+
+/// A budget that does not run out changes nothing.
+#[test]
+fn an_ample_planning_time_budget_gives_the_unbudgeted_plan() {
+    let problem = grid_problem();
+    let full = plan(&problem, &PlanOptions::default(), &Cancel::never()).unwrap();
+    let ample = PlanOptions {
+        planning_time: Some(Duration::from_secs(3600)),
+        ..PlanOptions::default()
+    };
+    assert_eq!(plan(&problem, &ample, &Cancel::never()).unwrap(), full);
 }

@@ -35,6 +35,7 @@ const NO_EPSILON: StateOptions = StateOptions {
     delta: 0.0,
     state_budget: usize::MAX,
     screen: false,
+    stop_at: None,
 };
 
 /// Two leaders, one follower, one anchor, correlated prior: 6 links, 64 states. Against

@@ -22,59 +22,60 @@ _runtime_version.ValidateProtobufRuntimeVersion(
 _sym_db = _symbol_database.Default()
 
 
+from google.protobuf import duration_pb2 as google_dot_protobuf_dot_duration__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16\x63lamp/v1/planner.proto\x12\x08\x63lamp.v1\"\x1c\n\x04Vec2\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"*\n\x04\x43ov2\x12\n\n\x02xx\x18\x01 \x01(\x01\x12\n\n\x02xy\x18\x02 \x01(\x01\x12\n\n\x02yy\x18\x03 \x01(\x01\"6\n\x04Mat2\x12\n\n\x02xx\x18\x01 \x01(\x01\x12\n\n\x02xy\x18\x02 \x01(\x01\x12\n\n\x02yx\x18\x03 \x01(\x01\x12\n\n\x02yy\x18\x04 \x01(\x01\"\x94\x01\n\tNodeState\x12\x1c\n\x04mean\x18\x01 \x01(\x0b\x32\x0e.clamp.v1.Vec2\x12\"\n\ncovariance\x18\x02 \x01(\x0b\x32\x0e.clamp.v1.Cov2\x12\x1f\n\x07\x63ontrol\x18\x03 \x01(\x0b\x32\x0e.clamp.v1.Vec2\x12$\n\x0cmotion_noise\x18\x04 \x01(\x0b\x32\x0e.clamp.v1.Cov2\"\x84\x01\n\tLinkQuery\x12\x1e\n\x01\x61\x18\x01 \x01(\x0b\x32\x13.clamp.v1.NodeState\x12\x1e\n\x01\x62\x18\x02 \x01(\x0b\x32\x13.clamp.v1.NodeState\x12\r\n\x05range\x18\x03 \x01(\x01\x12(\n\x10\x63ross_covariance\x18\x04 \x01(\x0b\x32\x0e.clamp.v1.Mat2\"\xdb\x01\n\x1aPredictConnectivityRequest\x12\"\n\x05links\x18\x01 \x03(\x0b\x32\x13.clamp.v1.LinkQuery\x12*\n\x06method\x18\x02 \x01(\x0e\x32\x1a.clamp.v1.PredictionMethod\x12\x15\n\rseries_degree\x18\x03 \x01(\r\x12\x1b\n\x13monte_carlo_samples\x18\x04 \x01(\r\x12\x0c\n\x04seed\x18\x05 \x01(\x04\x12+\n\x0clink_columns\x18\x06 \x01(\x0b\x32\x15.clamp.v1.LinkColumns\"\xe4\x04\n\x0bLinkColumns\x12\r\n\x05range\x18\x01 \x03(\x01\x12\x10\n\x08\x61_mean_x\x18\x02 \x03(\x01\x12\x10\n\x08\x61_mean_y\x18\x03 \x03(\x01\x12\x17\n\x0f\x61_covariance_xx\x18\x04 \x03(\x01\x12\x17\n\x0f\x61_covariance_xy\x18\x05 \x03(\x01\x12\x17\n\x0f\x61_covariance_yy\x18\x06 \x03(\x01\x12\x13\n\x0b\x61_control_x\x18\x07 \x03(\x01\x12\x13\n\x0b\x61_control_y\x18\x08 \x03(\x01\x12\x19\n\x11\x61_motion_noise_xx\x18\t \x03(\x01\x12\x19\n\x11\x61_motion_noise_xy\x18\n \x03(\x01\x12\x19\n\x11\x61_motion_noise_yy\x18\x0b \x03(\x01\x12\x10\n\x08\x62_mean_x\x18\x0c \x03(\x01\x12\x10\n\x08\x62_mean_y\x18\r \x03(\x01\x12\x17\n\x0f\x62_covariance_xx\x18\x0e \x03(\x01\x12\x17\n\x0f\x62_covariance_xy\x18\x0f \x03(\x01\x12\x17\n\x0f\x62_covariance_yy\x18\x10 \x03(\x01\x12\x13\n\x0b\x62_control_x\x18\x11 \x03(\x01\x12\x13\n\x0b\x62_control_y\x18\x12 \x03(\x01\x12\x19\n\x11\x62_motion_noise_xx\x18\x13 \x03(\x01\x12\x19\n\x11\x62_motion_noise_xy\x18\x14 \x03(\x01\x12\x19\n\x11\x62_motion_noise_yy\x18\x15 \x03(\x01\x12\x1b\n\x13\x63ross_covariance_xx\x18\x16 \x03(\x01\x12\x1b\n\x13\x63ross_covariance_xy\x18\x17 \x03(\x01\x12\x1b\n\x13\x63ross_covariance_yx\x18\x18 \x03(\x01\x12\x1b\n\x13\x63ross_covariance_yy\x18\x19 \x03(\x01\"i\n\x11PredictionColumns\x12\x13\n\x0bprobability\x18\x01 \x03(\x01\x12\x15\n\rmean_distance\x18\x02 \x03(\x01\x12(\n\nregulation\x18\x03 \x03(\x0e\x32\x14.clamp.v1.Regulation\"\x8e\x01\n\x0eLinkPrediction\x12\x13\n\x0bprobability\x18\x01 \x01(\x01\x12\x15\n\rmean_distance\x18\x02 \x01(\x01\x12(\n\nregulation\x18\x03 \x01(\x0e\x32\x14.clamp.v1.Regulation\x12\x17\n\nraw_series\x18\x04 \x01(\x01H\x00\x88\x01\x01\x42\r\n\x0b_raw_series\"\x7f\n\x1bPredictConnectivityResponse\x12\'\n\x05links\x18\x01 \x03(\x0b\x32\x18.clamp.v1.LinkPrediction\x12\x37\n\x12prediction_columns\x18\x02 \x01(\x0b\x32\x1b.clamp.v1.PredictionColumns\"\x96\x01\n\x05Robot\x12\n\n\x02id\x18\x01 \x01(\t\x12\x1c\n\x04role\x18\x02 \x01(\x0e\x32\x0e.clamp.v1.Role\x12\x1c\n\x04mean\x18\x03 \x01(\x0b\x32\x0e.clamp.v1.Vec2\x12$\n\x0cmotion_noise\x18\x04 \x01(\x0b\x32\x0e.clamp.v1.Cov2\x12\x1f\n\x07\x63ontrol\x18\x05 \x01(\x0b\x32\x0e.clamp.v1.Vec2\"6\n\x06\x41nchor\x12\n\n\x02id\x18\x01 \x01(\t\x12 \n\x08position\x18\x02 \x01(\x0b\x32\x0e.clamp.v1.Vec2\"\x80\x05\n\x14PlanFollowersRequest\x12\x1f\n\x06robots\x18\x01 \x03(\x0b\x32\x0f.clamp.v1.Robot\x12!\n\x07\x61nchors\x18\x02 \x03(\x0b\x32\x10.clamp.v1.Anchor\x12\x12\n\ncovariance\x18\x03 \x03(\x01\x12\r\n\x05range\x18\x04 \x01(\x01\x12\x35\n\x11measurement_model\x18\x05 \x01(\x0e\x32\x1a.clamp.v1.MeasurementModel\x12/\n\x17relative_position_noise\x18\x06 \x01(\x0b\x32\x0e.clamp.v1.Cov2\x12\x1c\n\x14range_noise_variance\x18\x07 \x01(\x01\x12(\n\x10\x66ollower_actions\x18\x08 \x03(\x0b\x32\x0e.clamp.v1.Vec2\x12\x35\n\x11prediction_method\x18\t \x01(\x0e\x32\x1a.clamp.v1.PredictionMethod\x12(\n\x06policy\x18\n \x01(\x0e\x32\x18.clamp.v1.PlanningPolicy\x12\x15\n\rseries_degree\x18\x0b \x01(\r\x12\x1b\n\x13monte_carlo_samples\x18\x0c \x01(\r\x12\x0c\n\x04seed\x18\r \x01(\x04\x12\x14\n\x07\x65psilon\x18\x0e \x01(\x01H\x00\x88\x01\x01\x12\x12\n\x05\x64\x65lta\x18\x0f \x01(\x01H\x01\x88\x01\x01\x12\x14\n\x0cstate_budget\x18\x10 \x01(\x04\x12\x15\n\raction_budget\x18\x11 \x01(\x04\x12\x1a\n\x12\x61ssume_independent\x18\x12 \x01(\x08\x12%\n\ttie_break\x18\x13 \x01(\x0e\x32\x12.clamp.v1.TieBreakB\n\n\x08_epsilonB\x08\n\x06_delta\"D\n\x0f\x46ollowerCommand\x12\x10\n\x08robot_id\x18\x01 \x01(\t\x12\x1f\n\x07\x63ontrol\x18\x02 \x01(\x0b\x32\x0e.clamp.v1.Vec2\"Y\n\x0bPlannedLink\x12\x0e\n\x06node_a\x18\x01 \x01(\t\x12\x0e\n\x06node_b\x18\x02 \x01(\t\x12\x13\n\x0bprobability\x18\x03 \x01(\x01\x12\x15\n\rmean_distance\x18\x04 \x01(\x01\"\xb6\x02\n\x15PlanFollowersResponse\x12+\n\x08\x63ommands\x18\x01 \x03(\x0b\x32\x19.clamp.v1.FollowerCommand\x12\x15\n\rexpected_cost\x18\x02 \x01(\x01\x12\x1b\n\x13\x65xpected_cost_lower\x18\x03 \x01(\x01\x12\x1b\n\x13\x65xpected_cost_upper\x18\x04 \x01(\x01\x12\x12\n\ncost_exact\x18\x05 \x01(\x08\x12\x1a\n\x12\x61\x63tions_exhaustive\x18\x06 \x01(\x08\x12\x18\n\x10states_evaluated\x18\x07 \x01(\x04\x12\x19\n\x11\x61\x63tions_evaluated\x18\x08 \x01(\x04\x12$\n\x05links\x18\t \x03(\x0b\x32\x15.clamp.v1.PlannedLink\x12\x14\n\x0ctied_actions\x18\n \x01(\r*\xd5\x01\n\x10PredictionMethod\x12!\n\x1dPREDICTION_METHOD_UNSPECIFIED\x10\x00\x12\x1b\n\x17PREDICTION_METHOD_EXACT\x10\x01\x12\x1b\n\x17PREDICTION_METHOD_PAPER\x10\x02\x12\x1c\n\x18PREDICTION_METHOD_SERIES\x10\x03\x12!\n\x1dPREDICTION_METHOD_MONTE_CARLO\x10\x04\x12#\n\x1fPREDICTION_METHOD_MEAN_DISTANCE\x10\x05*\xbc\x01\n\nRegulation\x12\x1a\n\x16REGULATION_UNSPECIFIED\x10\x00\x12\x13\n\x0fREGULATION_NONE\x10\x01\x12\x1e\n\x1aREGULATION_THREE_DELTA_LOW\x10\x02\x12\x1f\n\x1bREGULATION_THREE_DELTA_HIGH\x10\x03\x12\x18\n\x14REGULATION_SALTATION\x10\x04\x12\"\n\x1eREGULATION_SINGULAR_COVARIANCE\x10\x05*@\n\x04Role\x12\x14\n\x10ROLE_UNSPECIFIED\x10\x00\x12\x0f\n\x0bROLE_LEADER\x10\x01\x12\x11\n\rROLE_FOLLOWER\x10\x02*{\n\x10MeasurementModel\x12!\n\x1dMEASUREMENT_MODEL_UNSPECIFIED\x10\x00\x12\'\n#MEASUREMENT_MODEL_RELATIVE_POSITION\x10\x01\x12\x1b\n\x17MEASUREMENT_MODEL_RANGE\x10\x02*w\n\x0ePlanningPolicy\x12\x1f\n\x1bPLANNING_POLICY_UNSPECIFIED\x10\x00\x12!\n\x1dPLANNING_POLICY_EXPECTED_COST\x10\x01\x12!\n\x1dPLANNING_POLICY_MEAN_DISTANCE\x10\x02*P\n\x08TieBreak\x12\x19\n\x15TIE_BREAK_UNSPECIFIED\x10\x00\x12\x13\n\x0fTIE_BREAK_FIRST\x10\x01\x12\x14\n\x10TIE_BREAK_RANDOM\x10\x02\x32\xc6\x01\n\x0ePlannerService\x12\x62\n\x13PredictConnectivity\x12$.clamp.v1.PredictConnectivityRequest\x1a%.clamp.v1.PredictConnectivityResponse\x12P\n\rPlanFollowers\x12\x1e.clamp.v1.PlanFollowersRequest\x1a\x1f.clamp.v1.PlanFollowersResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x16\x63lamp/v1/planner.proto\x12\x08\x63lamp.v1\x1a\x1egoogle/protobuf/duration.proto\"\x1c\n\x04Vec2\x12\t\n\x01x\x18\x01 \x01(\x01\x12\t\n\x01y\x18\x02 \x01(\x01\"*\n\x04\x43ov2\x12\n\n\x02xx\x18\x01 \x01(\x01\x12\n\n\x02xy\x18\x02 \x01(\x01\x12\n\n\x02yy\x18\x03 \x01(\x01\"6\n\x04Mat2\x12\n\n\x02xx\x18\x01 \x01(\x01\x12\n\n\x02xy\x18\x02 \x01(\x01\x12\n\n\x02yx\x18\x03 \x01(\x01\x12\n\n\x02yy\x18\x04 \x01(\x01\"\x94\x01\n\tNodeState\x12\x1c\n\x04mean\x18\x01 \x01(\x0b\x32\x0e.clamp.v1.Vec2\x12\"\n\ncovariance\x18\x02 \x01(\x0b\x32\x0e.clamp.v1.Cov2\x12\x1f\n\x07\x63ontrol\x18\x03 \x01(\x0b\x32\x0e.clamp.v1.Vec2\x12$\n\x0cmotion_noise\x18\x04 \x01(\x0b\x32\x0e.clamp.v1.Cov2\"\x84\x01\n\tLinkQuery\x12\x1e\n\x01\x61\x18\x01 \x01(\x0b\x32\x13.clamp.v1.NodeState\x12\x1e\n\x01\x62\x18\x02 \x01(\x0b\x32\x13.clamp.v1.NodeState\x12\r\n\x05range\x18\x03 \x01(\x01\x12(\n\x10\x63ross_covariance\x18\x04 \x01(\x0b\x32\x0e.clamp.v1.Mat2\"\xdb\x01\n\x1aPredictConnectivityRequest\x12\"\n\x05links\x18\x01 \x03(\x0b\x32\x13.clamp.v1.LinkQuery\x12*\n\x06method\x18\x02 \x01(\x0e\x32\x1a.clamp.v1.PredictionMethod\x12\x15\n\rseries_degree\x18\x03 \x01(\r\x12\x1b\n\x13monte_carlo_samples\x18\x04 \x01(\r\x12\x0c\n\x04seed\x18\x05 \x01(\x04\x12+\n\x0clink_columns\x18\x06 \x01(\x0b\x32\x15.clamp.v1.LinkColumns\"\xe4\x04\n\x0bLinkColumns\x12\r\n\x05range\x18\x01 \x03(\x01\x12\x10\n\x08\x61_mean_x\x18\x02 \x03(\x01\x12\x10\n\x08\x61_mean_y\x18\x03 \x03(\x01\x12\x17\n\x0f\x61_covariance_xx\x18\x04 \x03(\x01\x12\x17\n\x0f\x61_covariance_xy\x18\x05 \x03(\x01\x12\x17\n\x0f\x61_covariance_yy\x18\x06 \x03(\x01\x12\x13\n\x0b\x61_control_x\x18\x07 \x03(\x01\x12\x13\n\x0b\x61_control_y\x18\x08 \x03(\x01\x12\x19\n\x11\x61_motion_noise_xx\x18\t \x03(\x01\x12\x19\n\x11\x61_motion_noise_xy\x18\n \x03(\x01\x12\x19\n\x11\x61_motion_noise_yy\x18\x0b \x03(\x01\x12\x10\n\x08\x62_mean_x\x18\x0c \x03(\x01\x12\x10\n\x08\x62_mean_y\x18\r \x03(\x01\x12\x17\n\x0f\x62_covariance_xx\x18\x0e \x03(\x01\x12\x17\n\x0f\x62_covariance_xy\x18\x0f \x03(\x01\x12\x17\n\x0f\x62_covariance_yy\x18\x10 \x03(\x01\x12\x13\n\x0b\x62_control_x\x18\x11 \x03(\x01\x12\x13\n\x0b\x62_control_y\x18\x12 \x03(\x01\x12\x19\n\x11\x62_motion_noise_xx\x18\x13 \x03(\x01\x12\x19\n\x11\x62_motion_noise_xy\x18\x14 \x03(\x01\x12\x19\n\x11\x62_motion_noise_yy\x18\x15 \x03(\x01\x12\x1b\n\x13\x63ross_covariance_xx\x18\x16 \x03(\x01\x12\x1b\n\x13\x63ross_covariance_xy\x18\x17 \x03(\x01\x12\x1b\n\x13\x63ross_covariance_yx\x18\x18 \x03(\x01\x12\x1b\n\x13\x63ross_covariance_yy\x18\x19 \x03(\x01\"i\n\x11PredictionColumns\x12\x13\n\x0bprobability\x18\x01 \x03(\x01\x12\x15\n\rmean_distance\x18\x02 \x03(\x01\x12(\n\nregulation\x18\x03 \x03(\x0e\x32\x14.clamp.v1.Regulation\"\x8e\x01\n\x0eLinkPrediction\x12\x13\n\x0bprobability\x18\x01 \x01(\x01\x12\x15\n\rmean_distance\x18\x02 \x01(\x01\x12(\n\nregulation\x18\x03 \x01(\x0e\x32\x14.clamp.v1.Regulation\x12\x17\n\nraw_series\x18\x04 \x01(\x01H\x00\x88\x01\x01\x42\r\n\x0b_raw_series\"\x7f\n\x1bPredictConnectivityResponse\x12\'\n\x05links\x18\x01 \x03(\x0b\x32\x18.clamp.v1.LinkPrediction\x12\x37\n\x12prediction_columns\x18\x02 \x01(\x0b\x32\x1b.clamp.v1.PredictionColumns\"\x96\x01\n\x05Robot\x12\n\n\x02id\x18\x01 \x01(\t\x12\x1c\n\x04role\x18\x02 \x01(\x0e\x32\x0e.clamp.v1.Role\x12\x1c\n\x04mean\x18\x03 \x01(\x0b\x32\x0e.clamp.v1.Vec2\x12$\n\x0cmotion_noise\x18\x04 \x01(\x0b\x32\x0e.clamp.v1.Cov2\x12\x1f\n\x07\x63ontrol\x18\x05 \x01(\x0b\x32\x0e.clamp.v1.Vec2\"6\n\x06\x41nchor\x12\n\n\x02id\x18\x01 \x01(\t\x12 \n\x08position\x18\x02 \x01(\x0b\x32\x0e.clamp.v1.Vec2\"\xb2\x05\n\x14PlanFollowersRequest\x12\x1f\n\x06robots\x18\x01 \x03(\x0b\x32\x0f.clamp.v1.Robot\x12!\n\x07\x61nchors\x18\x02 \x03(\x0b\x32\x10.clamp.v1.Anchor\x12\x12\n\ncovariance\x18\x03 \x03(\x01\x12\r\n\x05range\x18\x04 \x01(\x01\x12\x35\n\x11measurement_model\x18\x05 \x01(\x0e\x32\x1a.clamp.v1.MeasurementModel\x12/\n\x17relative_position_noise\x18\x06 \x01(\x0b\x32\x0e.clamp.v1.Cov2\x12\x1c\n\x14range_noise_variance\x18\x07 \x01(\x01\x12(\n\x10\x66ollower_actions\x18\x08 \x03(\x0b\x32\x0e.clamp.v1.Vec2\x12\x35\n\x11prediction_method\x18\t \x01(\x0e\x32\x1a.clamp.v1.PredictionMethod\x12(\n\x06policy\x18\n \x01(\x0e\x32\x18.clamp.v1.PlanningPolicy\x12\x15\n\rseries_degree\x18\x0b \x01(\r\x12\x1b\n\x13monte_carlo_samples\x18\x0c \x01(\r\x12\x0c\n\x04seed\x18\r \x01(\x04\x12\x14\n\x07\x65psilon\x18\x0e \x01(\x01H\x00\x88\x01\x01\x12\x12\n\x05\x64\x65lta\x18\x0f \x01(\x01H\x01\x88\x01\x01\x12\x14\n\x0cstate_budget\x18\x10 \x01(\x04\x12\x15\n\raction_budget\x18\x11 \x01(\x04\x12\x1a\n\x12\x61ssume_independent\x18\x12 \x01(\x08\x12%\n\ttie_break\x18\x13 \x01(\x0e\x32\x12.clamp.v1.TieBreak\x12\x30\n\rplanning_time\x18\x14 \x01(\x0b\x32\x19.google.protobuf.DurationB\n\n\x08_epsilonB\x08\n\x06_delta\"D\n\x0f\x46ollowerCommand\x12\x10\n\x08robot_id\x18\x01 \x01(\t\x12\x1f\n\x07\x63ontrol\x18\x02 \x01(\x0b\x32\x0e.clamp.v1.Vec2\"Y\n\x0bPlannedLink\x12\x0e\n\x06node_a\x18\x01 \x01(\t\x12\x0e\n\x06node_b\x18\x02 \x01(\t\x12\x13\n\x0bprobability\x18\x03 \x01(\x01\x12\x15\n\rmean_distance\x18\x04 \x01(\x01\"\xd0\x02\n\x15PlanFollowersResponse\x12+\n\x08\x63ommands\x18\x01 \x03(\x0b\x32\x19.clamp.v1.FollowerCommand\x12\x15\n\rexpected_cost\x18\x02 \x01(\x01\x12\x1b\n\x13\x65xpected_cost_lower\x18\x03 \x01(\x01\x12\x1b\n\x13\x65xpected_cost_upper\x18\x04 \x01(\x01\x12\x12\n\ncost_exact\x18\x05 \x01(\x08\x12\x1a\n\x12\x61\x63tions_exhaustive\x18\x06 \x01(\x08\x12\x18\n\x10states_evaluated\x18\x07 \x01(\x04\x12\x19\n\x11\x61\x63tions_evaluated\x18\x08 \x01(\x04\x12$\n\x05links\x18\t \x03(\x0b\x32\x15.clamp.v1.PlannedLink\x12\x14\n\x0ctied_actions\x18\n \x01(\r\x12\x18\n\x10\x62udget_exhausted\x18\x0b \x01(\x08*\xd5\x01\n\x10PredictionMethod\x12!\n\x1dPREDICTION_METHOD_UNSPECIFIED\x10\x00\x12\x1b\n\x17PREDICTION_METHOD_EXACT\x10\x01\x12\x1b\n\x17PREDICTION_METHOD_PAPER\x10\x02\x12\x1c\n\x18PREDICTION_METHOD_SERIES\x10\x03\x12!\n\x1dPREDICTION_METHOD_MONTE_CARLO\x10\x04\x12#\n\x1fPREDICTION_METHOD_MEAN_DISTANCE\x10\x05*\xbc\x01\n\nRegulation\x12\x1a\n\x16REGULATION_UNSPECIFIED\x10\x00\x12\x13\n\x0fREGULATION_NONE\x10\x01\x12\x1e\n\x1aREGULATION_THREE_DELTA_LOW\x10\x02\x12\x1f\n\x1bREGULATION_THREE_DELTA_HIGH\x10\x03\x12\x18\n\x14REGULATION_SALTATION\x10\x04\x12\"\n\x1eREGULATION_SINGULAR_COVARIANCE\x10\x05*@\n\x04Role\x12\x14\n\x10ROLE_UNSPECIFIED\x10\x00\x12\x0f\n\x0bROLE_LEADER\x10\x01\x12\x11\n\rROLE_FOLLOWER\x10\x02*{\n\x10MeasurementModel\x12!\n\x1dMEASUREMENT_MODEL_UNSPECIFIED\x10\x00\x12\'\n#MEASUREMENT_MODEL_RELATIVE_POSITION\x10\x01\x12\x1b\n\x17MEASUREMENT_MODEL_RANGE\x10\x02*w\n\x0ePlanningPolicy\x12\x1f\n\x1bPLANNING_POLICY_UNSPECIFIED\x10\x00\x12!\n\x1dPLANNING_POLICY_EXPECTED_COST\x10\x01\x12!\n\x1dPLANNING_POLICY_MEAN_DISTANCE\x10\x02*P\n\x08TieBreak\x12\x19\n\x15TIE_BREAK_UNSPECIFIED\x10\x00\x12\x13\n\x0fTIE_BREAK_FIRST\x10\x01\x12\x14\n\x10TIE_BREAK_RANDOM\x10\x02\x32\xc6\x01\n\x0ePlannerService\x12\x62\n\x13PredictConnectivity\x12$.clamp.v1.PredictConnectivityRequest\x1a%.clamp.v1.PredictConnectivityResponse\x12P\n\rPlanFollowers\x12\x1e.clamp.v1.PlanFollowersRequest\x1a\x1f.clamp.v1.PlanFollowersResponseb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'clamp.v1.planner_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_PREDICTIONMETHOD']._serialized_start=2997
-  _globals['_PREDICTIONMETHOD']._serialized_end=3210
-  _globals['_REGULATION']._serialized_start=3213
-  _globals['_REGULATION']._serialized_end=3401
-  _globals['_ROLE']._serialized_start=3403
-  _globals['_ROLE']._serialized_end=3467
-  _globals['_MEASUREMENTMODEL']._serialized_start=3469
-  _globals['_MEASUREMENTMODEL']._serialized_end=3592
-  _globals['_PLANNINGPOLICY']._serialized_start=3594
-  _globals['_PLANNINGPOLICY']._serialized_end=3713
-  _globals['_TIEBREAK']._serialized_start=3715
-  _globals['_TIEBREAK']._serialized_end=3795
-  _globals['_VEC2']._serialized_start=36
-  _globals['_VEC2']._serialized_end=64
-  _globals['_COV2']._serialized_start=66
-  _globals['_COV2']._serialized_end=108
-  _globals['_MAT2']._serialized_start=110
-  _globals['_MAT2']._serialized_end=164
-  _globals['_NODESTATE']._serialized_start=167
-  _globals['_NODESTATE']._serialized_end=315
-  _globals['_LINKQUERY']._serialized_start=318
-  _globals['_LINKQUERY']._serialized_end=450
-  _globals['_PREDICTCONNECTIVITYREQUEST']._serialized_start=453
-  _globals['_PREDICTCONNECTIVITYREQUEST']._serialized_end=672
-  _globals['_LINKCOLUMNS']._serialized_start=675
-  _globals['_LINKCOLUMNS']._serialized_end=1287
-  _globals['_PREDICTIONCOLUMNS']._serialized_start=1289
-  _globals['_PREDICTIONCOLUMNS']._serialized_end=1394
-  _globals['_LINKPREDICTION']._serialized_start=1397
-  _globals['_LINKPREDICTION']._serialized_end=1539
-  _globals['_PREDICTCONNECTIVITYRESPONSE']._serialized_start=1541
-  _globals['_PREDICTCONNECTIVITYRESPONSE']._serialized_end=1668
-  _globals['_ROBOT']._serialized_start=1671
-  _globals['_ROBOT']._serialized_end=1821
-  _globals['_ANCHOR']._serialized_start=1823
-  _globals['_ANCHOR']._serialized_end=1877
-  _globals['_PLANFOLLOWERSREQUEST']._serialized_start=1880
-  _globals['_PLANFOLLOWERSREQUEST']._serialized_end=2520
-  _globals['_FOLLOWERCOMMAND']._serialized_start=2522
-  _globals['_FOLLOWERCOMMAND']._serialized_end=2590
-  _globals['_PLANNEDLINK']._serialized_start=2592
-  _globals['_PLANNEDLINK']._serialized_end=2681
-  _globals['_PLANFOLLOWERSRESPONSE']._serialized_start=2684
-  _globals['_PLANFOLLOWERSRESPONSE']._serialized_end=2994
-  _globals['_PLANNERSERVICE']._serialized_start=3798
-  _globals['_PLANNERSERVICE']._serialized_end=3996
+  _globals['_PREDICTIONMETHOD']._serialized_start=3105
+  _globals['_PREDICTIONMETHOD']._serialized_end=3318
+  _globals['_REGULATION']._serialized_start=3321
+  _globals['_REGULATION']._serialized_end=3509
+  _globals['_ROLE']._serialized_start=3511
+  _globals['_ROLE']._serialized_end=3575
+  _globals['_MEASUREMENTMODEL']._serialized_start=3577
+  _globals['_MEASUREMENTMODEL']._serialized_end=3700
+  _globals['_PLANNINGPOLICY']._serialized_start=3702
+  _globals['_PLANNINGPOLICY']._serialized_end=3821
+  _globals['_TIEBREAK']._serialized_start=3823
+  _globals['_TIEBREAK']._serialized_end=3903
+  _globals['_VEC2']._serialized_start=68
+  _globals['_VEC2']._serialized_end=96
+  _globals['_COV2']._serialized_start=98
+  _globals['_COV2']._serialized_end=140
+  _globals['_MAT2']._serialized_start=142
+  _globals['_MAT2']._serialized_end=196
+  _globals['_NODESTATE']._serialized_start=199
+  _globals['_NODESTATE']._serialized_end=347
+  _globals['_LINKQUERY']._serialized_start=350
+  _globals['_LINKQUERY']._serialized_end=482
+  _globals['_PREDICTCONNECTIVITYREQUEST']._serialized_start=485
+  _globals['_PREDICTCONNECTIVITYREQUEST']._serialized_end=704
+  _globals['_LINKCOLUMNS']._serialized_start=707
+  _globals['_LINKCOLUMNS']._serialized_end=1319
+  _globals['_PREDICTIONCOLUMNS']._serialized_start=1321
+  _globals['_PREDICTIONCOLUMNS']._serialized_end=1426
+  _globals['_LINKPREDICTION']._serialized_start=1429
+  _globals['_LINKPREDICTION']._serialized_end=1571
+  _globals['_PREDICTCONNECTIVITYRESPONSE']._serialized_start=1573
+  _globals['_PREDICTCONNECTIVITYRESPONSE']._serialized_end=1700
+  _globals['_ROBOT']._serialized_start=1703
+  _globals['_ROBOT']._serialized_end=1853
+  _globals['_ANCHOR']._serialized_start=1855
+  _globals['_ANCHOR']._serialized_end=1909
+  _globals['_PLANFOLLOWERSREQUEST']._serialized_start=1912
+  _globals['_PLANFOLLOWERSREQUEST']._serialized_end=2602
+  _globals['_FOLLOWERCOMMAND']._serialized_start=2604
+  _globals['_FOLLOWERCOMMAND']._serialized_end=2672
+  _globals['_PLANNEDLINK']._serialized_start=2674
+  _globals['_PLANNEDLINK']._serialized_end=2763
+  _globals['_PLANFOLLOWERSRESPONSE']._serialized_start=2766
+  _globals['_PLANFOLLOWERSRESPONSE']._serialized_end=3102
+  _globals['_PLANNERSERVICE']._serialized_start=3906
+  _globals['_PLANNERSERVICE']._serialized_end=4104
 # @@protoc_insertion_point(module_scope)

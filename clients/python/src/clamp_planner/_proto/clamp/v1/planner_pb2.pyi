@@ -11,6 +11,7 @@ every request. Units are metres and square metres throughout.
 
 from collections import abc as _abc
 from google.protobuf import descriptor as _descriptor
+from google.protobuf import duration_pb2 as _duration_pb2
 from google.protobuf import message as _message
 from google.protobuf.internal import containers as _containers
 from google.protobuf.internal import enum_type_wrapper as _enum_type_wrapper
@@ -721,6 +722,7 @@ class PlanFollowersRequest(_message.Message):
     ACTION_BUDGET_FIELD_NUMBER: _builtins.int
     ASSUME_INDEPENDENT_FIELD_NUMBER: _builtins.int
     TIE_BREAK_FIELD_NUMBER: _builtins.int
+    PLANNING_TIME_FIELD_NUMBER: _builtins.int
     range: _builtins.float
     """Range rho (m), > 0."""
     measurement_model: Global___MeasurementModel.ValueType
@@ -774,6 +776,15 @@ class PlanFollowersRequest(_message.Message):
     def follower_actions(self) -> _containers.RepeatedCompositeFieldContainer[Global___Vec2]:
         """Candidate displacements per follower; empty means N, S, E, W, Stay with 1 m steps."""
 
+    @_builtins.property
+    def planning_time(self) -> _duration_pb2.Duration:
+        """Planning-time budget. When it runs out the planner stops searching joint actions and
+        refining the chosen one's interval, and answers OK with the best joint action found so
+        far, its rigorous interval and budget_exhausted = true. Absent: no budget (the call's
+        deadline stays the hard limit: DEADLINE_EXCEEDED). Above the server's
+        max_planning_time (default 10 s), or negative: INVALID_ARGUMENT.
+        """
+
     def __init__(
         self,
         *,
@@ -796,10 +807,11 @@ class PlanFollowersRequest(_message.Message):
         action_budget: _builtins.int = ...,
         assume_independent: _builtins.bool = ...,
         tie_break: Global___TieBreak.ValueType = ...,
+        planning_time: _duration_pb2.Duration | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "delta", b"delta", "epsilon", b"epsilon", "relative_position_noise", b"relative_position_noise"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "delta", b"delta", "epsilon", b"epsilon", "planning_time", b"planning_time", "relative_position_noise", b"relative_position_noise"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "action_budget", b"action_budget", "anchors", b"anchors", "assume_independent", b"assume_independent", "covariance", b"covariance", "delta", b"delta", "epsilon", b"epsilon", "follower_actions", b"follower_actions", "measurement_model", b"measurement_model", "monte_carlo_samples", b"monte_carlo_samples", "policy", b"policy", "prediction_method", b"prediction_method", "range", b"range", "range_noise_variance", b"range_noise_variance", "relative_position_noise", b"relative_position_noise", "robots", b"robots", "seed", b"seed", "series_degree", b"series_degree", "state_budget", b"state_budget", "tie_break", b"tie_break"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "action_budget", b"action_budget", "anchors", b"anchors", "assume_independent", b"assume_independent", "covariance", b"covariance", "delta", b"delta", "epsilon", b"epsilon", "follower_actions", b"follower_actions", "measurement_model", b"measurement_model", "monte_carlo_samples", b"monte_carlo_samples", "planning_time", b"planning_time", "policy", b"policy", "prediction_method", b"prediction_method", "range", b"range", "range_noise_variance", b"range_noise_variance", "relative_position_noise", b"relative_position_noise", "robots", b"robots", "seed", b"seed", "series_degree", b"series_degree", "state_budget", b"state_budget", "tie_break", b"tie_break"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__delta: _TypeAlias = _typing.Literal["delta"]  # noqa: Y015
     _WhichOneofArgType__delta: _TypeAlias = _typing.Literal["_delta", b"_delta"]  # noqa: Y015
@@ -881,6 +893,7 @@ class PlanFollowersResponse(_message.Message):
     ACTIONS_EVALUATED_FIELD_NUMBER: _builtins.int
     LINKS_FIELD_NUMBER: _builtins.int
     TIED_ACTIONS_FIELD_NUMBER: _builtins.int
+    BUDGET_EXHAUSTED_FIELD_NUMBER: _builtins.int
     expected_cost: _builtins.float
     """Expected trace of the leaders' posterior covariance (eq. 19-20), m^2."""
     expected_cost_lower: _builtins.float
@@ -894,6 +907,8 @@ class PlanFollowersResponse(_message.Message):
     actions_evaluated: _builtins.int
     tied_actions: _builtins.int
     """Number of joint actions whose cost tied with the chosen one."""
+    budget_exhausted: _builtins.bool
+    """The request's planning_time ran out: the search or the refinement stopped early."""
     @_builtins.property
     def commands(self) -> _containers.RepeatedCompositeFieldContainer[Global___FollowerCommand]:
         """One per follower, in request order."""
@@ -915,10 +930,11 @@ class PlanFollowersResponse(_message.Message):
         actions_evaluated: _builtins.int = ...,
         links: _abc.Iterable[Global___PlannedLink] | None = ...,
         tied_actions: _builtins.int = ...,
+        budget_exhausted: _builtins.bool = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["actions_evaluated", b"actions_evaluated", "actions_exhaustive", b"actions_exhaustive", "commands", b"commands", "cost_exact", b"cost_exact", "expected_cost", b"expected_cost", "expected_cost_lower", b"expected_cost_lower", "expected_cost_upper", b"expected_cost_upper", "links", b"links", "states_evaluated", b"states_evaluated", "tied_actions", b"tied_actions"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["actions_evaluated", b"actions_evaluated", "actions_exhaustive", b"actions_exhaustive", "budget_exhausted", b"budget_exhausted", "commands", b"commands", "cost_exact", b"cost_exact", "expected_cost", b"expected_cost", "expected_cost_lower", b"expected_cost_lower", "expected_cost_upper", b"expected_cost_upper", "links", b"links", "states_evaluated", b"states_evaluated", "tied_actions", b"tied_actions"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
