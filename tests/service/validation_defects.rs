@@ -384,7 +384,12 @@ async fn the_mean_distance_of_far_apart_nodes_is_finite() {
         ..anchor_node()
     });
     diagonal.b = Some(far(0.0));
-    for method in METHODS {
+    // SERIES has no float64 value for point masses (a singular Δ covariance): refused, see
+    // a_series_without_a_float64_value_is_an_error_naming_the_link.
+    for method in METHODS
+        .into_iter()
+        .filter(|m| *m != pb::PredictionMethod::Series)
+    {
         let request = predict_request(vec![link, diagonal], method);
         let nested = predict(&server, request.clone()).await.unwrap();
         assert_eq!(nested.links[0].mean_distance, 2e200, "{method:?}");
