@@ -189,68 +189,66 @@ pub fn wire_view(plan: &Plan) -> Plan {
     }
 }
 
+/// Every column of a `LinkColumns` message with its field name, in proto order: `range`,
+/// node `a`'s ten (mean x, y; covariance xx, xy, yy; control x, y; motion noise xx, xy, yy),
+/// node `b`'s ten, then the four cross-covariance columns.
+pub fn columns_mut(c: &mut pb::LinkColumns) -> [(&'static str, &mut Vec<f64>); 25] {
+    [
+        ("range", &mut c.range),
+        ("a_mean_x", &mut c.a_mean_x),
+        ("a_mean_y", &mut c.a_mean_y),
+        ("a_covariance_xx", &mut c.a_covariance_xx),
+        ("a_covariance_xy", &mut c.a_covariance_xy),
+        ("a_covariance_yy", &mut c.a_covariance_yy),
+        ("a_control_x", &mut c.a_control_x),
+        ("a_control_y", &mut c.a_control_y),
+        ("a_motion_noise_xx", &mut c.a_motion_noise_xx),
+        ("a_motion_noise_xy", &mut c.a_motion_noise_xy),
+        ("a_motion_noise_yy", &mut c.a_motion_noise_yy),
+        ("b_mean_x", &mut c.b_mean_x),
+        ("b_mean_y", &mut c.b_mean_y),
+        ("b_covariance_xx", &mut c.b_covariance_xx),
+        ("b_covariance_xy", &mut c.b_covariance_xy),
+        ("b_covariance_yy", &mut c.b_covariance_yy),
+        ("b_control_x", &mut c.b_control_x),
+        ("b_control_y", &mut c.b_control_y),
+        ("b_motion_noise_xx", &mut c.b_motion_noise_xx),
+        ("b_motion_noise_xy", &mut c.b_motion_noise_xy),
+        ("b_motion_noise_yy", &mut c.b_motion_noise_yy),
+        ("cross_covariance_xx", &mut c.cross_covariance_xx),
+        ("cross_covariance_xy", &mut c.cross_covariance_xy),
+        ("cross_covariance_yx", &mut c.cross_covariance_yx),
+        ("cross_covariance_yy", &mut c.cross_covariance_yy),
+    ]
+}
+
 /// The columnar form of `links` (the `LinkColumns` message): every column full length, absent
 /// fields as zeros; the cross-covariance columns only if some link has one.
 pub fn columnar_links(links: &[pb::LinkQuery]) -> pb::LinkColumns {
     let mut c = pb::LinkColumns::default();
     let any_cross = links.iter().any(|l| l.cross_covariance.is_some());
     for link in links {
-        c.range.push(link.range);
-        for (node, side) in [(&link.a, 0), (&link.b, 1)] {
+        let mut values = vec![link.range];
+        for node in [&link.a, &link.b] {
             let node = node.unwrap_or_default();
-            let mean = node.mean.unwrap_or_default();
-            let covariance = node.covariance.unwrap_or_default();
-            let control = node.control.unwrap_or_default();
-            let noise = node.motion_noise.unwrap_or_default();
-            let columns = if side == 0 {
-                [
-                    &mut c.a_mean_x,
-                    &mut c.a_mean_y,
-                    &mut c.a_covariance_xx,
-                    &mut c.a_covariance_xy,
-                    &mut c.a_covariance_yy,
-                    &mut c.a_control_x,
-                    &mut c.a_control_y,
-                    &mut c.a_motion_noise_xx,
-                    &mut c.a_motion_noise_xy,
-                    &mut c.a_motion_noise_yy,
-                ]
-            } else {
-                [
-                    &mut c.b_mean_x,
-                    &mut c.b_mean_y,
-                    &mut c.b_covariance_xx,
-                    &mut c.b_covariance_xy,
-                    &mut c.b_covariance_yy,
-                    &mut c.b_control_x,
-                    &mut c.b_control_y,
-                    &mut c.b_motion_noise_xx,
-                    &mut c.b_motion_noise_xy,
-                    &mut c.b_motion_noise_yy,
-                ]
-            };
-            let values = [
-                mean.x,
-                mean.y,
-                covariance.xx,
-                covariance.xy,
-                covariance.yy,
-                control.x,
-                control.y,
-                noise.xx,
-                noise.xy,
-                noise.yy,
-            ];
-            for (column, value) in columns.into_iter().zip(values) {
-                column.push(value);
-            }
+            let (mean, cov) = (
+                node.mean.unwrap_or_default(),
+                node.covariance.unwrap_or_default(),
+            );
+            let (control, noise) = (
+                node.control.unwrap_or_default(),
+                node.motion_noise.unwrap_or_default(),
+            );
+            values.extend([mean.x, mean.y, cov.xx, cov.xy, cov.yy, control.x, control.y]);
+            values.extend([noise.xx, noise.xy, noise.yy]);
         }
         if any_cross {
             let m = link.cross_covariance.unwrap_or_default();
-            c.cross_covariance_xx.push(m.xx);
-            c.cross_covariance_xy.push(m.xy);
-            c.cross_covariance_yx.push(m.yx);
-            c.cross_covariance_yy.push(m.yy);
+            values.extend([m.xx, m.xy, m.yx, m.yy]);
+        }
+        // In columns_mut's order; without cross-covariances the last four stay empty.
+        for ((_, column), value) in columns_mut(&mut c).into_iter().zip(values) {
+            column.push(value);
         }
     }
     c

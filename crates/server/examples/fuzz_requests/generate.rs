@@ -503,24 +503,16 @@ impl<'a> Gen<'a> {
     fn mangle_columns(&mut self, c: &mut pb::LinkColumns) {
         let n = c.range.len();
         if self.rng.random_bool(0.3) {
-            let optional: [&mut Vec<f64>; 16] = [
-                &mut c.a_covariance_xx,
-                &mut c.a_covariance_xy,
-                &mut c.a_covariance_yy,
-                &mut c.a_control_x,
-                &mut c.a_control_y,
-                &mut c.a_motion_noise_xx,
-                &mut c.a_motion_noise_xy,
-                &mut c.a_motion_noise_yy,
-                &mut c.b_covariance_xx,
-                &mut c.b_covariance_xy,
-                &mut c.b_covariance_yy,
-                &mut c.b_control_x,
-                &mut c.b_control_y,
-                &mut c.b_motion_noise_xx,
-                &mut c.b_motion_noise_xy,
-                &mut c.b_motion_noise_yy,
-            ];
+            // Covariance, control and motion-noise columns may be absent (zeros).
+            let optional = clamp_api::convert::client::columns_mut(c)
+                .into_iter()
+                .filter(|(name, _)| {
+                    ["covariance", "control", "motion_noise"]
+                        .iter()
+                        .any(|part| name.contains(part))
+                        && !name.starts_with("cross")
+                })
+                .map(|(_, column)| column);
             for column in optional {
                 if self.rng.random_bool(0.3) {
                     column.clear();
@@ -528,33 +520,7 @@ impl<'a> Gen<'a> {
             }
         }
         if self.bad() {
-            let mut all: [&mut Vec<f64>; 25] = [
-                &mut c.range,
-                &mut c.a_mean_x,
-                &mut c.a_mean_y,
-                &mut c.a_covariance_xx,
-                &mut c.a_covariance_xy,
-                &mut c.a_covariance_yy,
-                &mut c.a_control_x,
-                &mut c.a_control_y,
-                &mut c.a_motion_noise_xx,
-                &mut c.a_motion_noise_xy,
-                &mut c.a_motion_noise_yy,
-                &mut c.b_mean_x,
-                &mut c.b_mean_y,
-                &mut c.b_covariance_xx,
-                &mut c.b_covariance_xy,
-                &mut c.b_covariance_yy,
-                &mut c.b_control_x,
-                &mut c.b_control_y,
-                &mut c.b_motion_noise_xx,
-                &mut c.b_motion_noise_xy,
-                &mut c.b_motion_noise_yy,
-                &mut c.cross_covariance_xx,
-                &mut c.cross_covariance_xy,
-                &mut c.cross_covariance_yx,
-                &mut c.cross_covariance_yy,
-            ];
+            let mut all = clamp_api::convert::client::columns_mut(c).map(|(_, column)| column);
             let column = &mut all[self.rng.random_range(0..25)];
             if column.is_empty() || self.rng.random_bool(0.5) {
                 column.push(self.uniform(0.0, 1.0));

@@ -914,34 +914,9 @@ fn link_numbers(link: &mut pb::LinkQuery) -> Vec<&mut f64> {
     out
 }
 
+/// The 25 columns, in proto order (`clamp_api::convert::client::columns_mut`).
 fn columns_mut(c: &mut pb::LinkColumns) -> [&mut Vec<f64>; 25] {
-    [
-        &mut c.range,
-        &mut c.a_mean_x,
-        &mut c.a_mean_y,
-        &mut c.a_covariance_xx,
-        &mut c.a_covariance_xy,
-        &mut c.a_covariance_yy,
-        &mut c.a_control_x,
-        &mut c.a_control_y,
-        &mut c.a_motion_noise_xx,
-        &mut c.a_motion_noise_xy,
-        &mut c.a_motion_noise_yy,
-        &mut c.b_mean_x,
-        &mut c.b_mean_y,
-        &mut c.b_covariance_xx,
-        &mut c.b_covariance_xy,
-        &mut c.b_covariance_yy,
-        &mut c.b_control_x,
-        &mut c.b_control_y,
-        &mut c.b_motion_noise_xx,
-        &mut c.b_motion_noise_xy,
-        &mut c.b_motion_noise_yy,
-        &mut c.cross_covariance_xx,
-        &mut c.cross_covariance_xy,
-        &mut c.cross_covariance_yx,
-        &mut c.cross_covariance_yy,
-    ]
+    clamp_api::convert::client::columns_mut(c).map(|(_, column)| column)
 }
 
 fn predict_simplifications(
