@@ -83,6 +83,13 @@ impl Writer {
         let predictions =
             clamp_server::predict_links(&input.queries, input.method, &Cancel::never(), 1)
                 .expect("never cancelled");
+        // As the handler: a SERIES link without a float64 sum makes the request a refusal.
+        if let Err(error) = convert::series_refusal(&predictions, input.method, input.columnar) {
+            self.case("predict_error", name);
+            self.write(&format!("{name}.request.binpb"), &request.encode_to_vec());
+            self.status(name, &error);
+            return;
+        }
         let response = convert::predict_response(&predictions, input.columnar, input.method);
         self.case("predict", name);
         self.write(&format!("{name}.request.binpb"), &request.encode_to_vec());

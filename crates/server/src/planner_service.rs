@@ -374,25 +374,7 @@ impl pb::planner_service_server::PlannerService for PlannerService {
                 let predictions = predict_links(&input.queries, input.method, cancel, threads)
                     .map_err(|i| errors::from_interrupted(i, Duration::ZERO, Duration::ZERO))?;
                 metrics::record_links_predicted(predictions.len());
-                // SERIES answers with the raw sum: one float64 cannot hold is an error, not a
-                // NaN or ±inf on the wire. (PAPER keeps its probability: Algorithm 1 only uses
-                // the sum's sign there, and leaves raw_series unset.)
-                if matches!(input.method, Method::Series { .. })
-                    && let Some((i, error)) = predictions
-                        .iter()
-                        .enumerate()
-                        .find_map(|(i, p)| p.series_error.as_ref().map(|e| (i, e)))
-                {
-                    let field = if input.columnar {
-                        format!("link_columns.range[{i}]")
-                    } else {
-                        format!("links[{i}]")
-                    };
-                    return Err(ServiceError::invalid(
-                        field,
-                        format!("the SERIES sum has no float64 value for this link: {error}"),
-                    ));
-                }
+                convert::series_refusal(&predictions, input.method, input.columnar)?;
                 Ok(convert::predict_response(
                     &predictions,
                     input.columnar,

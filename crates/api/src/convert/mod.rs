@@ -625,6 +625,35 @@ fn regulation(regulation: Option<link::Regulation>) -> pb::Regulation {
     }
 }
 
+/// SERIES answers with the raw sum, so a link whose sum has no float64 value is refused,
+/// naming the link, rather than answered with a NaN or ±inf. (PAPER keeps its probability:
+/// Algorithm 1 only uses the sum's sign there, and leaves `raw_series` unset.)
+pub fn series_refusal(
+    predictions: &[link::LinkPrediction],
+    method: Method,
+    columnar: bool,
+) -> Result<()> {
+    if !matches!(method, Method::Series { .. }) {
+        return Ok(());
+    }
+    let Some((i, error)) = predictions
+        .iter()
+        .enumerate()
+        .find_map(|(i, p)| p.series_error.as_ref().map(|e| (i, e)))
+    else {
+        return Ok(());
+    };
+    let field = if columnar {
+        format!("link_columns.range[{i}]")
+    } else {
+        format!("links[{i}]")
+    };
+    Err(RequestError::invalid(
+        field,
+        format!("the SERIES sum has no float64 value for this link: {error}"),
+    ))
+}
+
 /// Encodes predictions, one per query in order, in the request's form.
 pub fn predict_response(
     predictions: &[link::LinkPrediction],
