@@ -19,18 +19,6 @@ fn columnar(request: &pb::PredictConnectivityRequest) -> pb::PredictConnectivity
     }
 }
 
-async fn predict(
-    server: &TestServer,
-    request: pb::PredictConnectivityRequest,
-) -> Result<pb::PredictConnectivityResponse, tonic::Status> {
-    server
-        .client
-        .clone()
-        .predict_connectivity(request)
-        .await
-        .map(|r| r.into_inner())
-}
-
 /// Compares a columnar answer with the nested answer to the same links.
 fn assert_same(
     nested: &pb::PredictConnectivityResponse,
@@ -83,8 +71,8 @@ async fn columns_answer_what_nested_links_answer_for_every_method() {
         let mut request = predict_request(links.clone(), method);
         request.seed = 9;
         request.monte_carlo_samples = 2000;
-        let nested = predict(&server, request.clone()).await.unwrap();
-        let columns = predict(&server, columnar(&request)).await.unwrap();
+        let nested = server.predict(request.clone()).await.unwrap();
+        let columns = server.predict(columnar(&request)).await.unwrap();
         assert_same(&nested, &columns, method == pb::PredictionMethod::Paper);
     }
     server.stop().await;
@@ -106,8 +94,8 @@ async fn a_big_batch_split_over_threads_answers_like_the_nested_form() {
         };
         let mut request = pool[0].clone();
         request.monte_carlo_samples = 20;
-        let nested = predict(&server, request.clone()).await.unwrap();
-        let columns = predict(&server, columnar(&request)).await.unwrap();
+        let nested = server.predict(request.clone()).await.unwrap();
+        let columns = server.predict(columnar(&request)).await.unwrap();
         assert_same(&nested, &columns, false);
     }
     server.stop().await;
@@ -228,9 +216,7 @@ async fn malformed_columns_are_invalid_argument_naming_column_and_link() {
     for (mutate, code, parts) in cases {
         let mut request = good.clone();
         mutate(&mut request);
-        let status = predict(&server, request)
-            .await
-            .expect_err("must be refused");
+        let status = server.predict(request).await.expect_err("must be refused");
         assert_eq!(status.code(), code, "{status:?}");
         for part in parts {
             assert!(
@@ -263,7 +249,7 @@ async fn malformed_columns_are_invalid_argument_naming_column_and_link() {
     ] {
         column.clear();
     }
-    let answer = predict(&server, anchors_only).await.unwrap();
+    let answer = server.predict(anchors_only).await.unwrap();
     let p = answer.prediction_columns.unwrap().probability;
     // Point masses: connected iff the mean distance is within range (Table I distances are
     // all within 5 m except A-r2 at 5.83 m, before the moves).

@@ -88,6 +88,30 @@ impl TestServer {
         &self.admission
     }
 
+    /// One PredictConnectivity call on the shared client.
+    pub(crate) async fn predict(
+        &self,
+        request: pb::PredictConnectivityRequest,
+    ) -> Result<pb::PredictConnectivityResponse, tonic::Status> {
+        self.client
+            .clone()
+            .predict_connectivity(request)
+            .await
+            .map(tonic::Response::into_inner)
+    }
+
+    /// One PlanFollowers call on the shared client.
+    pub(crate) async fn plan(
+        &self,
+        request: pb::PlanFollowersRequest,
+    ) -> Result<pb::PlanFollowersResponse, tonic::Status> {
+        self.client
+            .clone()
+            .plan_followers(request)
+            .await
+            .map(tonic::Response::into_inner)
+    }
+
     /// A new connection (its own HTTP/2 channel).
     pub(crate) async fn channel(&self) -> Channel {
         Channel::from_shared(format!("http://{}", self.addr))

@@ -19,30 +19,6 @@ fn assert_status(result: Result<impl std::fmt::Debug, tonic::Status>, code: Code
     }
 }
 
-async fn predict(
-    server: &TestServer,
-    request: pb::PredictConnectivityRequest,
-) -> Result<pb::PredictConnectivityResponse, tonic::Status> {
-    server
-        .client
-        .clone()
-        .predict_connectivity(request)
-        .await
-        .map(|r| r.into_inner())
-}
-
-async fn plan(
-    server: &TestServer,
-    request: pb::PlanFollowersRequest,
-) -> Result<pb::PlanFollowersResponse, tonic::Status> {
-    server
-        .client
-        .clone()
-        .plan_followers(request)
-        .await
-        .map(|r| r.into_inner())
-}
-
 fn links() -> Vec<pb::LinkQuery> {
     paper_links(PAPER_CONTROLS)
 }
@@ -123,7 +99,7 @@ async fn predict_connectivity_rejects_malformed_links() {
         let mut l = links();
         mutate(&mut l);
         assert_status(
-            predict(&server, mean_distance(l)).await,
+            server.predict(mean_distance(l)).await,
             Code::InvalidArgument,
             &parts,
         );
@@ -144,14 +120,14 @@ async fn predict_connectivity_rejects_unknown_methods_and_limits() {
     let mut request = mean_distance(links());
     request.method = 42;
     assert_status(
-        predict(&server, request).await,
+        server.predict(request).await,
         Code::InvalidArgument,
         &["method: unknown enum value 42"],
     );
 
     let request = mean_distance(links().into_iter().cycle().take(7).collect());
     assert_status(
-        predict(&server, request).await,
+        server.predict(request).await,
         Code::ResourceExhausted,
         &["links: 7 exceeds the limit max_links = 6"],
     );
@@ -159,7 +135,7 @@ async fn predict_connectivity_rejects_unknown_methods_and_limits() {
     let mut request = predict_request(links(), pb::PredictionMethod::MonteCarlo);
     request.monte_carlo_samples = 2_000_000;
     assert_status(
-        predict(&server, request).await,
+        server.predict(request).await,
         Code::ResourceExhausted,
         &["monte_carlo_samples", "max_monte_carlo_samples = 1000000"],
     );
@@ -167,7 +143,7 @@ async fn predict_connectivity_rejects_unknown_methods_and_limits() {
     let mut request = predict_request(links(), pb::PredictionMethod::Paper);
     request.series_degree = 5000;
     assert_status(
-        predict(&server, request).await,
+        server.predict(request).await,
         Code::ResourceExhausted,
         &["series_degree", "max_series_degree = 1000"],
     );
@@ -186,12 +162,13 @@ async fn oversized_message_is_resource_exhausted_naming_the_limit() {
     .await;
     let request = mean_distance(links().into_iter().cycle().take(60).collect());
     assert_status(
-        predict(&server, request).await,
+        server.predict(request).await,
         Code::ResourceExhausted,
         &["max_message_bytes = 1024"],
     );
     // Under the limit still works on the same server.
-    predict(&server, mean_distance(links()[..1].to_vec()))
+    server
+        .predict(mean_distance(links()[..1].to_vec()))
         .await
         .unwrap();
     server.stop().await;
@@ -338,7 +315,7 @@ async fn plan_followers_rejects_malformed_teams() {
     for (mutate, parts) in cases {
         let mut request = paper_plan_request();
         mutate(&mut request);
-        assert_status(plan(&server, request).await, Code::InvalidArgument, &parts);
+        assert_status(server.plan(request).await, Code::InvalidArgument, &parts);
     }
     server.stop().await;
 }
@@ -360,14 +337,14 @@ async fn plan_budgets_over_limits_are_resource_exhausted() {
     let mut request = paper_plan_request();
     request.state_budget = 101;
     assert_status(
-        plan(&server, request).await,
+        server.plan(request).await,
         Code::ResourceExhausted,
         &["state_budget: 101 exceeds the limit max_state_budget = 100"],
     );
     let mut request = paper_plan_request();
     request.action_budget = u64::MAX;
     assert_status(
-        plan(&server, request).await,
+        server.plan(request).await,
         Code::ResourceExhausted,
         &[
             "action_budget: ",
@@ -376,11 +353,8 @@ async fn plan_budgets_over_limits_are_resource_exhausted() {
     );
     let mut request = paper_plan_request();
     (request.state_budget, request.action_budget) = (100, 30);
-    assert!(plan(&server, request).await.is_ok(), "at the limits");
-    assert!(
-        plan(&server, paper_plan_request()).await.is_ok(),
-        "defaults"
-    );
+    assert!(server.plan(request).await.is_ok(), "at the limits");
+    assert!(server.plan(paper_plan_request()).await.is_ok(), "defaults");
     server.stop().await;
 }
 
@@ -397,7 +371,7 @@ async fn plan_followers_over_limits_is_resource_exhausted() {
     })
     .await;
     assert_status(
-        plan(&server, paper_plan_request()).await,
+        server.plan(paper_plan_request()).await,
         Code::ResourceExhausted,
         &["robots: 3 exceeds the limit max_robots = 2"],
     );
@@ -405,14 +379,14 @@ async fn plan_followers_over_limits_is_resource_exhausted() {
     request.robots.truncate(2);
     request.covariance = vec![0.0; 16];
     assert_status(
-        plan(&server, request.clone()).await,
+        server.plan(request.clone()).await,
         Code::ResourceExhausted,
         &["anchors: 1 exceeds the limit max_anchors = 0"],
     );
     request.anchors.clear();
     request.follower_actions = vec![pb::Vec2 { x: 0.0, y: 0.0 }; 4];
     assert_status(
-        plan(&server, request).await,
+        server.plan(request).await,
         Code::ResourceExhausted,
         &["follower_actions: 4 exceeds the limit max_actions = 3"],
     );
@@ -444,6 +418,6 @@ async fn an_undecodable_message_is_internal_and_the_server_keeps_serving() {
         Code::Internal,
         &["failed to decode Protobuf message", "invalid wire type"],
     );
-    let answer = predict(&server, mean_distance(links())).await;
+    let answer = server.predict(mean_distance(links())).await;
     assert!(answer.is_ok(), "{answer:?}");
 }

@@ -38,30 +38,6 @@ fn refused(
     status.message().to_owned()
 }
 
-async fn predict(
-    server: &TestServer,
-    request: pb::PredictConnectivityRequest,
-) -> Result<pb::PredictConnectivityResponse, tonic::Status> {
-    server
-        .client
-        .clone()
-        .predict_connectivity(request)
-        .await
-        .map(tonic::Response::into_inner)
-}
-
-async fn plan(
-    server: &TestServer,
-    request: pb::PlanFollowersRequest,
-) -> Result<pb::PlanFollowersResponse, tonic::Status> {
-    server
-        .client
-        .clone()
-        .plan_followers(request)
-        .await
-        .map(tonic::Response::into_inner)
-}
-
 fn columnar(mut request: pb::PredictConnectivityRequest) -> pb::PredictConnectivityRequest {
     request.link_columns = Some(columnar_links(&request.links));
     request.links.clear();
@@ -100,13 +76,13 @@ async fn covariances_near_the_largest_double_are_refused_by_every_method() {
                 let prefix =
                     format!("links[3].a.{field}: not positive semi-definite (eigenvalues ");
                 let message = refused(
-                    predict(&server, request.clone()).await,
+                    server.predict(request.clone()).await,
                     Code::InvalidArgument,
                     &prefix,
                 );
                 assert!(message.len() < 120, "{message}");
                 refused(
-                    predict(&server, columnar(request)).await,
+                    server.predict(columnar(request)).await,
                     Code::InvalidArgument,
                     &format!("link_columns.a_{field}[3]: not positive semi-definite"),
                 );
@@ -128,7 +104,8 @@ async fn huge_positive_semi_definite_covariances_are_still_accepted() {
         let mut links = paper_links(PAPER_CONTROLS);
         links[0].b.as_mut().unwrap().covariance = cov2(xx, xy, yy);
         links[0].b.as_mut().unwrap().motion_noise = None;
-        let response = predict(&server, predict_request(links, pb::PredictionMethod::Exact))
+        let response = server
+            .predict(predict_request(links, pb::PredictionMethod::Exact))
             .await
             .unwrap_or_else(|status| panic!("({xx}, {xy}, {yy}): {status:?}"));
         let p = response.links[0].probability;
@@ -151,7 +128,7 @@ async fn plan_followers_refuses_overflowing_non_psd_matrices_naming_the_field() 
         let mut request = paper_plan_request();
         request.robots[1].motion_noise = cov2(xx, xy, yy);
         refused(
-            plan(&server, request).await,
+            server.plan(request).await,
             Code::InvalidArgument,
             "robots[1].motion_noise: not positive semi-definite (eigenvalues ",
         );
@@ -161,7 +138,7 @@ async fn plan_followers_refuses_overflowing_non_psd_matrices_naming_the_field() 
     let mut request = paper_plan_request();
     request.covariance[0] = -1e308;
     refused(
-        plan(&server, request).await,
+        server.plan(request).await,
         Code::InvalidArgument,
         "covariance: not positive semi-definite (smallest eigenvalue ",
     );
@@ -169,7 +146,7 @@ async fn plan_followers_refuses_overflowing_non_psd_matrices_naming_the_field() 
     request.covariance[1] = 1e308;
     request.covariance[6] = 1e308;
     refused(
-        plan(&server, request).await,
+        server.plan(request).await,
         Code::InvalidArgument,
         "covariance: not positive semi-definite (smallest eigenvalue ",
     );
@@ -205,37 +182,40 @@ async fn a_limit_applies_only_to_the_methods_that_use_it() {
     };
     use pb::PredictionMethod::{Exact, MeanDistance, MonteCarlo, Paper, Series};
     for method in [Exact, MeanDistance] {
-        predict(&server, request(method, 0, 0)).await.unwrap();
-        predict(&server, request(method, 5000, 5_000_000))
+        server.predict(request(method, 0, 0)).await.unwrap();
+        server
+            .predict(request(method, 5000, 5_000_000))
             .await
             .unwrap();
     }
     for method in [Paper, Series] {
-        predict(&server, request(method, 20, 5_000_000))
+        server
+            .predict(request(method, 20, 5_000_000))
             .await
             .unwrap();
         refused(
-            predict(&server, request(method, 21, 0)).await,
+            server.predict(request(method, 21, 0)).await,
             Code::ResourceExhausted,
             "series_degree: 21 exceeds the limit max_series_degree = 20",
         );
         // The default degree is over this limit: refused, never silently lowered.
         refused(
-            predict(&server, request(method, 0, 0)).await,
+            server.predict(request(method, 0, 0)).await,
             Code::ResourceExhausted,
             "series_degree: 150 exceeds the limit max_series_degree = 20",
         );
     }
-    predict(&server, request(MonteCarlo, 5000, 100))
+    server
+        .predict(request(MonteCarlo, 5000, 100))
         .await
         .unwrap();
     refused(
-        predict(&server, request(MonteCarlo, 0, 101)).await,
+        server.predict(request(MonteCarlo, 0, 101)).await,
         Code::ResourceExhausted,
         "monte_carlo_samples: 101 exceeds the limit max_monte_carlo_samples = 100",
     );
     refused(
-        predict(&server, request(MonteCarlo, 0, 0)).await,
+        server.predict(request(MonteCarlo, 0, 0)).await,
         Code::ResourceExhausted,
         "monte_carlo_samples: 1000 exceeds the limit max_monte_carlo_samples = 100",
     );
@@ -244,16 +224,16 @@ async fn a_limit_applies_only_to_the_methods_that_use_it() {
     let mut exact = paper_plan_request();
     exact.series_degree = 5000;
     exact.monte_carlo_samples = 5_000_000;
-    plan(&server, exact.clone()).await.unwrap();
+    server.plan(exact.clone()).await.unwrap();
     let mut paper = exact.clone();
     paper.prediction_method = Paper as i32;
     refused(
-        plan(&server, paper.clone()).await,
+        server.plan(paper.clone()).await,
         Code::ResourceExhausted,
         "series_degree: 5000 exceeds the limit max_series_degree = 20",
     );
     paper.series_degree = 20;
-    plan(&server, paper).await.unwrap();
+    server.plan(paper).await.unwrap();
     server.stop().await;
 }
 
@@ -319,7 +299,7 @@ async fn noise_fields_are_validated_whichever_model_is_chosen() {
             request.measurement_model = model as i32;
             request.range_noise_variance = bad;
             refused(
-                plan(&server, request).await,
+                server.plan(request).await,
                 Code::InvalidArgument,
                 "range_noise_variance: must be finite and > 0 (got ",
             );
@@ -327,7 +307,7 @@ async fn noise_fields_are_validated_whichever_model_is_chosen() {
         let mut request = paper_plan_request();
         request.measurement_model = model as i32;
         request.range_noise_variance = 0.5;
-        plan(&server, request).await.unwrap();
+        server.plan(request).await.unwrap();
     }
     let cases = [
         (
@@ -351,12 +331,12 @@ async fn noise_fields_are_validated_whichever_model_is_chosen() {
         let mut request = paper_plan_request();
         request.measurement_model = pb::MeasurementModel::Range as i32;
         request.relative_position_noise = noise;
-        refused(plan(&server, request).await, Code::InvalidArgument, prefix);
+        refused(server.plan(request).await, Code::InvalidArgument, prefix);
     }
     let mut request = paper_plan_request();
     request.measurement_model = pb::MeasurementModel::Range as i32;
     request.relative_position_noise = cov2(0.02, 0.0, 0.02);
-    plan(&server, request).await.unwrap();
+    server.plan(request).await.unwrap();
     server.stop().await;
 }
 
@@ -391,18 +371,18 @@ async fn the_mean_distance_of_far_apart_nodes_is_finite() {
         .filter(|m| *m != pb::PredictionMethod::Series)
     {
         let request = predict_request(vec![link, diagonal], method);
-        let nested = predict(&server, request.clone()).await.unwrap();
+        let nested = server.predict(request.clone()).await.unwrap();
         assert_eq!(nested.links[0].mean_distance, 2e200, "{method:?}");
         assert_eq!(nested.links[1].mean_distance, 5e160, "{method:?}");
         assert_eq!(nested.links[0].probability, 0.0, "{method:?}");
-        let columns = predict(&server, columnar(request)).await.unwrap();
+        let columns = server.predict(columnar(request)).await.unwrap();
         let columns = columns.prediction_columns.unwrap();
         assert_eq!(columns.mean_distance, vec![2e200, 5e160], "{method:?}");
     }
 
     let mut request = paper_plan_request();
     request.anchors[0].position = vec2(1e200, 0.0);
-    let planned = plan(&server, request).await.unwrap();
+    let planned = server.plan(request).await.unwrap();
     let to_anchor: Vec<f64> = planned
         .links
         .iter()
@@ -436,7 +416,7 @@ async fn numbers_in_messages_are_compact() {
         (-0.25, "-0.25"),
     ] {
         let message = refused(
-            predict(&server, with_range(range)).await,
+            server.predict(with_range(range)).await,
             Code::InvalidArgument,
             "links[2].range: must be finite and > 0 (got ",
         );
@@ -449,7 +429,9 @@ async fn numbers_in_messages_are_compact() {
     let mut links = paper_links(PAPER_CONTROLS);
     links[0].b.as_mut().unwrap().covariance = cov2(1e300, 0.0, -1e300);
     let message = refused(
-        predict(&server, predict_request(links, pb::PredictionMethod::Exact)).await,
+        server
+            .predict(predict_request(links, pb::PredictionMethod::Exact))
+            .await,
         Code::InvalidArgument,
         "links[0].b.covariance: ",
     );
@@ -461,7 +443,7 @@ async fn numbers_in_messages_are_compact() {
     let mut request = paper_plan_request();
     request.epsilon = Some(1e300);
     let message = refused(
-        plan(&server, request).await,
+        server.plan(request).await,
         Code::InvalidArgument,
         "epsilon: ",
     );
@@ -474,7 +456,7 @@ async fn numbers_in_messages_are_compact() {
     request.measurement_model = pb::MeasurementModel::Range as i32;
     request.range_noise_variance = -1e300;
     let message = refused(
-        plan(&server, request).await,
+        server.plan(request).await,
         Code::InvalidArgument,
         "range_noise_variance: ",
     );
@@ -486,7 +468,7 @@ async fn numbers_in_messages_are_compact() {
     let mut request = paper_plan_request();
     request.covariance[1] = 1e300;
     let message = refused(
-        plan(&server, request).await,
+        server.plan(request).await,
         Code::InvalidArgument,
         "covariance: ",
     );
@@ -498,7 +480,7 @@ async fn numbers_in_messages_are_compact() {
     let mut request = paper_plan_request();
     request.covariance[0] = -1e300;
     let message = refused(
-        plan(&server, request).await,
+        server.plan(request).await,
         Code::InvalidArgument,
         "covariance: ",
     );
@@ -510,7 +492,7 @@ async fn numbers_in_messages_are_compact() {
     let mut request = paper_plan_request();
     request.relative_position_noise = cov2(1e300, 0.0, 0.0);
     let message = refused(
-        plan(&server, request).await,
+        server.plan(request).await,
         Code::InvalidArgument,
         "relative_position_noise: ",
     );
@@ -527,7 +509,9 @@ async fn numbers_in_messages_are_compact() {
         yy: 0.0,
     });
     let message = refused(
-        predict(&server, predict_request(links, pb::PredictionMethod::Exact)).await,
+        server
+            .predict(predict_request(links, pb::PredictionMethod::Exact))
+            .await,
         Code::InvalidArgument,
         "links[1].cross_covariance: inconsistent with a and b: the covariance of a - b is not \
          positive semi-definite (eigenvalues ",
@@ -599,22 +583,23 @@ async fn a_series_without_a_float64_value_is_an_error_naming_the_link() {
     let good = paper_links(PAPER_CONTROLS)[0];
     let series = predict_request(vec![good, link], pb::PredictionMethod::Series);
     let message = refused(
-        predict(&server, series.clone()).await,
+        server.predict(series.clone()).await,
         Code::InvalidArgument,
         "links[1]: ",
     );
     assert!(message.contains("SERIES"), "{message}");
     refused(
-        predict(&server, columnar(series)).await,
+        server.predict(columnar(series)).await,
         Code::InvalidArgument,
         "link_columns.range[1]: ",
     );
-    let answer = predict(
-        &server,
-        predict_request(vec![good, link], pb::PredictionMethod::Paper),
-    )
-    .await
-    .expect("PAPER answers");
+    let answer = server
+        .predict(predict_request(
+            vec![good, link],
+            pb::PredictionMethod::Paper,
+        ))
+        .await
+        .expect("PAPER answers");
     for p in &answer.links {
         assert!((0.0..=1.0).contains(&p.probability), "{p:?}");
         assert!(p.raw_series.is_none_or(f64::is_finite), "{p:?}");
