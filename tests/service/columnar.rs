@@ -151,7 +151,7 @@ async fn malformed_columns_are_invalid_argument_naming_column_and_link() {
         (
             Box::new(|r| columns(r).range[1] = -5.0),
             Code::InvalidArgument,
-            vec!["link_columns.range[1]: must be finite and > 0"],
+            vec!["link_columns.range[1]: must be finite, > 0 and at most 1e12"],
         ),
         (
             Box::new(|r| columns(r).cross_covariance_xx = vec![0.0; 6]),

@@ -38,11 +38,11 @@ async fn predict_connectivity_rejects_malformed_links() {
         ),
         (
             Box::new(|l| l[3].range = 0.0),
-            vec!["links[3].range: must be finite and > 0"],
+            vec!["links[3].range: must be finite, > 0 and at most 1e12"],
         ),
         (
             Box::new(|l| l[0].range = f64::INFINITY),
-            vec!["links[0].range: must be finite and > 0"],
+            vec!["links[0].range: must be finite, > 0 and at most 1e12"],
         ),
         (
             Box::new(|l| l[1].b.as_mut().unwrap().mean = vec2(f64::NAN, 0.0)),
@@ -203,11 +203,11 @@ async fn plan_followers_rejects_malformed_teams() {
         ),
         (
             Box::new(|r| r.range = -5.0),
-            vec!["range: must be finite and > 0"],
+            vec!["range: must be finite, > 0 and at most 1e12"],
         ),
         (
             Box::new(|r| r.range = f64::NAN),
-            vec!["range: must be finite and > 0"],
+            vec!["range: must be finite, > 0 and at most 1e12"],
         ),
         (
             Box::new(|r| r.robots[2].id = "r2".into()),
@@ -285,7 +285,7 @@ async fn plan_followers_rejects_malformed_teams() {
                 r.measurement_model = pb::MeasurementModel::Range as i32;
                 r.range_noise_variance = -1.0;
             }),
-            vec!["range_noise_variance: must be finite and > 0"],
+            vec!["range_noise_variance: must be finite, > 0 and at most 1e12"],
         ),
         (
             Box::new(|r| r.measurement_model = 3),

@@ -44,26 +44,31 @@ fn columnar(mut request: pb::PredictConnectivityRequest) -> pb::PredictConnectiv
     request
 }
 
-// ---------------------------------------------------------------- A: PSD near f64::MAX
+// ---------------------------------------------------------------- A: the magnitude envelope
 
 /// A component of −1e308 (or an off-diagonal of 1e308) made the 2×2 PSD check overflow to
 /// NaN and accept: every method then answered OK, and they disagreed (EXACT 0, PAPER 1,
-/// SERIES a raw NaN). Refused now, by every method, in both forms, naming the field.
+/// SERIES a raw NaN). Every number is within ±1e12 now (`convert::MAX_MAGNITUDE`): such a
+/// component is refused by every method, in both forms, naming the component; inside the
+/// envelope an indefinite matrix is refused as such.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn covariances_near_the_largest_double_are_refused_by_every_method() {
+async fn covariances_beyond_the_envelope_are_refused_by_every_method() {
     let server = TestServer::start().await;
     let v = POSITION_VARIANCE;
     let bad = [
-        (-1e308, 0.0, v),
-        (v, -1e308, v),
-        (v, 0.0, -1e308),
-        (v, 1e308, v),
-        (-f64::MAX, 0.0, -f64::MAX),
-        // Already refused before the fix: the same verdict either side of the overflow.
-        (-1e300, 0.0, v),
-        (v, 1e300, v),
+        ((-1e308, 0.0, v), Some(("xx", "-1e308"))),
+        ((v, -1e308, v), Some(("xy", "-1e308"))),
+        ((v, 0.0, -1e308), Some(("yy", "-1e308"))),
+        ((v, 1e308, v), Some(("xy", "1e308"))),
+        (
+            (-f64::MAX, 0.0, -f64::MAX),
+            Some(("xx", "-1.7976931348623157e308")),
+        ),
+        ((v, 1.5e12, v), Some(("xy", "1.5e12"))),
+        ((-1e12, 0.0, v), None),
+        ((v, 1e12, v), None),
     ];
-    for (xx, xy, yy) in bad {
+    for ((xx, xy, yy), beyond) in bad {
         for field in ["covariance", "motion_noise"] {
             let mut links = paper_links(PAPER_CONTROLS);
             let node = links[3].a.as_mut().unwrap();
@@ -73,18 +78,29 @@ async fn covariances_near_the_largest_double_are_refused_by_every_method() {
             } = cov2(xx, xy, yy);
             for method in METHODS {
                 let request = predict_request(links.clone(), method);
-                let prefix =
-                    format!("links[3].a.{field}: not positive semi-definite (eigenvalues ");
+                let (nested, columns) = match beyond {
+                    Some((component, shown)) => (
+                        format!(
+                            "links[3].a.{field}.{component}: must be at most 1e12 in magnitude \
+                             (got {shown})"
+                        ),
+                        format!("link_columns.a_{field}_{component}[3]: must be at most 1e12"),
+                    ),
+                    None => (
+                        format!("links[3].a.{field}: not positive semi-definite (eigenvalues "),
+                        format!("link_columns.a_{field}[3]: not positive semi-definite"),
+                    ),
+                };
                 let message = refused(
                     server.predict(request.clone()).await,
                     Code::InvalidArgument,
-                    &prefix,
+                    &nested,
                 );
                 assert!(message.len() < 120, "{message}");
                 refused(
                     server.predict(columnar(request)).await,
                     Code::InvalidArgument,
-                    &format!("link_columns.a_{field}[3]: not positive semi-definite"),
+                    &columns,
                 );
             }
         }
@@ -92,15 +108,11 @@ async fn covariances_near_the_largest_double_are_refused_by_every_method() {
     server.stop().await;
 }
 
-/// The scaled check still accepts what is positive semi-definite at any magnitude.
+/// Positive semi-definite covariances at the envelope's edge are answered.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn huge_positive_semi_definite_covariances_are_still_accepted() {
+async fn covariances_at_the_envelope_edge_are_accepted() {
     let server = TestServer::start().await;
-    for (xx, xy, yy) in [
-        (1e308, 0.0, 1e308),
-        (1e308, 1e308, 1e308),
-        (f64::MAX, 0.0, 0.0),
-    ] {
+    for (xx, xy, yy) in [(1e12, 0.0, 1e12), (1e12, 1e12, 1e12), (1e12, 0.0, 0.0)] {
         let mut links = paper_links(PAPER_CONTROLS);
         links[0].b.as_mut().unwrap().covariance = cov2(xx, xy, yy);
         links[0].b.as_mut().unwrap().motion_noise = None;
@@ -118,33 +130,38 @@ async fn huge_positive_semi_definite_covariances_are_still_accepted() {
 /// them later as `request: covariance not positive definite`, without a field path. The
 /// conversion refuses them now, naming the field.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn plan_followers_refuses_overflowing_non_psd_matrices_naming_the_field() {
+async fn plan_followers_refuses_matrices_beyond_the_envelope_naming_the_field() {
     let server = TestServer::start().await;
-    for (xx, xy, yy) in [
-        (-1e308, 0.0, 0.04),
-        (0.04, 1e308, 0.04),
-        (0.04, 0.0, -1e308),
+    for ((xx, xy, yy), prefix) in [
+        (
+            (-1e308, 0.0, 0.04),
+            "robots[1].motion_noise.xx: must be at most 1e12 in magnitude (got -1e308)",
+        ),
+        (
+            (0.04, 1e308, 0.04),
+            "robots[1].motion_noise.xy: must be at most 1e12 in magnitude (got 1e308)",
+        ),
+        (
+            (0.04, 0.0, -1e12),
+            "robots[1].motion_noise: not positive semi-definite (eigenvalues ",
+        ),
     ] {
         let mut request = paper_plan_request();
         request.robots[1].motion_noise = cov2(xx, xy, yy);
-        refused(
-            server.plan(request).await,
-            Code::InvalidArgument,
-            "robots[1].motion_noise: not positive semi-definite (eigenvalues ",
-        );
+        refused(server.plan(request).await, Code::InvalidArgument, prefix);
     }
     // The 6×6 joint covariance: a diagonal entry of −1e308, and a symmetric off-diagonal pair
-    // of 1e308 against variances of 0.1.
+    // of 1e12 against variances of 0.1.
     let mut request = paper_plan_request();
     request.covariance[0] = -1e308;
     refused(
         server.plan(request).await,
         Code::InvalidArgument,
-        "covariance: not positive semi-definite (smallest eigenvalue ",
+        "covariance[0]: must be at most 1e12 in magnitude (got -1e308)",
     );
     let mut request = paper_plan_request();
-    request.covariance[1] = 1e308;
-    request.covariance[6] = 1e308;
+    request.covariance[1] = 1e12;
+    request.covariance[6] = 1e12;
     refused(
         server.plan(request).await,
         Code::InvalidArgument,
@@ -301,7 +318,7 @@ async fn noise_fields_are_validated_whichever_model_is_chosen() {
             refused(
                 server.plan(request).await,
                 Code::InvalidArgument,
-                "range_noise_variance: must be finite and > 0 (got ",
+                "range_noise_variance: must be finite, > 0 and at most 1e12 (got ",
             );
         }
         let mut request = paper_plan_request();
@@ -342,25 +359,25 @@ async fn noise_fields_are_validated_whichever_model_is_chosen() {
 
 // ---------------------------------------------------------------- D: mean distance
 
-/// `mean_distance` was ‖μ‖ by the sum of squares, +inf once |a − b| passed ~1.34e154. A
-/// scaled norm gives the finite distance, in both forms, for every method, and in a plan's
-/// links.
+/// `mean_distance` was ‖μ‖ by the sum of squares, +inf once |a − b| passed ~1.34e154, and
+/// means 2e308 apart have no float64 distance at all. Means beyond ±1e12 are refused now;
+/// inside, the distance is exact in both forms, for every method, and in a plan's links.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_mean_distance_of_far_apart_nodes_is_finite() {
+async fn mean_distances_are_finite_and_far_means_refused() {
     let server = TestServer::start().await;
     let far = |x: f64| pb::NodeState {
         mean: vec2(x, 0.0),
         ..anchor_node()
     };
     let link = pb::LinkQuery {
-        a: Some(far(1e200)),
-        b: Some(far(-1e200)),
+        a: Some(far(1e12)),
+        b: Some(far(-1e12)),
         range: RANGE,
         cross_covariance: None,
     };
     let mut diagonal = link;
     diagonal.a = Some(pb::NodeState {
-        mean: vec2(3e160, 4e160),
+        mean: vec2(3e11, 4e11),
         ..anchor_node()
     });
     diagonal.b = Some(far(0.0));
@@ -372,16 +389,23 @@ async fn the_mean_distance_of_far_apart_nodes_is_finite() {
     {
         let request = predict_request(vec![link, diagonal], method);
         let nested = server.predict(request.clone()).await.unwrap();
-        assert_eq!(nested.links[0].mean_distance, 2e200, "{method:?}");
-        assert_eq!(nested.links[1].mean_distance, 5e160, "{method:?}");
+        assert_eq!(nested.links[0].mean_distance, 2e12, "{method:?}");
+        assert_eq!(nested.links[1].mean_distance, 5e11, "{method:?}");
         assert_eq!(nested.links[0].probability, 0.0, "{method:?}");
         let columns = server.predict(columnar(request)).await.unwrap();
         let columns = columns.prediction_columns.unwrap();
-        assert_eq!(columns.mean_distance, vec![2e200, 5e160], "{method:?}");
+        assert_eq!(columns.mean_distance, vec![2e12, 5e11], "{method:?}");
+        let mut beyond = predict_request(vec![link], method);
+        beyond.links[0].b = Some(far(-1e308));
+        refused(
+            server.predict(beyond).await,
+            Code::InvalidArgument,
+            "links[0].b.mean.x: must be at most 1e12 in magnitude (got -1e308)",
+        );
     }
 
     let mut request = paper_plan_request();
-    request.anchors[0].position = vec2(1e200, 0.0);
+    request.anchors[0].position = vec2(1e12, 0.0);
     let planned = server.plan(request).await.unwrap();
     let to_anchor: Vec<f64> = planned
         .links
@@ -391,8 +415,15 @@ async fn the_mean_distance_of_far_apart_nodes_is_finite() {
         .collect();
     assert!(!to_anchor.is_empty(), "{planned:?}");
     for d in to_anchor {
-        assert!(d.is_finite() && (d / 1e200 - 1.0).abs() < 1e-12, "{d}");
+        assert!(d.is_finite() && (d / 1e12 - 1.0).abs() < 1e-9, "{d}");
     }
+    let mut request = paper_plan_request();
+    request.anchors[0].position = vec2(1e200, 0.0);
+    refused(
+        server.plan(request).await,
+        Code::InvalidArgument,
+        "anchors[0].position.x: must be at most 1e12 in magnitude (got 1e200)",
+    );
     server.stop().await;
 }
 
@@ -418,16 +449,16 @@ async fn numbers_in_messages_are_compact() {
         let message = refused(
             server.predict(with_range(range)).await,
             Code::InvalidArgument,
-            "links[2].range: must be finite and > 0 (got ",
+            "links[2].range: must be finite, > 0 and at most 1e12 (got ",
         );
         assert_eq!(
             message,
-            format!("links[2].range: must be finite and > 0 (got {shown})")
+            format!("links[2].range: must be finite, > 0 and at most 1e12 (got {shown})")
         );
     }
 
     let mut links = paper_links(PAPER_CONTROLS);
-    links[0].b.as_mut().unwrap().covariance = cov2(1e300, 0.0, -1e300);
+    links[0].b.as_mut().unwrap().covariance = cov2(1e11, 0.0, -1e11);
     let message = refused(
         server
             .predict(predict_request(links, pb::PredictionMethod::Exact))
@@ -437,7 +468,7 @@ async fn numbers_in_messages_are_compact() {
     );
     assert_eq!(
         message,
-        "links[0].b.covariance: not positive semi-definite (eigenvalues 1e300, -1e300)"
+        "links[0].b.covariance: not positive semi-definite (eigenvalues 1e11, -1e11)"
     );
 
     let mut request = paper_plan_request();
@@ -462,11 +493,11 @@ async fn numbers_in_messages_are_compact() {
     );
     assert_eq!(
         message,
-        "range_noise_variance: must be finite and > 0 (got -1e300)"
+        "range_noise_variance: must be finite, > 0 and at most 1e12 (got -1e300)"
     );
 
     let mut request = paper_plan_request();
-    request.covariance[1] = 1e300;
+    request.covariance[1] = 1e11;
     let message = refused(
         server.plan(request).await,
         Code::InvalidArgument,
@@ -474,11 +505,11 @@ async fn numbers_in_messages_are_compact() {
     );
     assert_eq!(
         message,
-        "covariance: not symmetric (row 0 column 1 is 1e300, row 1 column 0 is 0)"
+        "covariance: not symmetric (row 0 column 1 is 1e11, row 1 column 0 is 0)"
     );
 
     let mut request = paper_plan_request();
-    request.covariance[0] = -1e300;
+    request.covariance[0] = -1e11;
     let message = refused(
         server.plan(request).await,
         Code::InvalidArgument,
@@ -486,11 +517,11 @@ async fn numbers_in_messages_are_compact() {
     );
     assert_eq!(
         message,
-        "covariance: not positive semi-definite (smallest eigenvalue -1e300)"
+        "covariance: not positive semi-definite (smallest eigenvalue -1e11)"
     );
 
     let mut request = paper_plan_request();
-    request.relative_position_noise = cov2(1e300, 0.0, 0.0);
+    request.relative_position_noise = cov2(1e11, 0.0, 0.0);
     let message = refused(
         server.plan(request).await,
         Code::InvalidArgument,
@@ -498,12 +529,12 @@ async fn numbers_in_messages_are_compact() {
     );
     assert_eq!(
         message,
-        "relative_position_noise: must be positive definite (eigenvalues 1e300, 0)"
+        "relative_position_noise: must be positive definite (eigenvalues 1e11, 0)"
     );
 
     let mut links = paper_links(PAPER_CONTROLS);
     links[1].cross_covariance = Some(pb::Mat2 {
-        xx: 1e300,
+        xx: 1e11,
         xy: 0.0,
         yx: 0.0,
         yy: 0.0,
@@ -516,7 +547,7 @@ async fn numbers_in_messages_are_compact() {
         "links[1].cross_covariance: inconsistent with a and b: the covariance of a - b is not \
          positive semi-definite (eigenvalues ",
     );
-    assert!(message.ends_with("-2e300)"), "{message}");
+    assert!(message.ends_with("-1.9999999999986e11)"), "{message}");
     server.stop().await;
 }
 

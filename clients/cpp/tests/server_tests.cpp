@@ -129,9 +129,9 @@ TEST(BadInput, ANegativeRangeIsInvalidArgument) {
   team.range = -1.0;
   const clamp::Error error = ErrorOf([&] { SharedClient().PlanFollowers(team); });
   EXPECT_EQ(error.code(), clamp::StatusCode::kInvalidArgument);
-  EXPECT_EQ(error.message(), "range: must be finite and > 0 (got -1)");
+  EXPECT_EQ(error.message(), "range: must be finite, > 0 and at most 1e12 (got -1)");
   EXPECT_EQ(std::string(error.what()),
-            "PlanFollowers: INVALID_ARGUMENT: range: must be finite and > 0 (got -1)");
+            "PlanFollowers: INVALID_ARGUMENT: range: must be finite, > 0 and at most 1e12 (got -1)");
 }
 
 TEST(BadInput, AnUnknownEnumValueIsInvalidArgument) {

@@ -167,28 +167,80 @@ pub fn update(
 }
 
 /// Virtual update for planning: the posterior covariance given that `links` are present
-/// (no measured values needed). Information form when the prior is positive definite,
-/// otherwise sequential covariance-form updates (which tolerate a singular prior).
+/// (no measured values needed). Information form when the prior is positive definite and
+/// invertible ([`information_matrix`]) and the update factors, otherwise sequential
+/// covariance-form updates (which tolerate a singular prior).
 pub fn virtual_update(
     prior: &DMatrix<f64>,
     links: &[LinkJacobian],
 ) -> Result<DMatrix<f64>, EkfError> {
-    if let Some(chol) = prior.clone().cholesky() {
-        let mut info = chol.inverse();
-        symmetrize(&mut info);
-        return posterior_from_information(info, links);
+    if let Some(info) = information_matrix(prior)
+        && let Ok(posterior) = posterior_from_information(info, links)
+    {
+        return Ok(posterior);
     }
+    covariance_form_update(prior, links)
+}
+
+/// Smallest Cholesky pivot, relative to the largest diagonal entry, at which a covariance's
+/// inverse is trusted: below it P is singular up to rounding (e.g. a rank-1 joint covariance,
+/// whose pivots of ~1e-18 passed the factorisation and gave an "inverse" of ~1e17 that no
+/// information-form update could factor again). Well-conditioned beliefs are far above it.
+const INVERSION_PIVOT: f64 = 1e-10;
+
+/// P⁻¹ by Cholesky, or `None` when P is not positive definite or so ill-conditioned (a pivot
+/// Lᵢᵢ² below [`INVERSION_PIVOT`] × max Pᵢᵢ) that its inverse is rounding: callers then
+/// use the covariance form, which needs no inverse of P.
+pub fn information_matrix(p: &DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let scale = (0..p.nrows()).map(|i| p[(i, i)]).fold(0.0, f64::max);
+    let chol = p.clone().cholesky()?;
+    let l = chol.l_dirty();
+    // NaN pivots fail the test too.
+    let trusted = |pivot: f64| pivot * pivot >= INVERSION_PIVOT * scale;
+    if !(0..p.nrows()).all(|i| trusted(l[(i, i)])) {
+        return None;
+    }
+    let mut info = chol.inverse();
+    symmetrize(&mut info);
+    info.iter().all(|v| v.is_finite()).then_some(info)
+}
+
+/// The posterior covariance by one sequential Kalman update per link, S = H P Hᵀ + R ⪰ R:
+/// defined for every positive semi-definite P, singular included.
+pub fn covariance_form_update(
+    prior: &DMatrix<f64>,
+    links: &[LinkJacobian],
+) -> Result<DMatrix<f64>, EkfError> {
     let mut p = prior.clone();
     for jac in links.iter().filter(|j| j.rows > 0) {
         let hp = jac.times(&p);
-        let mut s = jac.times(&hp.transpose()) + jac.noise_block();
-        symmetrize(&mut s);
+        let mut hph = jac.times(&hp.transpose());
+        symmetrize(&mut hph);
+        // H P Hᵀ is a covariance (≥ 0): its computed negative part is rounding, large against
+        // a near-noiseless sensor once earlier links made P singular along this one (r =
+        // 1e-300 gave S < 0). Clamped, S ⪰ R ≻ 0 factors whatever P's conditioning.
+        let s = nonnegative_part(hph) + jac.noise_block();
         let chol = s.cholesky().ok_or(EkfError::NotPositiveDefinite)?;
         let x = chol.solve(&hp);
         p -= hp.transpose() * x;
         symmetrize(&mut p);
     }
     Ok(p)
+}
+
+/// The symmetric 1×1 or 2×2 `m` with its negative eigenvalues set to zero (`m` itself when
+/// it has none).
+fn nonnegative_part(m: DMatrix<f64>) -> DMatrix<f64> {
+    if m.nrows() == 1 {
+        return m.map(|v| v.max(0.0));
+    }
+    let (a, b, d) = (m[(0, 0)], m[(0, 1)], m[(1, 1)]);
+    if a >= 0.0 && d >= 0.0 && a * d - b * b >= 0.0 {
+        return m;
+    }
+    let eig = nalgebra::SymmetricEigen::new(m);
+    let clamped = eig.eigenvalues.map(|l| l.max(0.0));
+    &eig.eigenvectors * DMatrix::from_diagonal(&clamped) * eig.eigenvectors.transpose()
 }
 
 /// (Y + Σ Hᵀ R⁻¹ H)⁻¹ by Cholesky, for a prior information matrix `info`.

@@ -36,7 +36,7 @@ std::string StatusCodeName(StatusCode code);
 // A call failed: the gRPC status code and message, the RPC, and how many attempts were made.
 //
 // kInvalidArgument: the server refused the request, the message names the field
-// (`links[1].range: must be finite and > 0 (got -5)`); kResourceExhausted: over a server
+// (`links[1].range: must be finite, > 0 and at most 1e12 (got -5)`); kResourceExhausted: over a server
 // limit, or load shed; kDeadlineExceeded: the call's deadline passed; kUnavailable: no server
 // after every retry. what() is "METHOD: CODE: message".
 class Error : public std::runtime_error {

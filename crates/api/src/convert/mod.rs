@@ -53,6 +53,14 @@ const MATRIX_TOLERANCE: f64 = 1e-9;
 pub const DEFAULT_RELATIVE_POSITION_NOISE: f64 = 0.01;
 /// Range measurement noise variance when the request sends 0 (m²).
 pub const DEFAULT_RANGE_NOISE_VARIANCE: f64 = 0.01;
+/// Largest magnitude of every coordinate, control, action and range (m) and of every
+/// covariance, noise and cross-covariance entry (m²) in a request. 10¹² m is seven times the
+/// Earth–Sun distance, far past any robot's map and any "unknown" prior (σ = 10⁶ m), yet small
+/// enough that no sum, square or product the service forms from such numbers overflows
+/// float64: near the largest double, means 2e308 apart had an infinite distance, ρ² and the
+/// joint covariance's sums overflowed into infinite or negative costs, and Exact answered 0
+/// (docs/service.md, "Numbers").
+pub const MAX_MAGNITUDE: f64 = 1e12;
 
 /// A validated PredictConnectivity request.
 #[derive(Debug, Clone, PartialEq)]
@@ -127,9 +135,24 @@ impl std::fmt::Display for Compact {
 
 // ---------------------------------------------------------------- scalars, vectors, matrices
 
+/// Whether `value` is a number the service computes with: finite, |value| ≤ [`MAX_MAGNITUDE`].
+fn in_envelope(value: f64) -> bool {
+    value.abs() <= MAX_MAGNITUDE
+}
+
+/// A coordinate or (co)variance entry: finite and within [`MAX_MAGNITUDE`].
 fn finite(path: Path<'_>, value: f64) -> Result<f64> {
-    if value.is_finite() {
+    if in_envelope(value) {
         Ok(value)
+    } else if value.is_finite() {
+        Err(invalid(
+            path,
+            format!(
+                "must be at most {} in magnitude (got {})",
+                Compact(MAX_MAGNITUDE),
+                Compact(value)
+            ),
+        ))
     } else {
         Err(invalid(
             path,
@@ -138,13 +161,18 @@ fn finite(path: Path<'_>, value: f64) -> Result<f64> {
     }
 }
 
+/// A range or a noise variance: finite, > 0 and at most [`MAX_MAGNITUDE`].
 fn positive_range(path: Path<'_>, value: f64) -> Result<f64> {
-    if value.is_finite() && value > 0.0 {
+    if value > 0.0 && in_envelope(value) {
         Ok(value)
     } else {
         Err(invalid(
             path,
-            format!("must be finite and > 0 (got {})", Compact(value)),
+            format!(
+                "must be finite, > 0 and at most {} (got {})",
+                Compact(MAX_MAGNITUDE),
+                Compact(value)
+            ),
         ))
     }
 }
@@ -410,13 +438,13 @@ pub fn predict_input(
     })
 }
 
-/// One validated column of `LinkColumns`: one finite value per link.
+/// One validated column of `LinkColumns`: one finite value within [`MAX_MAGNITUDE`] per link.
 struct Column<'a> {
     values: &'a [f64],
 }
 
 impl<'a> Column<'a> {
-    /// A column that must hold one finite value per link. Finiteness is checked for the whole
+    /// A column that must hold one finite value per link (within [`MAX_MAGNITUDE`]). Checked for the whole
     /// column in one pass (a per-value `Result` through every link was a third of the
     /// conversion: 144 → 95 µs per 1000 links); the error names the first bad index.
     fn required(name: &'static str, values: &'a [f64], links: usize) -> Result<Self> {
@@ -429,7 +457,7 @@ impl<'a> Column<'a> {
                 ),
             ));
         }
-        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+        if let Some(i) = values.iter().position(|&v| !in_envelope(v)) {
             let parent = Path::Root("link_columns");
             let field = parent.field(name);
             finite(field.index(i), values[i])?;
@@ -598,14 +626,8 @@ fn collect_n<T>(n: usize, mut item: impl FnMut(usize) -> Result<T>) -> Result<Ve
 /// Cov(a − b) = Σa⁺ + Σb⁺ − C − Cᵀ must itself be a covariance; otherwise the cross term is
 /// inconsistent with the nodes' own covariances.
 fn consistent_cross(query: &link::LinkQuery, path: impl FnOnce() -> String) -> Result<()> {
+    // Finite: every entry is within MAX_MAGNITUDE, so Σa⁺ + Σb⁺ − C − Cᵀ cannot overflow.
     let delta = query.relative().covariance;
-    if delta.iter().any(|v| !v.is_finite()) {
-        // Finite nodes whose sum Σa⁺ + Σb⁺ − C − Cᵀ overflows.
-        return Err(RequestError::invalid(
-            path(),
-            "the covariance of a - b is not finite (its sum overflows)",
-        ));
-    }
     covariance2(&delta).map_err(|reason| {
         RequestError::invalid(
             path(),
@@ -718,21 +740,31 @@ fn unique_id<'a>(path: Path<'_>, id: &'a str, seen: &mut HashSet<&'a str>) -> Re
     Ok(())
 }
 
-/// The 2n×2n joint covariance, row-major: finite, symmetric, positive semi-definite.
-/// The smallest eigenvalue of the symmetric `m` if it is below −[`MATRIX_TOLERANCE`] · `scale`
-/// (not positive semi-definite), else `None`. A matrix with a Cholesky factor is positive
-/// definite up to the factorisation's backward error (~n ε ‖m‖, far inside the tolerance), so
-/// it is accepted without the eigen-decomposition (two thirds of the request's conversion, 5 k
-/// of a paper-team plan's ~220 k instructions); every other matrix is decided by its
-/// eigenvalues.
-fn indefinite(m: &DMatrix<f64>, scale: f64) -> Option<f64> {
+/// The symmetric `m` itself if it is positive semi-definite, its [`psd_projection`] if its
+/// smallest eigenvalue is negative but at least −[`MATRIX_TOLERANCE`] · `scale`, else `Err(smallest eigenvalue)`. A
+/// matrix with a Cholesky factor is positive definite up to the factorisation's backward
+/// error (~n ε ‖m‖, far inside the tolerance), so it is accepted without the
+/// eigen-decomposition (two thirds of the request's conversion, 5 k of a paper-team plan's
+/// ~220 k instructions).
+fn positive_semi_definite(m: DMatrix<f64>, scale: f64) -> std::result::Result<DMatrix<f64>, f64> {
     if m.clone().cholesky().is_some() {
-        return None;
+        return Ok(m);
     }
-    let smallest = SymmetricEigen::new(m.clone()).eigenvalues.min();
-    (smallest < -MATRIX_TOLERANCE * scale).then_some(smallest)
+    let eig = SymmetricEigen::new(m.clone());
+    let smallest = eig.eigenvalues.min();
+    if smallest < -MATRIX_TOLERANCE * scale {
+        return Err(smallest);
+    }
+    // Semi-definite (singular) matrices are kept as sent; only negative eigenvalues go.
+    Ok(if smallest >= 0.0 {
+        m
+    } else {
+        psd_projection(eig)
+    })
 }
 
+/// The 2n×2n joint covariance, row-major: finite, symmetric, positive semi-definite (within
+/// the tolerance; planned with its projection, [`positive_semi_definite`]).
 fn joint_covariance(values: &[f64], robots: usize) -> Result<DMatrix<f64>> {
     let dim = 2 * robots;
     if values.len() != dim * dim {
@@ -771,21 +803,42 @@ fn joint_covariance(values: &[f64], robots: usize) -> Result<DMatrix<f64>> {
         }
     }
     let symmetric = (&scaled + scaled.transpose()) * 0.5;
-    if let Some(smallest) = indefinite(&symmetric, scale) {
-        return Err(RequestError::invalid(
+    match positive_semi_definite(symmetric, scale) {
+        // Unscaled by the same power of two: exact.
+        Ok(psd) => Ok(psd / unit),
+        Err(smallest) => Err(RequestError::invalid(
             "covariance",
             format!(
                 "not positive semi-definite (smallest eigenvalue {})",
                 Compact(smallest / unit)
             ),
-        ));
+        )),
     }
-    Ok(if unit == 1.0 {
-        symmetric
-    } else {
-        // Halved before the sum, which cannot overflow; the same values as (m + mᵀ) / 2.
-        m.scale(0.5) + m.transpose().scale(0.5)
-    })
+}
+
+/// The nearest positive semi-definite matrix (Frobenius norm) to a symmetric matrix given by
+/// its eigen-decomposition: the negative eigenvalues set to zero. Validation accepts
+/// matrices indefinite up to its tolerance (the caller's rounding); the planner computes with
+/// their projection, so that every innovation covariance H P Hᵀ + R stays ⪰ R even when R is
+/// smaller than that rounding (the fuzzer found a 1e-301 asymmetry against R = 5e-302 I,
+/// refused by the planner as "covariance not positive definite", and costs of −2.5e-23).
+fn psd_projection(eig: SymmetricEigen<f64, nalgebra::Dyn>) -> DMatrix<f64> {
+    let clamped = eig.eigenvalues.map(|l| l.max(0.0));
+    let p = &eig.eigenvectors * DMatrix::from_diagonal(&clamped) * eig.eigenvectors.transpose();
+    (&p + p.transpose()) * 0.5
+}
+
+/// [`psd_projection`] of a 2×2 that passed [`psd2`]: itself when it is exactly positive
+/// semi-definite (symmetric, non-negative diagonal and determinant), the projection of its
+/// symmetric part otherwise.
+fn nearest_psd2(m: Matrix2<f64>) -> Matrix2<f64> {
+    let (xx, xy, yx, yy) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
+    if xy == yx && xx >= 0.0 && yy >= 0.0 && xx * yy - xy * xy >= 0.0 {
+        return m;
+    }
+    let (l, v) = link::eigen_sorted(&m);
+    let p = v * Matrix2::from_diagonal(&l.map(|l| l.max(0.0))) * v.transpose();
+    (p + p.transpose()) * 0.5
 }
 
 fn measurement_model(request: &pb::PlanFollowersRequest) -> Result<MeasurementModel> {
@@ -913,7 +966,10 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
         let position = required_vec2(path.field("mean"), robot.mean.as_ref())?;
         mean[2 * i] = position.x;
         mean[2 * i + 1] = position.y;
-        let motion_noise = cov2(path.field("motion_noise"), robot.motion_noise.as_ref())?;
+        let motion_noise = nearest_psd2(cov2(
+            path.field("motion_noise"),
+            robot.motion_noise.as_ref(),
+        )?);
         let control = optional_vec2(path.field("control"), robot.control.as_ref())?;
         robots.push(Robot {
             id: robot.id.clone(),
@@ -1109,7 +1165,7 @@ mod tests {
         }
     }
 
-    /// The Cholesky fast accept in `indefinite` never accepts a matrix the eigenvalue test
+    /// The Cholesky fast accept in `positive_semi_definite` never accepts a matrix the eigenvalue test
     /// rejects: random 6 × 6 covariances made singular, near-singular and indefinite by shifts
     /// around their smallest eigenvalue, at two scales.
     #[test]
@@ -1127,7 +1183,17 @@ mod tests {
             let offset = rng.random_range(-3.0..3.0) * MATRIX_TOLERANCE * amax;
             let m = singular + DMatrix::identity(6, 6) * offset;
             let eigen = SymmetricEigen::new(m.clone()).eigenvalues.min() < -MATRIX_TOLERANCE * amax;
-            assert_eq!(indefinite(&m, amax).is_some(), eigen, "{m}");
+            let verdict = positive_semi_definite(m.clone(), amax);
+            assert_eq!(verdict.is_err(), eigen, "{m}");
+            // What is accepted is positive semi-definite up to rounding, and close to `m`.
+            if let Ok(p) = verdict {
+                let lowest = SymmetricEigen::new(p.clone()).eigenvalues.min();
+                assert!(lowest >= -1e-14 * amax, "{lowest}");
+                assert!(
+                    (&p - &m).amax() <= 4.0 * MATRIX_TOLERANCE * amax,
+                    "{p} vs {m}"
+                );
+            }
             verdicts[usize::from(eigen)] += 1;
         }
         // Both verdicts occur.
@@ -1241,55 +1307,74 @@ mod tests {
     /// The joint covariance's check does not overflow either, and the matrix it returns is
     /// (m + mᵀ)/2 without the sums' overflow.
     #[test]
-    fn joint_covariance_near_the_largest_double() {
+    fn joint_covariance_at_the_magnitude_limit() {
         let diagonal = |d: f64| vec![d, 0.0, 0.0, d];
-        assert!(joint_covariance(&diagonal(-1e308), 1).is_err());
-        let m = joint_covariance(&[1e308, 1e308, 1e308, 1e308], 1).unwrap();
-        assert_eq!(m, DMatrix::from_element(2, 2, 1e308));
-        let error = joint_covariance(&[0.1, 1e308, 1e308, 0.1], 1).unwrap_err();
+        let error = joint_covariance(&diagonal(-1e308), 1).unwrap_err();
+        assert_eq!(
+            error.to_string(),
+            "covariance[0]: must be at most 1e12 in magnitude (got -1e308)"
+        );
+        let m = joint_covariance(&[1e12; 4], 1).unwrap();
+        assert_eq!(m, DMatrix::from_element(2, 2, 1e12));
+        let error = joint_covariance(&[0.1, 1e12, 1e12, 0.1], 1).unwrap_err();
         assert!(
             error
                 .to_string()
-                .starts_with("covariance: not positive semi-definite (smallest eigenvalue -1e308)"),
+                .starts_with("covariance: not positive semi-definite (smallest eigenvalue -"),
             "{error}"
         );
-        let error = joint_covariance(&[0.1, f64::MAX, -f64::MAX, 0.1], 1).unwrap_err();
+        let error = joint_covariance(&[0.1, 1e12, -1e12, 0.1], 1).unwrap_err();
         assert!(error.to_string().contains("not symmetric"), "{error}");
-        // Unchanged below the overflow: the halves of the sum as before, bit for bit.
+        // A positive definite matrix is kept as sent, symmetrised: the halves of the sum.
         let values = [2.5, 0.3, 0.3 + 1e-12, 7.0];
         let m = joint_covariance(&values, 1).unwrap();
         let plain = DMatrix::from_row_slice(2, 2, &values);
         assert_eq!(m, (&plain + plain.transpose()) * 0.5);
+        // One indefinite within the tolerance is planned with its projection.
+        let m = joint_covariance(&[1.0, 0.0, 0.0, -1e-10], 1).unwrap();
+        assert_eq!(m, DMatrix::from_row_slice(2, 2, &[1.0, 0.0, 0.0, 0.0]));
     }
 
-    /// A cross-covariance whose Cov(a − b) overflows is refused saying so.
+    /// Every number of a link is inside the envelope, so Cov(a − b) cannot overflow: a node
+    /// covariance of 1e308 is refused at its own field (it was refused, or in columns
+    /// accepted, only after its sum overflowed).
     #[test]
-    fn an_overflowing_relative_covariance_is_named() {
-        let node = |mean: f64| pb::NodeState {
+    fn numbers_beyond_the_magnitude_limit_are_named() {
+        let node = |mean: f64, variance: f64| pb::NodeState {
             mean: Some(pb::Vec2 { x: mean, y: 0.0 }),
             covariance: Some(pb::Cov2 {
-                xx: 1e308,
+                xx: variance,
                 xy: 0.0,
-                yy: 1e308,
+                yy: variance,
             }),
             control: None,
             motion_noise: None,
         };
-        let query = pb::LinkQuery {
-            a: Some(node(0.0)),
-            b: Some(node(1.0)),
-            range: 5.0,
-            cross_covariance: Some(pb::Mat2 {
-                xx: 0.0,
-                xy: 0.0,
-                yx: 0.0,
-                yy: 0.0,
-            }),
+        let query = |a, b, range| pb::LinkQuery {
+            a: Some(a),
+            b: Some(b),
+            range,
+            cross_covariance: None,
         };
-        assert_eq!(
-            link_query(2, &query).unwrap_err().to_string(),
-            "links[2].cross_covariance: the covariance of a - b is not finite (its sum overflows)"
-        );
+        let cases = [
+            (
+                query(node(0.0, 1e308), node(1.0, 1.0), 5.0),
+                "links[2].a.covariance.xx: must be at most 1e12 in magnitude (got 1e308)",
+            ),
+            (
+                query(node(0.0, 1.0), node(-2e12, 1.0), 5.0),
+                "links[2].b.mean.x: must be at most 1e12 in magnitude (got -2e12)",
+            ),
+            (
+                query(node(0.0, 1.0), node(1.0, 1.0), 1.5e12),
+                "links[2].range: must be finite, > 0 and at most 1e12 (got 1.5e12)",
+            ),
+        ];
+        for (query, message) in cases {
+            assert_eq!(link_query(2, &query).unwrap_err().to_string(), message);
+        }
+        // The limit itself is inside.
+        assert!(link_query(2, &query(node(1e12, 1e12), node(-1e12, 1e12), 1e12)).is_ok());
     }
 
     #[test]

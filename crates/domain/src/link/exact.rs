@@ -64,7 +64,9 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
     }
     // The exits above are safe at any magnitude (no squares); what follows squares lengths.
     if let Some(scaled) = unit_scaled(relative, range) {
-        // P is invariant under (μ, Σ, ρ) → (kμ, k²Σ, kρ); k a power of two, so exact.
+        // P is invariant under (μ, Σ, ρ) → (kμ, k²Σ, kρ); k a power of two, so exact. The
+        // scaled problem's largest length is in [2⁻³⁰, 2²⁴] (the clamp at the extremes of
+        // float64), inside the limits: this recursion is one level deep.
         return exact_probability(&scaled.0, scaled.1);
     }
     if eig.minor <= 0.0 {
@@ -99,21 +101,24 @@ pub fn exact_probability(relative: &RelativeGaussian, range: f64) -> f64 {
 const SCALE_LIMIT: f64 = 1e120;
 
 /// The problem scaled by a power of two k, (kμ, k²Σ, kρ), so that its largest length
-/// max(ρ, |μ_x|, |μ_y|, √max|Σ_ij|) is about 1, when that length is beyond [`SCALE_LIMIT`] or
-/// below its inverse; `None` otherwise (the common case: a few comparisons). Parts that are
-/// below 2⁻¹⁰⁷⁴ of the largest after scaling flush to 0: a relative size far below the input's
-/// own rounding.
+/// L = max(ρ, |μ_x|, |μ_y|, √max|Σ_ij|) is in [1, 2), when L is beyond [`SCALE_LIMIT`] or
+/// below its inverse; `None` otherwise (the common case: a few comparisons). The test and the
+/// scaling measure the same L, so a scaled problem is never scaled again: with a cheaper test
+/// on the diagonal alone, a tiny ρ with an off-diagonal-only Σ (indefinite, within
+/// validation's absolute tolerance) was rescaled to itself forever and overflowed the
+/// server's stack (found by the request fuzzer). Parts below 2⁻¹⁰⁷⁴ of the largest after
+/// scaling flush to 0: a relative size far below the input's own rounding.
 #[inline(always)]
 fn unit_scaled(relative: &RelativeGaussian, range: f64) -> Option<(RelativeGaussian, f64)> {
     let (mean, cov) = (relative.mean, relative.covariance);
-    // Sums instead of maxima (cheaper, and within a factor 3 of them, which the limits'
-    // margin absorbs); |Σ_xy| ≤ (Σ_xx + Σ_yy)/2 for a PSD Σ.
-    let length = range + mean.x.abs() + mean.y.abs();
-    let trace = cov[(0, 0)].abs() + cov[(1, 1)].abs();
-    let big = length > SCALE_LIMIT || trace > SCALE_LIMIT * SCALE_LIMIT;
-    let small = length < 1.0 / SCALE_LIMIT
-        && trace < 1.0 / (SCALE_LIMIT * SCALE_LIMIT)
-        && length + trace > 0.0;
+    // L > limit iff a length > limit or max|Σ_ij| > limit²; L < 1/limit likewise (no square
+    // of a length, which could underflow).
+    let length = range.max(mean.x.abs()).max(mean.y.abs());
+    let entry = cov.amax();
+    const LIMIT_SQUARED: f64 = SCALE_LIMIT * SCALE_LIMIT;
+    let big = length > SCALE_LIMIT || entry > LIMIT_SQUARED;
+    let small =
+        length < 1.0 / SCALE_LIMIT && entry < 1.0 / LIMIT_SQUARED && (length > 0.0 || entry > 0.0);
     if big || small {
         Some(scaled_to_unit(relative, range))
     } else {
@@ -965,6 +970,34 @@ fn gauss_kronrod_15(f: impl Fn(f64) -> f64, a: f64, b: f64) -> (f64, f64) {
 mod tests {
     use super::*;
     use nalgebra::{Matrix2, Vector2};
+
+    /// A tiny ρ with a Σ whose only entries are off the diagonal (±1e-100 eigenvalues;
+    /// validation's absolute tolerance accepts such a matrix): the old scale test looked at
+    /// the diagonal only and rescaled the problem to itself until the stack overflowed.
+    /// Negative eigenvalues count as zero: y ~ N(0, 1e-100) along (1, 1)/√2, so
+    /// P(|y| ≤ 1e-200) ≈ 2·1e-200 / (√(2π)·1e-50) ≈ 8e-151.
+    #[test]
+    fn scaling_terminates_for_off_diagonal_covariances() {
+        for (c, range) in [
+            (1e-100, 1e-200),
+            (1e-250, 1e-130),
+            (1e200, 1e130),
+            (1e-300, 0.0),
+        ] {
+            let relative = RelativeGaussian {
+                mean: Vector2::zeros(),
+                covariance: Matrix2::new(0.0, c, c, 0.0),
+            };
+            let p = exact_probability(&relative, range);
+            let z = range / c.sqrt();
+            let expected = (z * (2.0 / std::f64::consts::PI).sqrt()).min(1.0);
+            assert!((0.0..=1.0).contains(&p), "{c}, {range}: {p}");
+            assert!(
+                (p - expected).abs() <= 1e-10 + 1e-6 * expected,
+                "{c}, {range}: {p} vs {expected}"
+            );
+        }
+    }
 
     /// A batch integrand (`f(nodes, values)`) from a pointwise one.
     fn pointwise<T: Copy>(f: impl Fn(T) -> f64) -> impl Fn(&[T], &mut [f64]) {

@@ -35,16 +35,11 @@ impl PredictedPrior {
         }
     }
 
-    /// (P⁺)⁻¹ if P⁺ is positive definite.
+    /// (P⁺)⁻¹ if P⁺ is positive definite and well enough conditioned to invert
+    /// ([`ekf::information_matrix`]); the covariance-form methods serve the others.
     pub fn information(&self) -> Option<&DMatrix<f64>> {
         self.information
-            .get_or_init(|| {
-                self.covariance.clone().cholesky().map(|c| {
-                    let mut y = c.inverse();
-                    ekf::symmetrize(&mut y);
-                    y
-                })
-            })
+            .get_or_init(|| ekf::information_matrix(&self.covariance))
             .as_ref()
     }
 
@@ -59,9 +54,11 @@ impl PredictedPrior {
         present: impl IntoIterator<Item = &'l LinkJacobian>,
     ) -> Result<DMatrix<f64>, ekf::EkfError> {
         let links: Vec<LinkJacobian> = present.into_iter().copied().collect();
+        // The information form (cached (P⁺)⁻¹) when it factors; the covariance form otherwise.
         match self.information() {
-            Some(info) => ekf::posterior_from_information(info.clone(), &links),
-            None => ekf::virtual_update(&self.covariance, &links),
+            Some(info) => ekf::posterior_from_information(info.clone(), &links)
+                .or_else(|_| ekf::covariance_form_update(&self.covariance, &links)),
+            None => ekf::covariance_form_update(&self.covariance, &links),
         }
     }
 

@@ -101,6 +101,21 @@ pub struct CostEstimate {
     pub budget_exhausted: bool,
 }
 
+impl CostEstimate {
+    /// The estimate with its interval cut at zero. Every state's cost is the trace of a
+    /// covariance, so the exact expected cost is ≥ 0; a negative end is the rounding of a
+    /// belief that is positive semi-definite only up to validation's tolerance (the request
+    /// fuzzer found costs of −2.5e-23).
+    pub(super) fn non_negative(self) -> Self {
+        Self {
+            expected: self.expected.max(0.0),
+            lower: self.lower.max(0.0),
+            upper: self.upper.max(0.0),
+            ..self
+        }
+    }
+}
+
 /// What an enumeration summed: Σ mass·cost and Σ mass over the evaluated states, and the mass
 /// left out (ε-links' deviations plus any cut).
 pub(super) struct Enumerated {

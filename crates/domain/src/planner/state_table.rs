@@ -89,6 +89,10 @@ impl StateCostTable {
     /// at its likelier state and its deviation mass m goes into the interval
     /// [(1 − m)·V + m·C_all, (1 − m)·V + m·C_none]; every other state is summed exactly.
     pub fn expected(&mut self, probabilities: &[f64], options: &StateOptions) -> CostEstimate {
+        self.estimate(probabilities, options).non_negative()
+    }
+
+    fn estimate(&mut self, probabilities: &[f64], options: &StateOptions) -> CostEstimate {
         let epsilon = options.epsilon.max(0.0);
         let mut fixed_log_mode = 0.0; // Σ ln(1 − q) over the ε-fixed links
         let mut uncertain_links = 0;

@@ -102,6 +102,18 @@ pub fn expected_cost_below(
     bar: Option<f64>,
     cancel: &Cancel,
 ) -> Result<CostEstimate, PlanError> {
+    estimate_below(prior, links, probabilities, options, bar, cancel)
+        .map(CostEstimate::non_negative)
+}
+
+fn estimate_below(
+    prior: &PredictedPrior,
+    links: &[LinkJacobian],
+    probabilities: &[f64],
+    options: &StateOptions,
+    bar: Option<f64>,
+    cancel: &Cancel,
+) -> Result<CostEstimate, PlanError> {
     assert_eq!(links.len(), probabilities.len(), "one probability per link");
     let epsilon = options.epsilon.max(0.0);
     let branchable = links

@@ -9,6 +9,7 @@ mod link_rank_one_cases;
 mod link_reference_cases;
 mod link_series_finite;
 mod planner_bound_tree;
+mod planner_degenerate_priors;
 mod planner_expected_cost;
 mod planner_plan;
 mod planner_state_table;

@@ -81,7 +81,7 @@ struct Args {
     /// The generator's cost profile (`smoke`: the cheap requests of the smoke test).
     #[arg(long, value_enum, default_value_t = ProfileArg::Full)]
     profile: ProfileArg,
-    /// Send the minimal request of every open defect (`repro.rs`) and say which still
+    /// Send the minimal request of every defect found (`repro.rs`) and say which still
     /// reproduce, then exit (1 if any does, unless `--allow-findings`).
     #[arg(long)]
     repro: bool,
@@ -299,51 +299,7 @@ mod tests {
     /// (violation kind, text its detail contains, the defect). Everything else the full run
     /// asserts holds today and is asserted here. Remove an entry once its defect is fixed.
     /// `--repro` sends each one's minimal request (`repro.rs`).
-    const OPEN_DEFECTS: &[(&str, &str, &str)] = &[
-        (
-            "error_path_not_a_field",
-            "request: ",
-            "the planner refuses joint covariances that validation accepted (huge or \
-             ill-conditioned, yet PSD) as `request: covariance not positive definite`",
-        ),
-        (
-            "cost_negative",
-            "",
-            "PSD tolerances relative to the largest entry accept negative variances: negative \
-             expected costs",
-        ),
-        (
-            "cost_not_finite",
-            "",
-            "finite covariances whose sums overflow are accepted: expected_cost = +inf",
-        ),
-        (
-            "exact_cost_not_a_point",
-            "",
-            "cost_exact with a wide interval when a noise is ~1e200",
-        ),
-        (
-            "scale_invariance",
-            "",
-            "EXACT answers 0 where ρ² or the squared distance overflows (ρ ≥ ~1.3e154)",
-        ),
-        (
-            "forms_disagree",
-            "nested OK, columnar INVALID_ARGUMENT",
-            "a link the nested form answers is refused in columns, where the zero \
-             cross-covariance sent for it triggers an overflowing consistency check",
-        ),
-        (
-            "mean_distance_beyond_f64",
-            "",
-            "finite means more than f64::MAX apart are accepted: mean_distance = +inf",
-        ),
-        (
-            "link_mean_distance_beyond_f64",
-            "",
-            "the same in a plan's links",
-        ),
-    ];
+    const OPEN_DEFECTS: &[(&str, &str, &str)] = &[];
 
     /// ~2,000 requests per RPC (the cheap profile: small teams, budgets and series, for the
     /// debug build) through the real handlers, with every assertion of the full run.
@@ -368,6 +324,16 @@ mod tests {
             assert!(code("RESOURCE_EXHAUSTED") > 5, "{rpc:?}: {:?}", s.codes);
             assert!(s.decode_failures > 50, "{rpc:?}: {}", s.decode_failures);
         }
+    }
+
+    /// Every defect the fuzzer found (`repro.rs`) stays fixed: its minimal request no longer
+    /// breaks its contract.
+    #[test]
+    fn the_defects_found_stay_fixed() {
+        let mut config = Config::new(0, 1);
+        config.progress = Duration::ZERO;
+        let (text, open) = repro::run(&config);
+        assert_eq!(open, 0, "{text}");
     }
 
     #[test]

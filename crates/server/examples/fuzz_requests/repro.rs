@@ -1,6 +1,7 @@
-//! The minimal request of every open defect the fuzzer found (hand-minimised from its shrunk
-//! examples), for `--repro`: each is sent through the handlers and checked like a fuzzed
-//! request, so that a fix shows as "fixed" here before the smoke test's list is trimmed.
+//! The minimal request of every defect the fuzzer found (hand-minimised from its shrunk
+//! examples), for `--repro` and the smoke test `the_defects_found_stay_fixed`: each is sent
+//! through the handlers and checked like a fuzzed request. All are fixed today (most by the
+//! magnitude envelope, `clamp_api::convert::MAX_MAGNITUDE`); they stay as regression checks.
 
 use clamp_api::pb;
 use clamp_server::{PlannerService, ServeConfig};
