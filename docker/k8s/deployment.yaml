@@ -60,6 +60,13 @@ spec:
               value: "5m"
             - name: CLAMP_LOG_FORMAT
               value: json
+            # Connection memory bounded under the 384Mi limit: measured ~26 KiB per idle
+            # connection and ~5.5 KiB per open stream, 256 x (26 KiB + 64 x 5.5 KiB) = ~95 MiB
+            # (docs/service.md, "Memory per connection"). The defaults (1024 x 256) bound ~1.4 GiB.
+            - name: CLAMP_MAX_CONNECTIONS
+              value: "256"
+            - name: CLAMP_HTTP2_MAX_CONCURRENT_STREAMS
+              value: "64"
           ports:
             - name: grpc
               containerPort: 50051

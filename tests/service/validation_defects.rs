@@ -170,6 +170,43 @@ async fn plan_followers_refuses_matrices_beyond_the_envelope_naming_the_field() 
     server.stop().await;
 }
 
+/// A belief singular to rounding against a far smaller sensor noise (asymmetry 5e-263, R =
+/// 5.8e-302 I; found by the fuzzer, seed 1): the planner's Kalman update cannot be
+/// factored in float64. That is refused naming `covariance` and why, not `request:`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_update_singular_in_float64_names_the_covariance() {
+    let server = TestServer::start().await;
+    let robot = |id: &str, role: pb::Role| pb::Robot {
+        id: id.to_owned(),
+        role: role as i32,
+        mean: vec2(0.0, 0.0),
+        ..Default::default()
+    };
+    let mut covariance = vec![0.0; 16];
+    covariance[3] = 9.043941709366598e-302;
+    covariance[4] = 2.809971379715836e-302;
+    covariance[6] = 5.205291102195238e-263;
+    covariance[8] = -2.7481980202399384e-302;
+    covariance[12] = 9.043941709366598e-302;
+    let request = pb::PlanFollowersRequest {
+        robots: vec![
+            robot("r2", pb::Role::Follower),
+            robot("r3", pb::Role::Leader),
+        ],
+        covariance,
+        range: 4.355292302799628e-150,
+        relative_position_noise: cov2(5.78071418379779e-302, 0.0, 5.78071418379779e-302),
+        ..Default::default()
+    };
+    let message = refused(
+        server.plan(request).await,
+        Code::InvalidArgument,
+        "covariance: ",
+    );
+    assert!(message.contains("float64"), "{message}");
+    server.stop().await;
+}
+
 // ---------------------------------------------------------------- B: limits
 
 fn limits(max_series_degree: u32, max_monte_carlo_samples: u32) -> ServeConfig {

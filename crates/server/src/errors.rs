@@ -137,6 +137,11 @@ pub(crate) fn from_plan_error(
         // Conversion validates every field first, so what reaches here is the planner's own
         // numerical refusal (e.g. a singular predicted covariance): about the request as a whole.
         PlanError::InvalidProblem(reason) => ServiceError::invalid("request", reason),
+        // The only numbers an update factors are the joint covariance and the noises; the
+        // covariance is the one that can be singular to rounding.
+        numerical @ PlanError::Numerical(_) => {
+            ServiceError::invalid("covariance", numerical.to_string())
+        }
         PlanError::Interrupted(interrupted) => from_interrupted(interrupted, elapsed, deadline),
     }
 }

@@ -71,6 +71,11 @@ pub enum PlanError {
     /// Sizes, values or noise of the problem are invalid; the message says which.
     #[error("invalid problem: {0}")]
     InvalidProblem(String),
+    /// A Kalman update of a valid belief could not be factored in float64: the covariance
+    /// is singular against measurement noise far below its own rounding (seen only at
+    /// scales like variances of 1e-263 m² against a noise of 1e-302 m²).
+    #[error("{0} in float64 (the covariance is too ill-conditioned against the measurement noise)")]
+    Numerical(crate::ekf::EkfError),
     /// The deadline passed or the computation was cancelled.
     #[error(transparent)]
     Interrupted(#[from] Interrupted),

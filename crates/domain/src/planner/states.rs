@@ -209,7 +209,7 @@ fn is_uncertain(jac: &LinkJacobian, p: f64, epsilon: f64) -> bool {
 fn cost_range(prior: &PredictedPrior, links: &[LinkJacobian]) -> Result<(f64, f64), PlanError> {
     let cost_all = prior
         .cost(links.iter().filter(|j| j.rows > 0))
-        .map_err(|e| PlanError::InvalidProblem(e.to_string()))?;
+        .map_err(PlanError::Numerical)?;
     Ok((cost_all, prior.leader_trace(&prior.covariance)))
 }
 
@@ -330,7 +330,7 @@ fn enumerate_depth_first(
     epsilon: f64,
     cancel: &Cancel,
 ) -> Result<Option<CostEstimate>, PlanError> {
-    let numerical = |e: crate::ekf::EkfError| PlanError::InvalidProblem(e.to_string());
+    let numerical = PlanError::Numerical;
     let mut fixed_log_mode = 0.0; // Σ ln(1 − q) over ε-fixed links
     let mut fixed_present = Vec::new();
     let mut uncertain: Vec<(&LinkJacobian, f64)> = Vec::new();
@@ -395,7 +395,7 @@ fn enumerate_states(
     cancel: &Cancel,
 ) -> Result<CostEstimate, PlanError> {
     assert_eq!(links.len(), probabilities.len(), "one probability per link");
-    let numerical = |e: crate::ekf::EkfError| PlanError::InvalidProblem(e.to_string());
+    let numerical = PlanError::Numerical;
     let epsilon = options.epsilon.max(0.0);
 
     let mut fixed_log_mode = 0.0; // Σ ln(1 − q) over fixed links
