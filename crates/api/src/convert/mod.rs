@@ -750,8 +750,18 @@ fn positive_semi_definite(m: DMatrix<f64>, scale: f64) -> std::result::Result<DM
     if m.clone().cholesky().is_some() {
         return Ok(m);
     }
-    let eig = SymmetricEigen::new(m.clone());
-    let smallest = eig.eigenvalues.min();
+    // Decomposed scaled by a power of two (exact) so that its largest entry is about 1, with
+    // entries below 2⁻¹⁰⁰ of it flushed to zero (a change far inside the tolerance): on
+    // entries spanning 1e-154 to 1e-302, nalgebra's eigen-solver returned NaN and infinities.
+    let amax = m.amax();
+    let k = if amax > 0.0 {
+        2f64.powi(-(amax.log2().floor().clamp(-1000.0, 1000.0) as i32))
+    } else {
+        1.0
+    };
+    let flush = 2f64.powi(-100);
+    let eig = SymmetricEigen::new((&m * k).map(|v| if v.abs() < flush { 0.0 } else { v }));
+    let smallest = eig.eigenvalues.min() / k;
     if smallest < -MATRIX_TOLERANCE * scale {
         return Err(smallest);
     }
@@ -759,7 +769,7 @@ fn positive_semi_definite(m: DMatrix<f64>, scale: f64) -> std::result::Result<DM
     Ok(if smallest >= 0.0 {
         m
     } else {
-        psd_projection(eig)
+        psd_projection(eig) / k
     })
 }
 
@@ -1163,6 +1173,26 @@ mod tests {
                 "{m:?}"
             );
         }
+    }
+
+    /// A tiny joint covariance indefinite within the (absolute) tolerance is projected to a
+    /// finite PSD matrix: unscaled, the eigen-decomposition of entries 1e-154 to 1e-302 gave
+    /// NaN, and the planner refused the request as `request: non-finite value` (fuzzer,
+    /// seed 1, request 819915).
+    #[test]
+    fn tiny_indefinite_joint_covariances_project_to_finite_matrices() {
+        let mut values = vec![0.0; 36];
+        values[4] = 1e-154;
+        values[30] = 9.657205009013177e-302;
+        values[32] = 1.136061285316794e-301;
+        values[33] = 9.506316554015024e-303;
+        values[34] = 1.4894643522545852e-302;
+        let m = joint_covariance(&values, 3).expect("within the tolerance");
+        assert!(m.iter().all(|v| v.is_finite()), "{m}");
+        assert!(
+            SymmetricEigen::new(m.clone() * 1e150).eigenvalues.min() >= -1e-15,
+            "{m}"
+        );
     }
 
     /// The Cholesky fast accept in `positive_semi_definite` never accepts a matrix the eigenvalue test

@@ -8,7 +8,7 @@ use nalgebra::Vector2;
 use super::cost::PredictedPrior;
 use super::links::LinkPredictor;
 use super::outcome::{CostEstimate, Plan, PlanError, PlannedLink};
-use super::problem::{PlanOptions, PlanningProblem, Policy, StateOptions};
+use super::problem::{PlanOptions, PlanningProblem, Policy, StateOptions, TieBreak};
 use super::search;
 use super::state_table::{self, StateCostTable};
 use super::states;
@@ -117,6 +117,17 @@ pub fn plan(
             }
             for seed in seeds {
                 memo.descend(&seed, action_count)?;
+            }
+            if options.policy == Policy::ExpectedCost && stop_at.is_some() {
+                // A planning-time budget buys search quality: from the best descent optimum,
+                // pairwise moves, nearest pairs first, until none improves or the budget
+                // ends (docs/planner.md, "How good is the searched action"). Without a
+                // budget the search is the descent alone, whose latency fleets plan for.
+                let (best, _, _) = search::choose(&memo.seen, TieBreak::First);
+                let positions: Vec<Vector2<f64>> =
+                    followers.iter().map(|&i| team.position(i)).collect();
+                let pairs = search::pairs_nearest_first(&positions);
+                memo.polish_pairs(&best, action_count, &pairs, usize::MAX)?;
             }
             search_cut |= memo.out_of_time;
             memo.seen

@@ -295,6 +295,70 @@ where
     }
 }
 
+/// Pairs of followers `(f, g)`, f < g, nearest first (by their mean positions): the pairs
+/// most likely to have to move together come first in [`Memo::polish_pairs`].
+pub(super) fn pairs_nearest_first(positions: &[nalgebra::Vector2<f64>]) -> Vec<(usize, usize)> {
+    let mut pairs: Vec<(f64, usize, usize)> = (0..positions.len())
+        .flat_map(|f| (f + 1..positions.len()).map(move |g| (f, g)))
+        .map(|(f, g)| ((positions[f] - positions[g]).norm(), f, g))
+        .collect();
+    pairs.sort_by(|x, y| x.0.total_cmp(&y.0).then((x.1, x.2).cmp(&(y.1, y.2))));
+    pairs.into_iter().map(|(_, f, g)| (f, g)).collect()
+}
+
+impl<F> Memo<F>
+where
+    F: FnMut(&[usize], Option<f64>) -> Result<CostEstimate, PlanError>,
+{
+    /// Pairwise moves from `start` (a coordinate-descent optimum): two followers change action
+    /// at once, which no single best response finds when they must move together (a relay
+    /// pair that only helps when both close in). The pairs in the given order; each candidate
+    /// is refined only until it is known not to beat the current action (most are settled by
+    /// their cheapest bound); a strict improvement moves there and descends again. Stops when
+    /// a pass over the pairs improves nothing, or after `budget` new evaluations.
+    pub(super) fn polish_pairs(
+        &mut self,
+        start: &[usize],
+        actions: usize,
+        pairs: &[(usize, usize)],
+        budget: usize,
+    ) -> Result<Vec<usize>, PlanError> {
+        let mut current = start.to_vec();
+        let mut current_cost = self.get(&current, None)?;
+        let limit = self.seen.len().saturating_add(budget);
+        loop {
+            let mut improved = false;
+            for &(f, g) in pairs {
+                let (held_f, held_g) = (current[f], current[g]);
+                'pair: for a in (0..actions).filter(|&a| a != held_f) {
+                    for b in (0..actions).filter(|&b| b != held_g) {
+                        if self.seen.len() >= limit || self.time_is_up() {
+                            return Ok(current);
+                        }
+                        let mut candidate = current.clone();
+                        candidate[f] = a;
+                        candidate[g] = b;
+                        let estimate = self.get(&candidate, Some(current_cost.upper))?;
+                        let cost = estimate.expected;
+                        if !estimate.pruned
+                            && cost < current_cost.expected
+                            && !ties(cost, current_cost.expected)
+                        {
+                            current = self.descend(&candidate, actions)?;
+                            current_cost = self.get(&current, None)?;
+                            improved = true;
+                            break 'pair;
+                        }
+                    }
+                }
+            }
+            if !improved {
+                return Ok(current);
+            }
+        }
+    }
+}
+
 /// The chosen joint action among the evaluated ones, its estimate, and how many tied with
 /// it. Pruned estimates are left out: their lower bound is beyond a final estimate's upper
 /// bound.
@@ -379,6 +443,47 @@ mod tests {
         // Sum 3 over three actions in {0, 1, 2}: 7 tied joint actions, the first is (0, 1, 2).
         let (first, best, tied) = choose(&dense.seen, TieBreak::First);
         assert_eq!((first, best.expected, tied), (vec![0, 1, 2], 0.0, 7));
+    }
+
+    /// Two followers who only help when both move (a relay pair): from (0, 0) every single
+    /// move is worse, so the descent stays; the pairwise pass finds (1, 1), then descends from
+    /// it to the optimum (1, 2), and respects its evaluation budget.
+    #[test]
+    fn pairwise_moves_find_what_single_moves_cannot() {
+        let relay = |j: &[usize], _: Option<f64>| {
+            Ok(estimate(match (j[0], j[1]) {
+                (0, 0) => 1.0,
+                (1, 1) => 0.5,
+                (1, 2) => 0.25,
+                _ => 2.0,
+            }))
+        };
+        let mut memo = Memo::new(relay);
+        assert_eq!(memo.descend(&[0, 0], 3).unwrap(), vec![0, 0]);
+        let polished = memo.polish_pairs(&[0, 0], 3, &[(0, 1)], 100).unwrap();
+        assert_eq!(polished, vec![1, 2]);
+        assert_eq!(choose(&memo.seen, TieBreak::First).0, vec![1, 2]);
+        // With no new evaluation allowed, the start stays.
+        let mut memo = Memo::new(relay);
+        memo.descend(&[0, 0], 3).unwrap();
+        assert_eq!(
+            memo.polish_pairs(&[0, 0], 3, &[(0, 1)], 0).unwrap(),
+            vec![0, 0]
+        );
+    }
+
+    #[test]
+    fn pairs_are_nearest_first() {
+        use nalgebra::Vector2;
+        let positions = [
+            Vector2::new(0.0, 0.0),
+            Vector2::new(10.0, 0.0),
+            Vector2::new(1.0, 0.0),
+        ];
+        assert_eq!(
+            pairs_nearest_first(&positions),
+            vec![(0, 2), (1, 2), (0, 1)]
+        );
     }
 
     #[test]
