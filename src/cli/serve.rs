@@ -1,4 +1,5 @@
-//! `clamp-planner serve`: run the server until SIGTERM/SIGINT, then drain.
+//! `clamp-planner serve`: run the server until SIGTERM/SIGINT, then drain; with TLS, SIGHUP
+//! reloads the certificate, key and client CA.
 
 use clamp_server::{ServeConfig, telemetry};
 
@@ -14,6 +15,9 @@ pub(super) fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error>> {
     let runtime = clamp_server::runtime(&config)?;
     runtime.block_on(async move {
         let server = clamp_server::bind_and_start(config, shutdown_signal()).await?;
+        if let Some(tls) = server.tls() {
+            reload_on_hangup(tls.clone());
+        }
         server.wait().await?;
         Ok::<_, Box<dyn std::error::Error>>(())
     })?;
@@ -50,4 +54,28 @@ async fn shutdown_signal() {
     }
     #[cfg(not(unix))]
     let _ = interrupt.await;
+}
+
+/// Reloads the TLS material on every SIGHUP (`TlsReloader::reload` logs the outcome). Only
+/// with TLS on: without it SIGHUP keeps its default action.
+fn reload_on_hangup(tls: clamp_server::TlsReloader) {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::hangup()) {
+            Ok(mut hangups) => {
+                tokio::spawn(async move {
+                    while hangups.recv().await.is_some() {
+                        tracing::info!("SIGHUP: reloading the TLS certificate, key and client CA");
+                        let _ = tls.reload();
+                    }
+                });
+            }
+            Err(error) => {
+                tracing::warn!(%error, "cannot listen for SIGHUP; TLS material is not reloaded");
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    let _ = tls;
 }

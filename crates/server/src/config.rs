@@ -21,7 +21,8 @@ pub enum LogFormat {
     Json,
 }
 
-/// Optional TLS (rustls); mutual TLS when a client CA is given.
+/// Optional TLS (rustls); mutual TLS when a client CA is given. SIGHUP reloads the three files
+/// (docs/service.md, "TLS").
 #[derive(Debug, Clone, Default, PartialEq, Eq, clap::Args)]
 pub struct TlsOptions {
     /// PEM certificate chain; enables TLS together with `--tls-key`.
@@ -33,6 +34,10 @@ pub struct TlsOptions {
     /// PEM CA bundle; clients must present a certificate it signed (mutual TLS).
     #[arg(long, env = "CLAMP_TLS_CLIENT_CA", requires = "tls_cert")]
     pub tls_client_ca: Option<PathBuf>,
+    /// How often to check the three files for a change and reload them when they changed
+    /// (a Kubernetes Secret volume, cert-manager), besides SIGHUP. 0: only on SIGHUP.
+    #[arg(long, env = "CLAMP_TLS_WATCH_INTERVAL", default_value = "0s", value_parser = parse_duration, requires = "tls_cert")]
+    pub tls_watch_interval: Duration,
 }
 
 /// How the server treats slow, silent and long-lived connections. Robots reach the service
@@ -104,6 +109,11 @@ pub struct ServeConfig {
     /// Address of the gRPC listener.
     #[arg(long, env = "CLAMP_LISTEN", default_value = "127.0.0.1:50051")]
     pub listen: SocketAddr,
+    /// Address of a plaintext listener serving `grpc.health.v1.Health` alone, with the main
+    /// listener's statuses (NOT_SERVING from the drain on): for probes that cannot speak TLS
+    /// (kubelet's gRPC probes). Off when absent.
+    #[arg(long, env = "CLAMP_HEALTH_LISTEN")]
+    pub health_listen: Option<SocketAddr>,
     /// Address of the Prometheus `/metrics` listener (off when absent).
     #[arg(long, env = "CLAMP_METRICS_ADDR")]
     pub metrics_addr: Option<SocketAddr>,

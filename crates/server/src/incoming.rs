@@ -9,7 +9,7 @@
 //!   once a second, counts them).
 //! - A connection that has not delivered the 24-byte HTTP/2 connection preface within
 //!   `http2_handshake_timeout` is closed ([`Connection`]). Under TLS the bytes counted are the
-//!   encrypted ones and tonic bounds the TLS handshake itself with the same timeout.
+//!   encrypted ones and `handshake.rs` bounds the TLS handshake itself with the same timeout.
 //! - When `accept()` fails for want of file descriptors, one descriptor held in reserve is
 //!   let go to accept and close the connections waiting in the backlog (their clients see the
 //!   connection closed at once rather than hang), the failure is logged (at most once a
@@ -281,6 +281,13 @@ struct Handshake {
     timer: Pin<Box<Sleep>>,
     timeout: Duration,
     warnings: Arc<Mutex<RateLimited>>,
+}
+
+impl Connection {
+    /// The peer's address, for the logs.
+    pub(crate) fn peer_addr(&self) -> Option<std::net::SocketAddr> {
+        self.stream.peer_addr().ok()
+    }
 }
 
 impl Handshake {

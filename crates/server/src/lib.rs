@@ -10,7 +10,10 @@
 //!   one message, refused before anything reads them;
 //! - `incoming`: the accepted connections, bounded in number and handshake time, and an
 //!   accept loop that backs off when file descriptors run out;
-//! - `server`: startup, health, reflection, TLS and graceful shutdown;
+//! - `server`: startup, health (and its plaintext listener), reflection and graceful
+//!   shutdown;
+//! - `tls`, `handshake`: the TLS material behind a reloadable handle, and the handshakes of
+//!   accepted connections, each refusal logged and counted;
 //! - `health_watch`: the health service, whose watches end when the server drains;
 //! - [`telemetry`], `metrics`, `request_metrics`: logs/spans, Prometheus metrics, and the
 //!   layer that counts every PlannerService call.
@@ -20,6 +23,7 @@ pub mod config;
 mod deadline;
 mod errors;
 mod grpc_protocol;
+mod handshake;
 mod health_watch;
 mod incoming;
 mod message_limit;
@@ -28,9 +32,11 @@ mod planner_service;
 mod request_metrics;
 mod server;
 pub mod telemetry;
+mod tls;
 
 pub use admission::AdmissionState;
 pub use config::{ServeConfig, parse_duration};
 pub use planner_service::PlannerService;
 pub use planner_service::predict_links;
 pub use server::{RunningServer, ServeError, bind_and_start, runtime, start};
+pub use tls::{TlsError, TlsReloader};

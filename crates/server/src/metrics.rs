@@ -18,6 +18,8 @@ pub(crate) const LOAD_SHED: &str = "clamp_load_shed_total";
 pub(crate) const LINKS_PREDICTED: &str = "clamp_links_predicted_total";
 pub(crate) const STATES_EVALUATED: &str = "clamp_planner_states_evaluated_total";
 pub(crate) const ACTIONS_EVALUATED: &str = "clamp_planner_actions_evaluated_total";
+pub(crate) const TLS_HANDSHAKE_FAILURES: &str = "clamp_tls_handshake_failures_total";
+pub(crate) const TLS_RELOADS: &str = "clamp_tls_reloads_total";
 
 /// Latency buckets (s): 50 µs (an empty RPC on loopback) up to 30 s (the default timeout).
 const LATENCY_BUCKETS: &[f64] = &[
@@ -64,6 +66,17 @@ fn zero_series() {
     }
 }
 
+/// The TLS series at 0, when the server serves TLS: an alert on refused handshakes or failed
+/// reloads has a series to read from the start.
+pub(crate) fn zero_tls_series() {
+    for reason in crate::handshake::Refusal::ALL {
+        counter!(TLS_HANDSHAKE_FAILURES, "reason" => reason.label()).absolute(0);
+    }
+    for result in ["ok", "error"] {
+        counter!(TLS_RELOADS, "result" => result).absolute(0);
+    }
+}
+
 fn describe() {
     metrics::describe_counter!(
         REQUESTS,
@@ -86,6 +99,17 @@ fn describe() {
     metrics::describe_counter!(
         ACTIONS_EVALUATED,
         "joint actions evaluated by PlanFollowers"
+    );
+    metrics::describe_counter!(
+        TLS_HANDSHAKE_FAILURES,
+        "TLS handshakes refused, by reason (no_client_certificate, client_certificate_expired, \
+         client_certificate_untrusted, client_certificate_invalid, client_alert, not_tls, \
+         protocol, timeout, closed)"
+    );
+    metrics::describe_counter!(
+        TLS_RELOADS,
+        "reloads of the TLS certificate, key and client CA (SIGHUP or a change of the files), \
+         by result (ok, error: the previous material stays)"
     );
 }
 
@@ -151,6 +175,15 @@ pub(crate) fn record_links_predicted(count: usize) {
 pub(crate) fn record_planner_work(states: u64, actions: u64) {
     counter!(STATES_EVALUATED).increment(states);
     counter!(ACTIONS_EVALUATED).increment(actions);
+}
+
+pub(crate) fn record_tls_handshake_failure(reason: &'static str) {
+    counter!(TLS_HANDSHAKE_FAILURES, "reason" => reason).increment(1);
+}
+
+pub(crate) fn record_tls_reload(ok: bool) {
+    let result = if ok { "ok" } else { "error" };
+    counter!(TLS_RELOADS, "result" => result).increment(1);
 }
 
 /// Counts a request in `clamp_requests_in_flight` while alive.

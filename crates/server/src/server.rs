@@ -1,6 +1,6 @@
-//! Startup and shutdown: listener, TLS, health, reflection (v1 and v1alpha), PlannerService,
-//! and the drain sequence (health NOT_SERVING → stop accepting → finish in-flight requests
-//! within the grace period).
+//! Startup and shutdown: listener, TLS, health (also on the plaintext `--health-listen`),
+//! reflection (v1 and v1alpha), PlannerService, and the drain sequence (health NOT_SERVING →
+//! stop accepting → finish in-flight requests within the grace period).
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -12,22 +12,25 @@ use tokio::net::TcpListener;
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
 use tokio_stream::Stream;
-use tonic::transport::{Certificate, Identity, Server, ServerTlsConfig};
+use tonic::transport::Server;
 use tonic_health::ServingStatus;
 use tonic_health::server::HealthReporter;
 
 use clamp_api::pb::planner_service_server::{PlannerServiceServer, SERVICE_NAME};
 
 use super::admission::{AdmissionLayer, AdmissionState};
+use super::config::ConnectionOptions;
 use super::config::ServeConfig;
 use super::deadline;
 use super::grpc_protocol::{GrpcOnlyLayer, OneMessageLayer};
+use super::handshake::Handshakes;
 use super::health_watch;
 use super::incoming::{Connection, Incoming};
 use super::message_limit;
 use super::metrics;
 use super::planner_service::PlannerService;
 use super::request_metrics::RequestMetricsLayer;
+use super::tls::{TlsError, TlsReloader};
 
 /// Why the server could not start or stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -37,11 +40,8 @@ pub enum ServeError {
         addr: SocketAddr,
         source: std::io::Error,
     },
-    #[error("cannot read {path}: {source}")]
-    TlsFile {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("TLS: {0}")]
+    Tls(#[from] TlsError),
     #[error("reflection: {0}")]
     Reflection(#[from] tonic_reflection::server::Error),
     #[error(transparent)]
@@ -58,11 +58,20 @@ pub enum ServeError {
 pub struct RunningServer {
     /// The address actually bound (useful with port 0).
     pub local_addr: SocketAddr,
+    /// The address of the plaintext health listener (`--health-listen`), if any.
+    pub health_addr: Option<SocketAddr>,
     admission: AdmissionState,
+    tls: Option<TlsReloader>,
     task: JoinHandle<Result<(), ServeError>>,
 }
 
 impl RunningServer {
+    /// The TLS material's handle (`None` without TLS): [`TlsReloader::reload`] is what
+    /// SIGHUP calls.
+    pub fn tls(&self) -> Option<&TlsReloader> {
+        self.tls.as_ref()
+    }
+
     /// The admission layer's state (permits taken, requests queued).
     pub fn admission(&self) -> &AdmissionState {
         &self.admission
@@ -91,24 +100,6 @@ where
     start(config, listener, shutdown).await
 }
 
-fn read(path: &std::path::Path) -> Result<Vec<u8>, ServeError> {
-    std::fs::read(path).map_err(|source| ServeError::TlsFile {
-        path: path.display().to_string(),
-        source,
-    })
-}
-
-fn tls_config(config: &ServeConfig) -> Result<Option<ServerTlsConfig>, ServeError> {
-    let (Some(cert), Some(key)) = (&config.tls.tls_cert, &config.tls.tls_key) else {
-        return Ok(None);
-    };
-    let mut tls = ServerTlsConfig::new().identity(Identity::from_pem(read(cert)?, read(key)?));
-    if let Some(ca) = &config.tls.tls_client_ca {
-        tls = tls.client_ca_root(Certificate::from_pem(read(ca)?));
-    }
-    Ok(Some(tls))
-}
-
 async fn set_status(health: &HealthReporter, status: ServingStatus) {
     health.set_service_status("", status).await;
     health.set_service_status(SERVICE_NAME, status).await;
@@ -126,18 +117,30 @@ where
     F: Future<Output = ()> + Send + 'static,
 {
     let local_addr = listener.local_addr()?;
-    let tls = tls_config(&config)?;
+    let tls = TlsReloader::load(&config.tls)?;
+    let health_listener = match config.health_listen {
+        Some(addr) => Some(
+            TcpListener::bind(addr)
+                .await
+                .map_err(|source| ServeError::Bind { addr, source })?,
+        ),
+        None => None,
+    };
+    let health_addr = health_listener
+        .as_ref()
+        .map(TcpListener::local_addr)
+        .transpose()?;
     if let Some(addr) = config.metrics_addr {
         metrics::install(addr)?;
+        if tls.is_some() {
+            metrics::zero_tls_series();
+        }
     }
 
     let health = HealthReporter::new();
     // The drain's signal: the sequence below sends `true` once health is NOT_SERVING.
     let (drain_tx, drain_rx) = watch::channel(false);
-    let watch_drain = drain_rx.clone();
-    let health_service = health_watch::service(health.clone(), move || {
-        Box::pin(drained(watch_drain.clone()))
-    });
+    let health_service = health_watch_service(&health, &drain_rx);
     let reflection_v1 = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(clamp_api::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
@@ -172,10 +175,6 @@ where
         // close at age + grace (docs/service.md, "Connections").
         builder = builder.max_connection_age(age);
     }
-    if let Some(tls) = tls {
-        // tonic's TLS handshakes have no time bound of their own.
-        builder = builder.tls_config(tls.timeout(connections.http2_handshake_timeout))?;
-    }
     let router = builder
         .layer(
             tower::ServiceBuilder::new()
@@ -206,13 +205,31 @@ where
         set_status(&drain_health, ServingStatus::NotServing).await;
         let _ = drain_tx.send(true);
     });
-    let incoming = UntilDrain {
-        listener: Some(Incoming::new(listener, &connections)),
-        drain: Box::pin(drained(drain_rx.clone())),
+    let incoming = Handshakes::new(
+        UntilDrain {
+            listener: Some(Incoming::new(listener, &connections)),
+            drain: Box::pin(drained(drain_rx.clone())),
+        },
+        tls.clone(),
+        connections.http2_handshake_timeout,
+    );
+    let watch = match (&tls, non_zero(config.tls.tls_watch_interval)) {
+        (Some(tls), Some(interval)) => Some(tokio::spawn(tls.clone().watch(interval))),
+        _ => None,
     };
+    let health_server = health_listener.map(|listener| {
+        let service = health_watch_service(&health, &drain_rx);
+        spawn_health_listener(listener, service, &connections)
+    });
 
     set_status(&health, ServingStatus::Serving).await;
-    tracing::info!(%local_addr, tls = config.tls.tls_cert.is_some(), "clamp.v1.PlannerService serving");
+    tracing::info!(
+        %local_addr,
+        tls = tls.is_some(),
+        mutual_tls = config.tls.tls_client_ca.is_some(),
+        health_listen = ?health_addr,
+        "clamp.v1.PlannerService serving"
+    );
 
     let grace = config.drain_grace;
     let task = tokio::spawn(async move {
@@ -224,6 +241,14 @@ where
                 tracing::warn!(?grace, "drain grace period over; giving up on remaining requests");
             }
         }
+        if let Some(watch) = watch {
+            watch.abort();
+        }
+        // The health listener answers NOT_SERVING through the whole drain and stops last.
+        if let Some((stop, server)) = health_server {
+            let _ = stop.send(());
+            let _ = server.await;
+        }
         // Keep the health reporter alive until the end so probes see NOT_SERVING, not errors.
         drop(health);
         tracing::info!("server stopped");
@@ -231,9 +256,57 @@ where
     });
     Ok(RunningServer {
         local_addr,
+        health_addr,
         admission: AdmissionState::new(permits),
+        tls,
         task,
     })
+}
+
+/// The health service over `health`'s statuses, its watches ending at the drain.
+fn health_watch_service(
+    health: &HealthReporter,
+    drain_rx: &watch::Receiver<bool>,
+) -> tonic_health::pb::health_server::HealthServer<health_watch::DrainingHealth> {
+    let drain = drain_rx.clone();
+    health_watch::service(health.clone(), move || Box::pin(drained(drain.clone())))
+}
+
+/// Connections the plaintext health listener keeps open at once: a probe opens one per check
+/// and closes it, so a few suffice; the bound keeps the second port from being a way around
+/// `max_connections`.
+const HEALTH_MAX_CONNECTIONS: usize = 64;
+
+/// Serves `grpc.health.v1.Health` alone, in plaintext, on `listener` until told to stop (after
+/// the main server has drained): the same statuses as the main listener's, for probes that
+/// cannot speak TLS. Its connections are bounded like the main listener's.
+fn spawn_health_listener(
+    listener: TcpListener,
+    service: tonic_health::pb::health_server::HealthServer<health_watch::DrainingHealth>,
+    connections: &ConnectionOptions,
+) -> (tokio::sync::oneshot::Sender<()>, JoinHandle<()>) {
+    let options = ConnectionOptions {
+        max_connections: HEALTH_MAX_CONNECTIONS.min(connections.max_connections),
+        ..*connections
+    };
+    let incoming = Incoming::new(listener, &options);
+    let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(async move {
+        let result = Server::builder()
+            .tcp_nodelay(true)
+            .http2_keepalive_interval(non_zero(options.http2_keepalive_interval))
+            .http2_keepalive_timeout(Some(options.http2_keepalive_timeout))
+            .max_concurrent_streams(options.http2_max_concurrent_streams)
+            .add_service(service)
+            .serve_with_incoming_shutdown(incoming, async {
+                let _ = stopped.await;
+            })
+            .await;
+        if let Err(error) = result {
+            tracing::error!(%error, "the health listener stopped");
+        }
+    });
+    (stop, server)
 }
 
 /// The runtime `serve` runs the server on. PlannerService computations are the only users of
