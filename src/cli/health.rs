@@ -3,7 +3,6 @@
 
 use std::time::Duration;
 
-use tonic::transport::Endpoint;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
 
@@ -11,7 +10,7 @@ use clamp_server::parse_duration;
 
 #[derive(Debug, clap::Args)]
 pub(crate) struct HealthArgs {
-    /// Server address, `HOST:PORT` or a full `http://HOST:PORT` URI.
+    /// Server address, `HOST:PORT` or a full `http://HOST:PORT` or `https://HOST:PORT` URI.
     #[arg(long, env = "CLAMP_HEALTH_ADDR", default_value = "127.0.0.1:50051")]
     pub addr: String,
     /// Service to check; the empty string means the whole server.
@@ -20,6 +19,9 @@ pub(crate) struct HealthArgs {
     /// Give up after this long (connect and call).
     #[arg(long, default_value = "3s", value_parser = parse_duration)]
     pub timeout: Duration,
+    /// TLS towards an `https://` address.
+    #[command(flatten)]
+    pub tls: clamp_api::client_tls::ClientTlsArgs,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -49,7 +51,9 @@ pub(super) fn run(args: HealthArgs) -> Result<(), Box<dyn std::error::Error>> {
 
 async fn check(args: &HealthArgs) -> Result<ServingStatus, Box<dyn std::error::Error>> {
     let uri = super::target_url(&args.addr);
-    let channel = Endpoint::from_shared(uri.clone())?
+    let channel = args
+        .tls
+        .endpoint(&uri)?
         .connect_timeout(args.timeout)
         .timeout(args.timeout)
         .connect()

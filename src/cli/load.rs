@@ -42,9 +42,13 @@ pub(crate) enum FormatArg {
 #[derive(Debug, Args)]
 #[command(group(clap::ArgGroup::new("bound").required(true).args(["duration", "requests"])))]
 pub(crate) struct LoadArgs {
-    /// Server address, `http://HOST:PORT` (a bare `HOST:PORT` means http).
+    /// Server address, `http://HOST:PORT` or `https://HOST:PORT` (a bare `HOST:PORT` means
+    /// http).
     #[arg(long)]
     pub target: String,
+    /// TLS towards an `https://` target.
+    #[command(flatten)]
+    pub tls: clamp_api::client_tls::ClientTlsArgs,
     /// The RPC to drive; `health` is the empty-RPC baseline.
     #[arg(long, value_enum)]
     pub rpc: RpcArg,
@@ -93,7 +97,7 @@ pub(crate) struct LoadArgs {
 
 impl LoadArgs {
     /// The library configuration these arguments describe.
-    pub(crate) fn config(&self) -> LoadConfig {
+    pub(crate) fn config(&self) -> Result<LoadConfig, clamp_api::client_tls::ClientTlsError> {
         let rpc = match self.rpc {
             RpcArg::PredictConnectivity => Rpc::PredictConnectivity,
             RpcArg::PlanFollowers => Rpc::PlanFollowers,
@@ -120,15 +124,16 @@ impl LoadArgs {
         if let Some(budget) = self.planning_time {
             workload = workload.with_planning_time(budget);
         }
-        LoadConfig {
+        Ok(LoadConfig {
             target,
+            tls: self.tls.read()?,
             workload,
             concurrency: self.concurrency,
             connections: self.connections,
             bound,
             rate: self.rate,
             timeout: self.timeout,
-        }
+        })
     }
 }
 
@@ -143,7 +148,7 @@ fn parse_links(s: &str) -> Result<usize, String> {
 
 /// Runs the load on a fresh multi-threaded runtime and prints the summary.
 pub(crate) fn run(args: LoadArgs) -> Result<(), Box<dyn std::error::Error>> {
-    let config = args.config();
+    let config = args.config()?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;

@@ -21,6 +21,9 @@ pub(crate) struct SimulateArgs {
     /// Per-request deadline when planning through a server.
     #[arg(long, default_value = "30s", value_parser = clamp_server::parse_duration)]
     pub timeout: Duration,
+    /// TLS towards `https://` servers.
+    #[command(flatten)]
+    pub tls: clamp_api::client_tls::ClientTlsArgs,
     /// Planning-time budget per step (overrides the scenario's `planning_time`); plans then
     /// depend on the machine's speed.
     #[arg(long, value_parser = clamp_server::parse_duration)]
@@ -56,7 +59,12 @@ pub(super) fn run(args: SimulateArgs) -> Result<(), Box<dyn std::error::Error>> 
         Box::new(InProcess)
     } else {
         let urls: Vec<String> = args.server.iter().map(|a| super::target_url(a)).collect();
-        Box::new(RemotePlanner::connect_balanced(&urls, args.timeout)?)
+        let tls = args.tls.read()?;
+        Box::new(RemotePlanner::connect_balanced_with(
+            &urls,
+            args.timeout,
+            &tls,
+        )?)
     };
     let ids: Vec<String> = scenario
         .robots()

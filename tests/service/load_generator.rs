@@ -78,6 +78,7 @@ async fn spawn_server(planner: SheddingPlanner) -> String {
 fn config(target: String, workload: Workload, concurrency: usize, bound: Bound) -> LoadConfig {
     LoadConfig {
         target,
+        tls: Default::default(),
         workload,
         concurrency,
         connections: 2,

@@ -6,8 +6,10 @@
 //! - [`convert`]: proto → domain (validating, naming field paths) and domain → proto, both
 //!   directions, for the server and for clients;
 //! - [`limits`]: the request limits that validation enforces;
-//! - [`status_code`]: gRPC codes by their canonical names.
+//! - [`status_code`]: gRPC codes by their canonical names;
+//! - [`client_tls`]: the clients' TLS options (CA, client certificate, server name).
 
+pub mod client_tls;
 pub mod codec;
 pub mod convert;
 pub mod limits;

@@ -9,12 +9,13 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
+use clamp_api::client_tls::ClientTls;
 use prost::bytes::Bytes;
 use thiserror::Error;
 use tokio::time::Instant;
 use tonic::client::Grpc;
 use tonic::codegen::http::uri::PathAndQuery;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::Channel;
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_client::HealthClient;
 
@@ -49,8 +50,10 @@ pub enum Bound {
 /// A load run.
 #[derive(Debug, Clone)]
 pub struct LoadConfig {
-    /// `http://host:port`.
+    /// `http://host:port` or `https://host:port`.
     pub target: String,
+    /// TLS options for an `https://` target (none for `http://`).
+    pub tls: ClientTls,
     pub workload: Workload,
     /// Closed-loop workers (at least 1).
     pub concurrency: usize,
@@ -65,11 +68,8 @@ pub struct LoadConfig {
 
 #[derive(Debug, Error)]
 pub enum LoadError {
-    #[error("invalid target `{target}`: {source}")]
-    InvalidTarget {
-        target: String,
-        source: tonic::transport::Error,
-    },
+    #[error("invalid target: {0}")]
+    InvalidTarget(#[source] clamp_api::client_tls::ClientTlsError),
     #[error("cannot connect to {target}: {source}")]
     Connect {
         target: String,
@@ -200,11 +200,10 @@ impl Schedule {
 pub async fn run(config: LoadConfig) -> Result<Summary, LoadError> {
     config.validate()?;
     let connections = config.connections.min(config.concurrency);
-    let endpoint = Endpoint::from_shared(config.target.clone())
-        .map_err(|source| LoadError::InvalidTarget {
-            target: config.target.clone(),
-            source,
-        })?
+    let endpoint = config
+        .tls
+        .endpoint(&config.target)
+        .map_err(LoadError::InvalidTarget)?
         .connect_timeout(Duration::from_secs(5))
         .tcp_nodelay(true);
     let mut channels = Vec::with_capacity(connections);

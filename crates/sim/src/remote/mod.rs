@@ -4,6 +4,7 @@
 
 use std::time::Duration;
 
+use clamp_api::client_tls::ClientTls;
 use tonic::transport::{Channel, Endpoint};
 
 use clamp_api::convert::client::{plan_from_response, plan_request};
@@ -46,15 +47,25 @@ impl RemotePlanner {
         Self::connect_balanced(&[url], timeout)
     }
 
+    /// [`RemotePlanner::connect_balanced`] without TLS options (plaintext `http://` URLs).
+    pub fn connect_balanced<S: AsRef<str>>(
+        urls: &[S],
+        timeout: Duration,
+    ) -> Result<Self, RemoteError> {
+        Self::connect_balanced_with(urls, timeout, &ClientTls::default())
+    }
+
     /// Connects to every one of `urls`, replicas of one service, and sends each plan to one
     /// of them: tonic's balanced channel (power of two choices by pending calls) over the
     /// replicas whose health watch says SERVING (`replicas`), as a Rust client of the
     /// headless Service would (docs/deployment.md): a replica that is not up yet, or has
     /// left, gets plans once it answers SERVING. An error if none can be reached at the
-    /// start. With one URL, a plain channel.
-    pub fn connect_balanced<S: AsRef<str>>(
+    /// start. With one URL, a plain channel. `https://` URLs use `tls` (the server's CA, a
+    /// client certificate for mutual TLS).
+    pub fn connect_balanced_with<S: AsRef<str>>(
         urls: &[S],
         timeout: Duration,
+        tls: &ClientTls,
     ) -> Result<Self, RemoteError> {
         let runtime = tokio::runtime::Builder::new_current_thread()
             .enable_all()
@@ -63,7 +74,7 @@ impl RemotePlanner {
             .iter()
             .map(|url| {
                 let url = url.as_ref();
-                Endpoint::from_shared(url.to_owned())
+                tls.endpoint(url)
                     .map(with_liveness)
                     .map_err(|e| RemoteError::Address {
                         url: url.into(),
