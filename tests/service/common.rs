@@ -4,6 +4,7 @@
 use std::net::SocketAddr;
 use std::time::Duration;
 
+use clamp_api::client_tls::ClientTls;
 use clamp_api::pb;
 use clamp_domain::table1;
 use clamp_server::{AdmissionState, RunningServer, ServeConfig};
@@ -20,6 +21,8 @@ pub(crate) struct TestServer {
     pub client: PlannerServiceClient<Channel>,
     /// The connection of `client` (for calls built by hand, such as [`Holder`]'s).
     channel: Channel,
+    /// The clients' TLS options (none: plaintext), for [`TestServer::channel`].
+    tls: ClientTls,
     /// The admission layer's counts, to wait on instead of sleeping.
     admission: AdmissionState,
     shutdown: Option<oneshot::Sender<()>>,
@@ -38,6 +41,12 @@ impl TestServer {
 
     /// Starts a server with `config` (its `listen` is ignored: the port is ephemeral).
     pub(crate) async fn start_with(config: ServeConfig) -> Self {
+        Self::start_tls(config, ClientTls::default()).await
+    }
+
+    /// Starts a server with `config` whose clients connect with `tls` (`https://` when it is
+    /// set, so `config` must serve TLS then).
+    pub(crate) async fn start_tls(config: ServeConfig, tls: ClientTls) -> Self {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let (tx, rx) = oneshot::channel::<()>();
         let running = clamp_server::start(config, listener, async {
@@ -47,7 +56,8 @@ impl TestServer {
         .expect("server starts");
         let addr = running.local_addr;
         let admission = running.admission().clone();
-        let channel = Channel::from_shared(format!("http://{addr}"))
+        let channel = tls
+            .endpoint(&url(addr, &tls))
             .unwrap()
             .connect()
             .await
@@ -56,6 +66,7 @@ impl TestServer {
             addr,
             client: PlannerServiceClient::new(channel.clone()),
             channel,
+            tls,
             admission,
             shutdown: Some(tx),
             running: Some(running),
@@ -114,7 +125,8 @@ impl TestServer {
 
     /// A new connection (its own HTTP/2 channel).
     pub(crate) async fn channel(&self) -> Channel {
-        Channel::from_shared(format!("http://{}", self.addr))
+        self.tls
+            .endpoint(&url(self.addr, &self.tls))
             .unwrap()
             .connect()
             .await
@@ -142,9 +154,25 @@ impl TestServer {
             .expect("server stops cleanly");
     }
 
+    /// The server's TLS handle, if it serves TLS.
+    pub(crate) fn tls(&self) -> Option<&clamp_server::TlsReloader> {
+        self.running.as_ref()?.tls()
+    }
+
+    /// The address of its plaintext health listener, if it has one.
+    pub(crate) fn health_addr(&self) -> Option<SocketAddr> {
+        self.running.as_ref()?.health_addr
+    }
+
     pub(crate) fn take_running(&mut self) -> RunningServer {
         self.running.take().unwrap()
     }
+}
+
+/// The server's URL: `https://` for a client with TLS options.
+fn url(addr: SocketAddr, tls: &ClientTls) -> String {
+    let scheme = if tls.is_set() { "https" } else { "http" };
+    format!("{scheme}://{addr}")
 }
 
 pub(crate) fn vec2(x: f64, y: f64) -> Option<pb::Vec2> {

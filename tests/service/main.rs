@@ -11,5 +11,6 @@ mod ops;
 mod planning_time;
 mod simulation_balanced;
 mod simulation_grpc;
+mod tls;
 mod transport_limits;
 mod validation_defects;

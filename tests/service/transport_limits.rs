@@ -27,7 +27,7 @@ use crate::common::*;
 const BINARY: &str = env!("CARGO_BIN_EXE_clamp-planner");
 
 /// A bound for a hang, not a claim about speed (a loaded machine may take seconds).
-const HANG: Duration = Duration::from_secs(60);
+pub(crate) const HANG: Duration = Duration::from_secs(60);
 
 const HEALTH_CHECK: &str = "/grpc.health.v1.Health/Check";
 const PREDICT: &str = "/clamp.v1.PlannerService/PredictConnectivity";
@@ -160,7 +160,7 @@ async fn health_on_a_fresh_connection(addr: SocketAddr) -> bool {
 
 /// Retries a health Check on fresh connections until one is answered (the server having
 /// noticed a connection close, say); panics after [`HANG`].
-async fn wait_until_health_answers(addr: SocketAddr) {
+pub(crate) async fn wait_until_health_answers(addr: SocketAddr) {
     let started = Instant::now();
     while !health_on_a_fresh_connection(addr).await {
         assert!(started.elapsed() < HANG, "no health answer on {addr}");
@@ -373,13 +373,13 @@ async fn past_max_connections_a_new_connection_is_closed_and_the_open_ones_are_s
 
 /// A `clamp-planner serve` process of the test's own, its log lines (JSON) on a channel;
 /// killed when dropped.
-struct Process {
-    child: Child,
-    addr: SocketAddr,
+pub(crate) struct Process {
+    pub(crate) child: Child,
+    pub(crate) addr: SocketAddr,
     logs: mpsc::UnboundedReceiver<String>,
 }
 
-fn free_addr() -> SocketAddr {
+pub(crate) fn free_addr() -> SocketAddr {
     std::net::TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
@@ -390,6 +390,14 @@ impl Process {
     /// `serve` on a free port with `args`, run by `sh` after `shell` (e.g. a `ulimit`).
     async fn start(shell: &str, args: &[&str]) -> Self {
         let addr = free_addr();
+        let process = Self::spawn(shell, addr, args);
+        wait_until_health_answers(addr).await;
+        process
+    }
+
+    /// `serve` on `addr` with `args`, not waited for (a TLS server's health answers on its
+    /// `--health-listen` address, not in plaintext on `addr`).
+    pub(crate) fn spawn(shell: &str, addr: SocketAddr, args: &[&str]) -> Self {
         let script = format!("{shell} exec \"$0\" \"$@\"");
         let mut child = Command::new("sh")
             .args([
@@ -417,13 +425,11 @@ impl Process {
                 }
             }
         });
-        let process = Self { child, addr, logs };
-        wait_until_health_answers(addr).await;
-        process
+        Self { child, addr, logs }
     }
 
     /// Waits for a log line containing `text`; panics after [`HANG`].
-    async fn wait_for_log(&mut self, text: &str) -> String {
+    pub(crate) async fn wait_for_log(&mut self, text: &str) -> String {
         let started = Instant::now();
         loop {
             let left = HANG.saturating_sub(started.elapsed());
@@ -620,7 +626,7 @@ fn check_counts(page: &str) -> Vec<(String, u64)> {
         .collect()
 }
 
-async fn scrape(addr: SocketAddr) -> String {
+pub(crate) async fn scrape(addr: SocketAddr) -> String {
     let mut page = String::new();
     if let Ok(mut stream) = TcpStream::connect(addr).await {
         stream
