@@ -43,9 +43,10 @@ def _free_port() -> int:
 
 
 @contextlib.contextmanager
-def running_server(*serve_args: str, metrics: bool = False) -> Iterator[RunningServer]:
+def running_server(*serve_args: str, metrics: bool = False, health_listen: bool = False) -> Iterator[RunningServer]:
     """`clamp-planner serve --listen 127.0.0.1:PORT SERVE_ARGS...` (with `metrics`, also
-    `--metrics-addr` on another free port) until SERVING, then yields it; on exit it is sent
+    `--metrics-addr` on another free port; with `health_listen`, `--health-listen` on another,
+    where a TLS server is waited for) until SERVING, then yields it; on exit it is sent
     SIGTERM (and killed if it has not stopped 10 s later)."""
     binary = _binary()
     probe = subprocess.run([str(binary), "serve", "--help"], capture_output=True, text=True)
@@ -57,13 +58,16 @@ def running_server(*serve_args: str, metrics: bool = False) -> Iterator[RunningS
     target = f"127.0.0.1:{_free_port()}"
     log = tempfile.NamedTemporaryFile(prefix="clamp-planner-serve-", suffix=".log", delete=False)
     metrics_addr = f"127.0.0.1:{_free_port()}" if metrics else None
+    health_target = f"127.0.0.1:{_free_port()}" if health_listen else None
     command = [str(binary), "serve", "--listen", target, *serve_args]
     if metrics_addr:
         command += ["--metrics-addr", metrics_addr]
+    if health_target:
+        command += ["--health-listen", health_target]
     process = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT)
-    server = RunningServer(target, process, Path(log.name), metrics_addr)
+    server = RunningServer(target, process, Path(log.name), metrics_addr, health_target)
     try:
-        with PlannerClient(target, timeout=2.0) as client:
+        with PlannerClient(health_target or target, timeout=2.0) as client:
             deadline = time.monotonic() + 30.0
             while True:
                 if process.poll() is not None:
@@ -91,6 +95,7 @@ class RunningServer:
     process: subprocess.Popen[bytes]
     log_path: Path
     metrics_addr: str | None
+    health_target: str | None = None
 
     def log(self) -> str:
         return self.log_path.read_text()[-2000:]

@@ -6,7 +6,7 @@ numpy implementation of the paper's CLAMP-LF simulation (Section V.B) that calls
 each step; `python -m clamp_planner.demo` runs it.
 """
 
-from clamp_planner.client import SERVICE_NAME, PlannerClient
+from clamp_planner.client import SERVICE_NAME, PlannerClient, tls_credentials
 from clamp_planner.errors import PlannerError
 from clamp_planner.options import Method, Model, Policy, Regulation, Role, TieBreak
 from clamp_planner.results import Connectivity, FollowerCommand, Plan, PlanDiagnostics, PlannedLink
@@ -30,4 +30,5 @@ __all__ = [
     "Role",
     "Team",
     "TieBreak",
+    "tls_credentials",
 ]

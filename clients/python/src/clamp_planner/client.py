@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import random
 import time
 from collections.abc import Callable
+from pathlib import Path
 from types import TracebackType
-from typing import TypeVar
+from typing import TypeVar, Union
 
 import grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
@@ -23,6 +25,32 @@ SERVICE_NAME = "clamp.v1.PlannerService"
 
 _Response = TypeVar("_Response")
 
+Pem = Union[bytes, str, "os.PathLike[str]"]
+"""PEM material: the bytes themselves, or the path of a file holding them."""
+
+
+def _pem(source: Pem | None) -> bytes | None:
+    if source is None or isinstance(source, bytes):
+        return source
+    return Path(source).read_bytes()
+
+
+def tls_credentials(
+    ca: Pem | None = None,
+    cert: Pem | None = None,
+    key: Pem | None = None,
+) -> grpc.ChannelCredentials:
+    """TLS channel credentials: `ca` the CA bundle that signed the server's certificate (None:
+    gRPC's built-in roots), `cert` and `key` the client's certificate chain and private key for
+    mutual TLS (both or neither). Each is PEM bytes or a file's path."""
+    if (cert is None) != (key is None):
+        raise ValueError("tls_cert and tls_key go together (mutual TLS needs both)")
+    return grpc.ssl_channel_credentials(
+        root_certificates=_pem(ca),
+        private_key=_pem(key),
+        certificate_chain=_pem(cert),
+    )
+
 
 class PlannerClient:
     """A connection to a clamp-planner server.
@@ -30,6 +58,11 @@ class PlannerClient:
     >>> with PlannerClient("127.0.0.1:50051", timeout=5.0) as client:  # doctest: +SKIP
     ...     client.health()
     'SERVING'
+
+    TLS: `tls_ca` (the CA that signed the server's certificate), `tls_cert` and `tls_key` (the
+    client's certificate for mutual TLS), each PEM bytes or a file's path, and `tls_server_name`
+    (the name to check the server's certificate against when it is not the target's host); or
+    ready `credentials`, not both.
 
     Every call has a deadline: `timeout` seconds (the call's own `timeout=` overrides it). A call
     that fails with UNAVAILABLE (server not up yet, connection reset) is retried with exponential
@@ -44,6 +77,10 @@ class PlannerClient:
         *,
         timeout: float = 10.0,
         credentials: grpc.ChannelCredentials | None = None,
+        tls_ca: Pem | None = None,
+        tls_cert: Pem | None = None,
+        tls_key: Pem | None = None,
+        tls_server_name: str | None = None,
         max_attempts: int = 4,
         initial_backoff: float = 0.1,
         max_backoff: float = 2.0,
@@ -62,6 +99,15 @@ class PlannerClient:
         self._sleep = sleep
         self._jitter = random.Random(0x5EED)
         channel_options = list(options or [])
+        tls = any(v is not None for v in (tls_ca, tls_cert, tls_key, tls_server_name))
+        if tls:
+            if credentials is not None:
+                raise ValueError("give credentials or tls_* options, not both")
+            credentials = tls_credentials(tls_ca, tls_cert, tls_key)
+        if tls_server_name is not None:
+            if credentials is None:
+                raise ValueError("tls_server_name needs TLS")
+            channel_options.append(("grpc.ssl_target_name_override", tls_server_name))
         if credentials is None:
             self._channel = grpc.insecure_channel(target, options=channel_options)
         else:

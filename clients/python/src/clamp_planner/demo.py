@@ -33,6 +33,10 @@ PLOT_INSTALL_HINT = (
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m clamp_planner.demo", description=__doc__.splitlines()[0])
     parser.add_argument("--target", default="127.0.0.1:50051", help="server HOST:PORT")
+    parser.add_argument("--tls-ca", help="PEM CA that signed the server's certificate (TLS)")
+    parser.add_argument("--tls-cert", help="PEM client certificate (mutual TLS, with --tls-key)")
+    parser.add_argument("--tls-key", help="PEM key of --tls-cert")
+    parser.add_argument("--tls-server-name", help="name the server's certificate carries, if not the target's host")
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--policy", choices=[p.value for p in Policy], default=Policy.EXPECTED_COST.value)
     parser.add_argument("--model", choices=[m.value for m in Model], default=Model.RELATIVE_POSITION.value)
@@ -125,7 +129,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         if missing is not None:
             parser.error(missing)
     layout = Layout()
-    with PlannerClient(args.target, timeout=args.timeout) as client:
+    if (args.tls_cert is None) != (args.tls_key is None):
+        parser.error("--tls-cert and --tls-key go together")
+    with PlannerClient(
+        args.target,
+        timeout=args.timeout,
+        tls_ca=args.tls_ca,
+        tls_cert=args.tls_cert,
+        tls_key=args.tls_key,
+        tls_server_name=args.tls_server_name,
+    ) as client:
         loop = ClampLoop(
             layout=layout,
             plan=client.plan_followers,
