@@ -2,8 +2,10 @@
 # Container smoke test: builds the image from the host-built static binary, runs it with host
 # networking on 127.0.0.1 (never a bridge network), waits for health SERVING, drives it with
 # the Python client's demo loop and the load generator, sends SIGTERM and checks a clean exit;
-# then does the same through `podman kube play`, and runs docker/compose.yaml (planner and
-# fleet client containers) with podman-compose. Idempotent; run from any directory.
+# then does the same through `podman kube play`, then the TLS Deployment (docker/k8s/tls/) with
+# a throwaway CA made here: mutual TLS, the plaintext health port, refusals, a certificate
+# rotated by SIGHUP; and runs docker/compose.yaml (planner and fleet client containers) with
+# podman-compose. Idempotent; run from any directory.
 #   docker/smoke-test.sh
 # Needs root (or podman/buildah/runc already installed) on Debian 12.
 set -euo pipefail
@@ -91,6 +93,7 @@ compose() { "$root/.venv/bin/podman-compose" -f "$root/docker/compose.yaml" "$@"
 cleanup() {
   podman rm -f -t 0 "$name" >/dev/null 2>&1 || true
   [ -f "$work/kube.yaml" ] && podman kube down "$work/kube.yaml" >/dev/null 2>&1 || true
+  [ -f "$work/kube-tls.yaml" ] && podman kube down "$work/kube-tls.yaml" >/dev/null 2>&1 || true
   [ -x "$root/.venv/bin/podman-compose" ] && compose down -t 0 >/dev/null 2>&1 || true
 }
 trap cleanup EXIT
@@ -143,6 +146,85 @@ grep -q "^clamp_requests_total{service=\"clamp.v1.PlannerService\",rpc=\"PlanFol
 say "kube play: /metrics on 127.0.0.1:$metrics_port counts the $plans plans"
 stop_cleanly "$container" "kube play: "
 podman kube down "$work/kube.yaml" >/dev/null
+
+# --- TLS: podman kube play docker/k8s/tls/deployment.yaml ---------------------------------
+# A throwaway CA, the server's certificate (clamp-planner, 127.0.0.1) and a robot's client
+# certificate, made here with openssl, in cert-manager's Secret layout (tls.crt, tls.key,
+# ca.crt): kube-play.py mounts the directory where the Deployment mounts the Secret.
+tls_dir="$work/tls"
+rm -rf "$tls_dir"
+mkdir -p "$tls_dir"
+tls_cert() { # NAME CN EXTENSIONS: NAME.key and NAME.crt, signed by the CA
+  openssl req -new -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -subj "/CN=$2" \
+    -keyout "$tls_dir/$1.key" -out "$tls_dir/$1.csr" 2>/dev/null
+  printf '%b\n' "$3" >"$tls_dir/$1.ext"
+  openssl x509 -req -in "$tls_dir/$1.csr" -CA "$tls_dir/ca.crt" -CAkey "$tls_dir/ca.key" \
+    -CAcreateserial -days 2 -extfile "$tls_dir/$1.ext" -out "$tls_dir/$1.crt" 2>/dev/null
+}
+openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 2 \
+  -subj "/CN=clamp-planner smoke CA" -keyout "$tls_dir/ca.key" -out "$tls_dir/ca.crt" 2>/dev/null
+server_ext='subjectAltName=DNS:clamp-planner,IP:127.0.0.1\nextendedKeyUsage=serverAuth'
+tls_cert tls clamp-planner "$server_ext"
+tls_cert robot r1 'extendedKeyUsage=clientAuth'
+# The container's user (65532) reads them; the CA's key never leaves this directory's use.
+chmod 0755 "$tls_dir"
+chmod 0644 "$tls_dir"/*
+tls_client=(--tls-ca "$tls_dir/ca.crt" --tls-cert "$tls_dir/robot.crt" --tls-key "$tls_dir/robot.key"
+  --tls-server-name clamp-planner)
+
+port="$(free_port)"
+metrics_port="$(free_port)"
+health_port="$(free_port)"
+"$root/.venv/bin/python" docker/k8s/kube-play.py docker/k8s/tls/deployment.yaml "$image" "$port" \
+  "$metrics_port" "$health_port" "$tls_dir" >"$work/kube-tls.yaml"
+say "podman kube play docker/k8s/tls/deployment.yaml: mutual TLS on 127.0.0.1:$port, plaintext health on $health_port"
+podman kube play --replace "$work/kube-tls.yaml" >/dev/null
+container="$(podman ps --format '{{.Names}}' | grep -E '^clamp-planner-pod(-[0-9]+)?-clamp-planner$' | head -1)"
+[ -n "$container" ] || { podman ps -a; fail "TLS kube play: no planner container"; }
+wait_serving "$binary" "$health_port" 150 || { podman logs "$container" 2>&1 | tail -20; fail "TLS: no SERVING on the health port"; }
+status="$(podman exec "$container" /clamp-planner health)" || fail "TLS: health inside: $status"
+say "TLS: the health port (the probes' and the HEALTHCHECK's, CLAMP_HEALTH_ADDR) says $status"
+status="$("$binary" health --addr "https://127.0.0.1:$port" "${tls_client[@]}")" || fail "TLS: mutual TLS health: $status"
+say "TLS: clamp-planner health over mutual TLS on $port: $status"
+if "$binary" health --addr "127.0.0.1:$port" >/dev/null 2>&1; then fail "TLS: plaintext served on the TLS port"; fi
+if "$binary" health --addr "https://127.0.0.1:$port" --tls-ca "$tls_dir/ca.crt" \
+  --tls-server-name clamp-planner >/dev/null 2>&1; then fail "TLS: served without a client certificate"; fi
+say "TLS: refused a plaintext client and a client without a certificate"
+say "TLS: python demo loop over mutual TLS, $demo_steps steps"
+"$root/.venv/bin/python" -m clamp_planner.demo --target "127.0.0.1:$port" --steps "$demo_steps" \
+  "${tls_client[@]}" | sed 's/^/    /'
+"$binary" load --target "https://127.0.0.1:$port" "${tls_client[@]}" --rpc plan-followers \
+  --concurrency 4 --requests "$load_calls" --format json >"$work/load-tls.json"
+grep -q "\"OK\": $load_calls" "$work/load-tls.json" || { cat "$work/load-tls.json"; fail "TLS: load run had failures"; }
+say "TLS: load generator over mutual TLS, $load_calls PlanFollowers calls: all OK"
+# Rotation: a new server certificate renamed into place, SIGHUP, and new handshakes use it.
+tls_cert tls.new clamp-planner "$server_ext"
+chmod 0644 "$tls_dir"/tls.new.*
+mv "$tls_dir/tls.new.key" "$tls_dir/tls.key"
+mv "$tls_dir/tls.new.crt" "$tls_dir/tls.crt"
+podman kill --signal HUP "$container" >/dev/null
+for _ in $(seq 1 150); do
+  podman logs "$container" 2>&1 | grep -q 'TLS certificate, key and client CA reloaded' && break
+  sleep 0.2
+done
+podman logs "$container" 2>&1 | grep -q 'TLS certificate, key and client CA reloaded' \
+  || { podman logs "$container" 2>&1 | tail -20; fail "TLS: no reload after SIGHUP"; }
+served_serial="$(openssl s_client -connect "127.0.0.1:$port" -servername clamp-planner -alpn h2 \
+  -cert "$tls_dir/robot.crt" -key "$tls_dir/robot.key" </dev/null 2>/dev/null | openssl x509 -noout -serial)"
+[ "$served_serial" = "$(openssl x509 -noout -serial -in "$tls_dir/tls.crt")" ] \
+  || fail "TLS: after SIGHUP the server still presents the old certificate ($served_serial)"
+"$binary" health --addr "https://127.0.0.1:$port" "${tls_client[@]}" >/dev/null || fail "TLS: health after the rotation"
+say "TLS: SIGHUP reloaded; new handshakes get the new certificate ($served_serial)"
+"$root/.venv/bin/python" -c 'import sys, urllib.request
+sys.stdout.write(urllib.request.urlopen(sys.argv[1], timeout=5).read().decode())' \
+  "http://127.0.0.1:$metrics_port/metrics" >"$work/kube-tls-metrics.txt" || fail "TLS: no /metrics"
+grep -E '^clamp_tls_(handshake_failures|reloads)_total\{.*\} [1-9]' "$work/kube-tls-metrics.txt" | sed 's/^/    /'
+for series in 'reason="not_tls"' 'reason="no_client_certificate"' 'result="ok"'; do
+  grep -qE "^clamp_tls_[a-z_]+_total\{$series\} [1-9]" "$work/kube-tls-metrics.txt" \
+    || fail "TLS: /metrics counts no $series"
+done
+stop_cleanly "$container" "TLS kube play: "
+podman kube down "$work/kube-tls.yaml" >/dev/null
 
 # --- compose ------------------------------------------------------------------------------
 # docker/compose.yaml as written (host network, read-only planner, healthcheck, SIGTERM), run
