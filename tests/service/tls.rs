@@ -716,3 +716,74 @@ async fn the_health_command_speaks_tls_with_the_client_flags() {
         "{said}"
     );
 }
+
+/// `simulate --server https://…` and `load --target https://…` over mutual TLS with the
+/// client flags: every plan and every call answered.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn simulate_and_load_speak_mutual_tls_with_the_client_flags() {
+    let s = setup(true);
+    let (process, _) = tls_process(&s.files, true).await;
+    let robot = s.client_ca.client("r1");
+    s.files.write("ca.pem", &s.server_ca.pem());
+    s.files.write("robot.pem", &robot.cert);
+    s.files.write("robot.key", &robot.key);
+    let path = |name: &str| s.files.path(name).to_str().unwrap().to_owned();
+    let target = format!("https://{}", process.addr);
+    let tls_flags = [
+        "--tls-ca".to_owned(),
+        path("ca.pem"),
+        "--tls-cert".to_owned(),
+        path("robot.pem"),
+        "--tls-key".to_owned(),
+        path("robot.key"),
+        "--tls-server-name".to_owned(),
+        SERVER_NAME.to_owned(),
+    ];
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/table1-linear.toml");
+    let run = |args: Vec<String>| {
+        tokio::task::spawn_blocking(move || {
+            std::process::Command::new(env!("CARGO_BIN_EXE_clamp-planner"))
+                .args(args)
+                .output()
+                .unwrap()
+        })
+    };
+    let mut simulate: Vec<String> = ["simulate", "--scenario", scenario, "--lines", "--server"]
+        .map(str::to_owned)
+        .to_vec();
+    simulate.push(target.clone());
+    simulate.extend(tls_flags.iter().cloned());
+    let simulated = run(simulate).await.unwrap();
+    let out = String::from_utf8_lossy(&simulated.stdout);
+    assert!(
+        simulated.status.success(),
+        "{}",
+        String::from_utf8_lossy(&simulated.stderr)
+    );
+    assert!(out.contains("step  20"), "{out}");
+
+    let mut load: Vec<String> = [
+        "load",
+        "--rpc",
+        "plan-followers",
+        "--requests",
+        "20",
+        "--concurrency",
+        "2",
+        "--format",
+        "json",
+        "--target",
+    ]
+    .map(str::to_owned)
+    .to_vec();
+    load.push(target);
+    load.extend(tls_flags.iter().cloned());
+    let loaded = run(load).await.unwrap();
+    let summary = String::from_utf8_lossy(&loaded.stdout);
+    assert!(
+        loaded.status.success(),
+        "{}",
+        String::from_utf8_lossy(&loaded.stderr)
+    );
+    assert!(summary.contains("\"OK\": 20"), "{summary}");
+}
