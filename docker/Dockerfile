@@ -25,7 +25,9 @@ LABEL org.opencontainers.image.title="clamp-planner" \
 COPY clamp-planner /clamp-planner
 
 # Listen on every interface inside the container; the health check talks to the same port.
-# Override both together (e.g. CLAMP_LISTEN=127.0.0.1:PORT with host networking).
+# Override both together (e.g. CLAMP_LISTEN=127.0.0.1:PORT with host networking). With TLS
+# (CLAMP_TLS_CERT) the check speaks plaintext: set CLAMP_HEALTH_LISTEN=0.0.0.0:50052 and
+# CLAMP_HEALTH_ADDR=127.0.0.1:50052 (docker/k8s/tls/deployment.yaml does).
 ENV CLAMP_LISTEN=0.0.0.0:50051 \
     CLAMP_HEALTH_ADDR=127.0.0.1:50051 \
     CLAMP_LOG_FORMAT=json

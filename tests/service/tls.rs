@@ -787,3 +787,40 @@ async fn simulate_and_load_speak_mutual_tls_with_the_client_flags() {
     );
     assert!(summary.contains("\"OK\": 20"), "{summary}");
 }
+
+/// A connection closed before its ClientHello counts as `closed` (logged at INFO: a TCP probe
+/// or a port scan), one that sends nothing until `--http2-handshake-timeout` as `timeout`
+/// (WARN), each with its peer.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn closed_and_silent_connections_are_counted_as_closed_and_timeout() {
+    use tokio::io::AsyncReadExt;
+    let s = setup(false);
+    let (health, metrics) = (free_addr(), free_addr());
+    let mut args = tls_args(&s.files, false, health, metrics);
+    args.extend(["--http2-handshake-timeout".to_owned(), "200ms".to_owned()]);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut process = Process::spawn("", free_addr(), &args);
+    wait_until_health_answers(health).await;
+
+    drop(tokio::net::TcpStream::connect(process.addr).await.unwrap());
+    wait_for_counters(metrics, &[(&failures("closed"), 1)]).await;
+    let line = process.wait_for_log("\"reason\":\"closed\"").await;
+    assert!(
+        line.contains("\"level\":\"INFO\"") && line.contains("\"peer\":\"127.0.0.1:"),
+        "{line}"
+    );
+
+    let mut silent = tokio::net::TcpStream::connect(process.addr).await.unwrap();
+    let mut rest = Vec::new();
+    tokio::time::timeout(HANG, silent.read_to_end(&mut rest))
+        .await
+        .expect("the server closes a connection that sends nothing")
+        .ok();
+    wait_for_counters(
+        metrics,
+        &[(&failures("timeout"), 1), (&failures("closed"), 1)],
+    )
+    .await;
+    let line = process.wait_for_log("\"reason\":\"timeout\"").await;
+    assert!(line.contains("\"level\":\"WARN\""), "{line}");
+}

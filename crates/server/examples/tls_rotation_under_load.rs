@@ -48,7 +48,10 @@ fn renew(dir: &Path, ca: &CertifiedIssuer<'_, KeyPair>) {
     let key = KeyPair::generate().unwrap();
     let cert = params.signed_by(&key, ca).unwrap();
     // New files renamed into place, as a Secret volume or cert-manager updates them.
-    for (name, contents) in [("server.key", key.serialize_pem()), ("server.pem", cert.pem())] {
+    for (name, contents) in [
+        ("server.key", key.serialize_pem()),
+        ("server.pem", cert.pem()),
+    ] {
         let partial = dir.join(format!("{name}.partial"));
         std::fs::write(&partial, contents).unwrap();
         std::fs::rename(&partial, dir.join(name)).unwrap();

@@ -249,6 +249,28 @@ mod tests {
     }
 
     #[test]
+    fn tls_settings_need_a_certificate_and_the_health_listener_is_off_by_default() {
+        assert_eq!(ServeConfig::default().health_listen, None);
+        assert!(ServeConfig::default().tls.tls_watch_interval.is_zero());
+        assert!(Wrapper::try_parse_from(["serve", "--tls-watch-interval", "30s"]).is_err());
+        let tls = Wrapper::try_parse_from([
+            "serve",
+            "--tls-cert",
+            "c.pem",
+            "--tls-key",
+            "k.pem",
+            "--tls-watch-interval",
+            "30s",
+            "--health-listen",
+            "0.0.0.0:50052",
+        ])
+        .unwrap()
+        .config;
+        assert_eq!(tls.tls.tls_watch_interval, Duration::from_secs(30));
+        assert_eq!(tls.health_listen, Some("0.0.0.0:50052".parse().unwrap()));
+    }
+
+    #[test]
     fn durations_parse_with_units() {
         assert_eq!(parse_duration("250ms"), Ok(Duration::from_millis(250)));
         assert_eq!(parse_duration("1s 500ms"), Ok(Duration::from_millis(1500)));

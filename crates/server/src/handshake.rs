@@ -287,3 +287,71 @@ impl Connected for ServerIo {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use tokio_rustls::rustls::{AlertDescription, InvalidMessage};
+
+    use super::*;
+
+    fn wrapped(error: rustls::Error) -> io::Error {
+        // As tokio-rustls hands rustls' errors on.
+        io::Error::new(io::ErrorKind::InvalidData, error)
+    }
+
+    #[test]
+    fn refusals_are_named_by_rustls_error_or_socket_failure() {
+        let cases = [
+            (
+                wrapped(rustls::Error::NoCertificatesPresented),
+                Refusal::NoClientCertificate,
+            ),
+            (
+                wrapped(rustls::Error::InvalidCertificate(CertificateError::Expired)),
+                Refusal::ClientCertificateExpired,
+            ),
+            (
+                wrapped(rustls::Error::InvalidCertificate(
+                    CertificateError::UnknownIssuer,
+                )),
+                Refusal::ClientCertificateUntrusted,
+            ),
+            (
+                wrapped(rustls::Error::InvalidCertificate(
+                    CertificateError::NotValidYet,
+                )),
+                Refusal::ClientCertificateInvalid,
+            ),
+            (
+                wrapped(rustls::Error::AlertReceived(
+                    AlertDescription::BadCertificate,
+                )),
+                Refusal::ClientAlert,
+            ),
+            (
+                wrapped(rustls::Error::InvalidMessage(
+                    InvalidMessage::InvalidContentType,
+                )),
+                Refusal::NotTls,
+            ),
+            (
+                wrapped(rustls::Error::NoApplicationProtocol),
+                Refusal::Protocol,
+            ),
+            (io::Error::from(io::ErrorKind::TimedOut), Refusal::Timeout),
+            (
+                io::Error::from(io::ErrorKind::UnexpectedEof),
+                Refusal::Closed,
+            ),
+            (
+                io::Error::from(io::ErrorKind::ConnectionReset),
+                Refusal::Closed,
+            ),
+        ];
+        for (error, reason) in cases {
+            assert_eq!(Refusal::of(&error), reason, "{error}");
+        }
+        let labels: std::collections::HashSet<_> = Refusal::ALL.iter().map(|r| r.label()).collect();
+        assert_eq!(labels.len(), Refusal::ALL.len());
+    }
+}

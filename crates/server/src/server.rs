@@ -19,8 +19,7 @@ use tonic_health::server::HealthReporter;
 use clamp_api::pb::planner_service_server::{PlannerServiceServer, SERVICE_NAME};
 
 use super::admission::{AdmissionLayer, AdmissionState};
-use super::config::ConnectionOptions;
-use super::config::ServeConfig;
+use super::config::{ConnectionOptions, ServeConfig};
 use super::deadline;
 use super::grpc_protocol::{GrpcOnlyLayer, OneMessageLayer};
 use super::handshake::Handshakes;
