@@ -21,7 +21,8 @@ pub enum LogFormat {
     Json,
 }
 
-/// Optional TLS (rustls); mutual TLS when a client CA is given.
+/// Optional TLS (rustls); mutual TLS when a client CA is given. SIGHUP reloads the three files
+/// (docs/service.md, "TLS").
 #[derive(Debug, Clone, Default, PartialEq, Eq, clap::Args)]
 pub struct TlsOptions {
     /// PEM certificate chain; enables TLS together with `--tls-key`.
@@ -33,6 +34,10 @@ pub struct TlsOptions {
     /// PEM CA bundle; clients must present a certificate it signed (mutual TLS).
     #[arg(long, env = "CLAMP_TLS_CLIENT_CA", requires = "tls_cert")]
     pub tls_client_ca: Option<PathBuf>,
+    /// How often to check the three files for a change and reload them when they changed
+    /// (a Kubernetes Secret volume, cert-manager), besides SIGHUP. 0: only on SIGHUP.
+    #[arg(long, env = "CLAMP_TLS_WATCH_INTERVAL", default_value = "0s", value_parser = parse_duration, requires = "tls_cert")]
+    pub tls_watch_interval: Duration,
 }
 
 /// How the server treats slow, silent and long-lived connections. Robots reach the service
@@ -104,6 +109,11 @@ pub struct ServeConfig {
     /// Address of the gRPC listener.
     #[arg(long, env = "CLAMP_LISTEN", default_value = "127.0.0.1:50051")]
     pub listen: SocketAddr,
+    /// Address of a plaintext listener serving `grpc.health.v1.Health` alone, with the main
+    /// listener's statuses (NOT_SERVING from the drain on): for probes that cannot speak TLS
+    /// (kubelet's gRPC probes). Off when absent.
+    #[arg(long, env = "CLAMP_HEALTH_LISTEN")]
+    pub health_listen: Option<SocketAddr>,
     /// Address of the Prometheus `/metrics` listener (off when absent).
     #[arg(long, env = "CLAMP_METRICS_ADDR")]
     pub metrics_addr: Option<SocketAddr>,
@@ -236,6 +246,28 @@ mod tests {
         );
         assert_eq!(d.connections.max_connections, 1024);
         assert_eq!(d.limits, Limits::DEFAULT);
+    }
+
+    #[test]
+    fn tls_settings_need_a_certificate_and_the_health_listener_is_off_by_default() {
+        assert_eq!(ServeConfig::default().health_listen, None);
+        assert!(ServeConfig::default().tls.tls_watch_interval.is_zero());
+        assert!(Wrapper::try_parse_from(["serve", "--tls-watch-interval", "30s"]).is_err());
+        let tls = Wrapper::try_parse_from([
+            "serve",
+            "--tls-cert",
+            "c.pem",
+            "--tls-key",
+            "k.pem",
+            "--tls-watch-interval",
+            "30s",
+            "--health-listen",
+            "0.0.0.0:50052",
+        ])
+        .unwrap()
+        .config;
+        assert_eq!(tls.tls.tls_watch_interval, Duration::from_secs(30));
+        assert_eq!(tls.health_listen, Some("0.0.0.0:50052".parse().unwrap()));
     }
 
     #[test]
