@@ -65,6 +65,11 @@ spec:
               value: "5m"
             - name: CLAMP_LOG_FORMAT
               value: json
+            # Connection memory bounded under the memory limit, as in ../deployment.yaml.
+            - name: CLAMP_MAX_CONNECTIONS
+              value: "256"
+            - name: CLAMP_HTTP2_MAX_CONCURRENT_STREAMS
+              value: "64"
             - name: CLAMP_TLS_CERT
               value: /etc/clamp-planner/tls/tls.crt
             - name: CLAMP_TLS_KEY
