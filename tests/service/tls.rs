@@ -602,10 +602,13 @@ async fn every_refused_handshake_is_logged_with_peer_and_reason_and_counted() {
         .collect();
     wait_for_counter_ranges(metrics, &expected).await;
 
-    for (reason, _) in &refusals {
-        let line = process
-            .wait_for_log(&format!("\"reason\":\"{reason}\""))
-            .await;
+    // Each handshake runs on its own task: the lines come in any order.
+    let texts: Vec<String> = refusals
+        .iter()
+        .map(|(reason, _)| format!("\"reason\":\"{reason}\""))
+        .collect();
+    let texts: Vec<&str> = texts.iter().map(String::as_str).collect();
+    for line in process.wait_for_logs(&texts).await {
         assert!(line.contains("\"level\":\"WARN\""), "{line}");
         assert!(line.contains("TLS handshake refused"), "{line}");
         assert!(line.contains("\"peer\":\"127.0.0.1:"), "{line}");

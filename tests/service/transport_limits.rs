@@ -441,6 +441,36 @@ impl Process {
         }
     }
 
+    /// Waits until, for each of `texts`, a log line containing it has been written, in any
+    /// order (lines from concurrent tasks interleave); the lines in the order of `texts`.
+    /// Panics after [`HANG`].
+    pub(crate) async fn wait_for_logs(&mut self, texts: &[&str]) -> Vec<String> {
+        let started = Instant::now();
+        let mut found: Vec<Option<String>> = vec![None; texts.len()];
+        while found.iter().any(Option::is_none) {
+            let left = HANG.saturating_sub(started.elapsed());
+            match tokio::time::timeout(left, self.logs.recv()).await {
+                Ok(Some(line)) => {
+                    for (slot, text) in found.iter_mut().zip(texts) {
+                        if slot.is_none() && line.contains(text) {
+                            *slot = Some(line.clone());
+                        }
+                    }
+                }
+                Ok(None) | Err(_) => {
+                    let missing: Vec<&&str> = texts
+                        .iter()
+                        .zip(&found)
+                        .filter(|(_, f)| f.is_none())
+                        .map(|(t, _)| t)
+                        .collect();
+                    panic!("no log line containing {missing:?} within {HANG:?}")
+                }
+            }
+        }
+        found.into_iter().flatten().collect()
+    }
+
     /// The CPU time (user + system) the process has used.
     fn cpu_time(&self) -> Duration {
         let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.child.id())).unwrap();

@@ -133,6 +133,12 @@ pb::PlanFollowersRequest ToProto(const Team& team) {
   request.set_action_budget(team.action_budget);
   request.set_assume_independent(team.assume_independent);
   request.set_tie_break(Wire<pb::TieBreak>(team.tie_break));
+  if (team.planning_time) {
+    // google.protobuf.Duration: seconds and nanos of one sign.
+    const std::int64_t ns = team.planning_time->count();
+    request.mutable_planning_time()->set_seconds(ns / 1'000'000'000);
+    request.mutable_planning_time()->set_nanos(static_cast<std::int32_t>(ns % 1'000'000'000));
+  }
   return request;
 }
 
@@ -181,6 +187,7 @@ Plan FromProto(const pb::PlanFollowersResponse& response) {
         PlannedLink{link.node_a(), link.node_b(), link.probability(), link.mean_distance()});
   }
   plan.tied_actions = response.tied_actions();
+  plan.budget_exhausted = response.budget_exhausted();
   return plan;
 }
 

@@ -134,6 +134,33 @@ TEST(BadInput, ANegativeRangeIsInvalidArgument) {
             "PlanFollowers: INVALID_ARGUMENT: range: must be finite, > 0 and at most 1e12 (got -1)");
 }
 
+// --- planning-time budget --------------------------------------------------------------
+
+TEST(PlanningTime, AZeroBudgetAnswersTheFirstActionWithBudgetExhausted) {
+  clamp::Team team = TableOneTeam();
+  const clamp::Plan unbounded = SharedClient().PlanFollowers(team);
+  EXPECT_FALSE(unbounded.budget_exhausted);
+  team.planning_time = std::chrono::nanoseconds(0);
+  const clamp::Plan plan = SharedClient().PlanFollowers(team);
+  EXPECT_TRUE(plan.budget_exhausted);
+  EXPECT_EQ(plan.commands.size(), 2u);
+  EXPECT_LE(plan.expected_cost_lower, plan.expected_cost);
+  EXPECT_LE(plan.expected_cost, plan.expected_cost_upper);
+  // A generous budget plans as without one.
+  team.planning_time = std::chrono::seconds(5);
+  const clamp::Plan generous = SharedClient().PlanFollowers(team);
+  EXPECT_FALSE(generous.budget_exhausted);
+  EXPECT_EQ(generous.expected_cost, unbounded.expected_cost);
+}
+
+TEST(PlanningTime, ABudgetAboveTheServersCapIsInvalidArgumentNamingTheField) {
+  clamp::Team team = TableOneTeam();
+  team.planning_time = std::chrono::hours(1);
+  const clamp::Error error = ErrorOf([&] { SharedClient().PlanFollowers(team); });
+  EXPECT_EQ(error.code(), clamp::StatusCode::kInvalidArgument);
+  EXPECT_EQ(error.message().rfind("planning_time: ", 0), 0u) << error.message();
+}
+
 TEST(BadInput, AnUnknownEnumValueIsInvalidArgument) {
   clamp::Team team = TableOneTeam();
   team.policy = static_cast<clamp::Policy>(9);

@@ -5,6 +5,7 @@
 // number the proto does not define reaches the server, which answers INVALID_ARGUMENT).
 #pragma once
 
+#include <chrono>
 #include <cstddef>
 #include <cstdint>
 #include <optional>
@@ -185,6 +186,10 @@ struct Team {
   std::uint64_t action_budget = 0;        // 0 means 625
   bool assume_independent = false;        // ignore the joint covariance's cross terms
   TieBreak tie_break = TieBreak::kFirst;
+  // A soft planning-time budget (docs/service.md, "Planning-time budget"): once spent, the
+  // server answers with the best joint action found so far and Plan::budget_exhausted.
+  // None: no budget. At most the server's --max-planning-time, not negative.
+  std::optional<std::chrono::nanoseconds> planning_time;
 };
 
 // The planned move of one follower.
@@ -213,6 +218,7 @@ struct Plan {
   std::uint64_t actions_evaluated = 0;
   std::vector<PlannedLink> links;   // every possible link under the chosen action
   std::uint32_t tied_actions = 0;   // joint actions whose cost tied with the chosen one
+  bool budget_exhausted = false;    // the planning_time budget ran out (search or refinement cut)
 
   // The command for `robot_id`, or nullptr.
   const FollowerCommand* Find(std::string_view robot_id) const;
