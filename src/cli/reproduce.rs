@@ -11,6 +11,8 @@ pub enum TargetArg {
     Fig2,
     Fig4,
     Table2,
+    /// Table II over the unstated choices (3 seed sets, bootstrap intervals; minutes).
+    Sweep,
     All,
 }
 
@@ -20,6 +22,7 @@ impl From<TargetArg> for Target {
             TargetArg::Fig2 => Target::Fig2,
             TargetArg::Fig4 => Target::Fig4,
             TargetArg::Table2 => Target::Table2,
+            TargetArg::Sweep => Target::Sweep,
             TargetArg::All => Target::All,
         }
     }
@@ -33,7 +36,8 @@ pub(crate) struct ReproduceArgs {
     /// Output directory (CSV, SVG, markdown).
     #[arg(long, default_value = "docs/results")]
     pub out: PathBuf,
-    /// Table II with 3 trials of 5 steps instead of 200 × 20 (a quick look, not the result).
+    /// Table II with 3 trials of 5 steps instead of 200 × 20, the sweep with 2 seed sets of 4
+    /// trials of 13 steps (a quick look, not the result).
     #[arg(long)]
     pub quick: bool,
 }

@@ -1,9 +1,12 @@
 //! Fig. 2: P(connected) against ρ for one pair of nodes, Case 1 and Case 2 (covariances ten
-//! times smaller): the raw truncated series, eq. (10), at several degrees, the paper's
-//! Algorithm 1, the exact method and Monte Carlo.
+//! times smaller): the raw truncated series, eq. (10), at several degrees — summed in
+//! float64 (the domain's) and in arbitrary precision ([`super::hiprec`]) — the paper's
+//! Algorithm 1, the exact method and Monte Carlo; below, each one's error against the exact
+//! value on a log scale.
 //!
 //! The paper does not print its means and covariances; ours put the mean distance at 5 m
-//! so that Case 2's "increasing surface" lies at 4 < ρ < 6 as in Fig. 2H.
+//! so that Case 2's "increasing surface" lies at 4 < ρ < 6 as in Fig. 2H. This is the one
+//! Fig. 2 set-up of the documentation (`docs/reproduction.md`).
 
 use std::path::{Path, PathBuf};
 
@@ -11,7 +14,8 @@ use nalgebra::{Matrix2, Vector2};
 
 use clamp_domain::link::{Method, RelativeGaussian, link_seed, predict_relative};
 
-use super::plot::{Frame, Line, PALETTE, line_chart};
+use super::hiprec::{HighPrecisionSeries, PRECISION};
+use super::plot::{Frame, Line, PALETTE, line_and_error_chart};
 use super::stats::max;
 use super::{ReproduceError, write_csv, write_text};
 
@@ -45,6 +49,8 @@ pub(super) fn relative(scale: f64) -> RelativeGaussian {
 struct Curve {
     rho: Vec<f64>,
     raw: Vec<Vec<f64>>,
+    /// The same truncated sums in [`PRECISION`]-bit arithmetic.
+    high: Vec<Vec<f64>>,
     paper: Vec<f64>,
     exact: Vec<f64>,
     monte_carlo: Vec<f64>,
@@ -60,7 +66,17 @@ fn curve(case: usize, scale: f64) -> Curve {
             .map(|&r| predict_relative(&rel, r, method))
             .collect::<Vec<_>>()
     };
+    let top = *DEGREES.iter().max().expect("degrees") as usize;
+    let series = HighPrecisionSeries::new(&rel, top, PRECISION);
     Curve {
+        high: DEGREES
+            .iter()
+            .map(|&degree| {
+                rho.iter()
+                    .map(|&r| series.sum(r, degree as usize))
+                    .collect()
+            })
+            .collect(),
         raw: DEGREES
             .iter()
             .map(|&degree| {
@@ -110,12 +126,17 @@ fn inflection(rho: &[f64], raw: &[f64], exact: &[f64]) -> Option<f64> {
 pub(super) fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
     let mut written = Vec::new();
     let mut table = String::from(
-        "| case | method | max abs error vs exact | max abs error vs exact, 4 ≤ ρ ≤ 6 | raw series leaves exact (±0.01) from ρ = |\n| --- | --- | --- | --- | --- |\n",
+        "| case | method | max abs error vs exact | max abs error vs exact, 4 ≤ ρ ≤ 6 | raw series leaves exact (±0.01) from ρ = | max abs error of the raw (unclamped) sum |\n| --- | --- | --- | --- | --- | --- |\n",
     );
     for (case, scale) in [(1, 1.0), (2, 0.1)] {
         let c = curve(case, scale);
         let mut header = vec!["rho".to_owned()];
         header.extend(DEGREES.iter().map(|d| format!("series_raw_deg{d}")));
+        header.extend(
+            DEGREES
+                .iter()
+                .map(|d| format!("series_high_precision_deg{d}")),
+        );
         header.extend(["paper_deg150".into(), "exact".into(), "monte_carlo".into()]);
         let header_refs: Vec<&str> = header.iter().map(String::as_str).collect();
         written.push(write_csv(
@@ -124,6 +145,7 @@ pub(super) fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
             (0..c.rho.len()).map(|i| {
                 let mut row = vec![c.rho[i].to_string()];
                 row.extend(c.raw.iter().map(|r| r[i].to_string()));
+                row.extend(c.high.iter().map(|r| r[i].to_string()));
                 row.extend([
                     c.paper[i].to_string(),
                     c.exact[i].to_string(),
@@ -136,24 +158,28 @@ pub(super) fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
             .filter(|&i| (4.0..=6.0).contains(&c.rho[i]))
             .collect();
         let windowed = |v: &[f64]| -> Vec<f64> { window.iter().map(|&i| v[i]).collect() };
-        for (d, raw) in DEGREES.iter().zip(&c.raw) {
-            let clamped: Vec<f64> = raw
-                .iter()
-                .map(|&r| clamp_domain::link::clamp_probability(r))
-                .collect();
-            table.push_str(&format!(
-                "| {case} | series deg {d} (clamped) | {:.4} | {:.4} | {} |\n",
-                max(&errors(&clamped, &c.exact)),
-                max(&errors(&windowed(&clamped), &windowed(&c.exact))),
-                inflection(&c.rho, raw, &c.exact).map_or("never".into(), |r| format!("{r:.2} m")),
-            ));
+        for (arithmetic, sums) in [("float64", &c.raw), ("high precision", &c.high)] {
+            for (d, raw) in DEGREES.iter().zip(sums) {
+                let clamped: Vec<f64> = raw
+                    .iter()
+                    .map(|&r| clamp_domain::link::clamp_probability(r))
+                    .collect();
+                table.push_str(&format!(
+                    "| {case} | series deg {d}, {arithmetic} (clamped) | {:.4} | {:.4} | {} | {:.1e} |\n",
+                    max(&errors(&clamped, &c.exact)),
+                    max(&errors(&windowed(&clamped), &windowed(&c.exact))),
+                    inflection(&c.rho, raw, &c.exact)
+                        .map_or("never".into(), |r| format!("{r:.2} m")),
+                    max(&errors(raw, &c.exact)),
+                ));
+            }
         }
         for (name, v) in [
-            ("paper (Algorithm 1, deg 150)", &c.paper),
+            ("Algorithm 1, deg 150", &c.paper),
             ("Monte Carlo 10⁵", &c.monte_carlo),
         ] {
             table.push_str(&format!(
-                "| {case} | {name} | {:.4} | {:.4} | |\n",
+                "| {case} | {name} | {:.4} | {:.4} | | |\n",
                 max(&errors(v, &c.exact)),
                 max(&errors(&windowed(v), &windowed(&c.exact))),
             ));
@@ -163,33 +189,62 @@ pub(super) fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
             .zip(&c.raw)
             .enumerate()
             .map(|(k, (d, raw))| Line {
-                name: format!("raw series, deg {d}"),
+                name: format!("raw series deg {d}, float64 (dashed; clipped to the frame)"),
                 points: c.rho.iter().copied().zip(raw.iter().copied()).collect(),
                 color: PALETTE[4 + k],
                 dashed: true,
             })
             .collect();
-        for (k, (name, v)) in [
-            ("Algorithm 1 (paper), deg 150", &c.paper),
-            ("exact", &c.exact),
-            ("Monte Carlo 10⁵", &c.monte_carlo),
-        ]
-        .into_iter()
-        .enumerate()
-        {
+        lines.push(Line {
+            name: "raw series deg 150, high precision (solid black)".into(),
+            points: c
+                .rho
+                .iter()
+                .copied()
+                .zip(c.high[3].iter().copied())
+                .collect(),
+            color: PALETTE[3],
+            dashed: false,
+        });
+        let solid = [
+            ("exact", &c.exact, PALETTE[0]),
+            ("Monte Carlo 10⁵", &c.monte_carlo, PALETTE[2]),
+            ("Algorithm 1, deg 150 (on top)", &c.paper, PALETTE[1]),
+        ];
+        for (name, v, color) in solid {
             lines.push(Line {
                 name: name.into(),
                 points: c.rho.iter().copied().zip(v.iter().copied()).collect(),
-                color: PALETTE[k],
+                color,
                 dashed: false,
             });
         }
+        // Error panel: |method − exact|, floored at 1e-12 for the log scale.
+        let floor = 1e-12;
+        let error_line = |name: &str, v: &[f64], color, dashed| Line {
+            name: name.into(),
+            points: c
+                .rho
+                .iter()
+                .zip(v.iter().zip(&c.exact))
+                .map(|(&r, (x, e))| (r, ((x - e).abs()).max(floor)))
+                .collect(),
+            color,
+            dashed,
+        };
+        let error_lines = vec![
+            error_line("raw deg 150, float64", &c.raw[3], PALETTE[7], true),
+            error_line("raw deg 150, high precision", &c.high[3], PALETTE[3], false),
+            error_line("raw deg 50, high precision", &c.high[2], PALETTE[6], false),
+            error_line("Monte Carlo 10⁵", &c.monte_carlo, PALETTE[2], false),
+            error_line("Algorithm 1, deg 150", &c.paper, PALETTE[1], false),
+        ];
         let title = format!(
             "Fig. 2, case {case}: |mu| = 5 m, Sigma = {} (Sigma1 + Sigma2)",
             if case == 1 { "1 x" } else { "0.1 x" }
         );
         let path = out.join(format!("fig2_case{case}.svg"));
-        line_chart(
+        written.extend(line_and_error_chart(
             &path,
             &Frame {
                 title: &title,
@@ -199,8 +254,10 @@ pub(super) fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
                 y: -0.5..1.5,
             },
             &lines,
-        )?;
-        written.push(path);
+            "|error| against exact (floor 1e-12)",
+            floor..1e3,
+            &error_lines,
+        )?);
     }
     written.push(write_text(&out.join("fig2.md"), &table)?);
     Ok(written)

@@ -138,9 +138,13 @@ pub(super) fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
     )?];
     type Error = fn(&Sample) -> f64;
     let comparisons: [(&str, Error); 3] = [
-        ("paper − Monte Carlo", |s| (s.paper - s.monte_carlo).abs()),
-        ("exact − Monte Carlo", |s| (s.exact - s.monte_carlo).abs()),
-        ("paper − exact", |s| (s.paper - s.exact).abs()),
+        ("Algorithm 1 − Monte Carlo (1000 samples)", |s| {
+            (s.paper - s.monte_carlo).abs()
+        }),
+        ("exact − Monte Carlo (1000 samples)", |s| {
+            (s.exact - s.monte_carlo).abs()
+        }),
+        ("Algorithm 1 − exact", |s| (s.paper - s.exact).abs()),
     ];
     let uncertain: Vec<&Sample> = samples
         .iter()
@@ -173,9 +177,15 @@ pub(super) fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
             dashed: false,
         });
     }
+    lines.push(Line {
+        name: "the paper's bound, 7 %".into(),
+        points: vec![(0.07, 0.0), (0.07, 1.0)],
+        color: PALETTE[3],
+        dashed: true,
+    });
     written.push(write_text(&out.join("fig4.md"), &table)?);
     let path = out.join("fig4_errors.svg");
-    line_chart(
+    written.extend(line_chart(
         &path,
         &Frame {
             title: "Fig. 4: cumulative distribution of |error| over the uncertain links",
@@ -185,7 +195,6 @@ pub(super) fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
             y: 0.0..1.0,
         },
         &lines,
-    )?;
-    written.push(path);
+    )?);
     Ok(written)
 }

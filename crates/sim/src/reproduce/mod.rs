@@ -1,12 +1,16 @@
 //! The paper's Section V rerun: Fig. 2 (probability vs ρ), Fig. 4 (error distribution) and
-//! Table II with Figs. 5–6 (CLAMP-LF over 200 trials). Every output is a pure function of
+//! Table II with Figs. 5–6 (CLAMP-LF over 200 trials), and a sweep of Table II over the
+//! choices the paper does not state. Every output is a pure function of
 //! the fixed seeds here: fixed iteration order, no timestamps, parallel work collected by
 //! index, so `reproduce` rewrites `docs/results/` bit for bit.
 
+mod backends;
 mod fig2;
 mod fig4;
+mod hiprec;
 mod plot;
 mod stats;
+mod sweep;
 mod table2;
 
 use std::path::{Path, PathBuf};
@@ -17,6 +21,10 @@ pub enum Target {
     Fig2,
     Fig4,
     Table2,
+    /// Table II over the unstated choices, with bootstrap intervals (not part of `All`:
+    /// minutes, not seconds).
+    Sweep,
+    /// Fig. 2, Fig. 4 and Table II.
     All,
 }
 
@@ -56,6 +64,14 @@ pub fn reproduce(target: Target, out: &Path, quick: bool) -> Result<Vec<PathBuf>
             table2::Config::paper()
         };
         written.extend(table2::run(out, &config)?);
+    }
+    if target == Target::Sweep {
+        let config = if quick {
+            sweep::SweepConfig::quick()
+        } else {
+            sweep::SweepConfig::full()
+        };
+        written.extend(sweep::run(out, &config)?);
     }
     Ok(written)
 }

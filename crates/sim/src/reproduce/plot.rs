@@ -2,7 +2,7 @@
 //! built-in estimate and rendered by the viewer). Output depends only on the data.
 
 use std::ops::Range;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 
@@ -66,26 +66,100 @@ fn framed_chart<'r, 'b>(
         .configure_mesh()
         .x_desc(frame.x_label)
         .y_desc(frame.y_label)
+        .x_label_formatter(&|v| tidy(*v))
+        .y_label_formatter(&|v| tidy(*v))
         .draw()
         .map_err(plot_error)?;
     Ok(chart)
 }
 
+/// A tick label without trailing zeros or a negative zero: 2.0 → "2", −0.0 → "0", 0.25 → "0.25".
+pub(super) fn tidy(v: f64) -> String {
+    let s = format!("{v:.3}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" || s.is_empty() {
+        "0".into()
+    } else {
+        s.into()
+    }
+}
+
 /// Lines on one chart; points outside the y range are clipped to it, non-finite ones split
 /// the line (a raw series that diverges is drawn up to where it leaves the frame).
-pub(super) fn line_chart(path: &Path, frame: &Frame, lines: &[Line]) -> Result<(), ReproduceError> {
+pub(super) fn line_chart(
+    path: &Path,
+    frame: &Frame,
+    lines: &[Line],
+) -> Result<Vec<PathBuf>, ReproduceError> {
     let root = SVGBackend::new(path, (900, 560)).into_drawing_area();
     let mut chart = framed_chart(&root, frame)?;
+    draw_lines(
+        &mut chart,
+        lines,
+        frame.y.clone(),
+        SeriesLabelPosition::UpperLeft,
+    )?;
+    root.present().map_err(plot_error)?;
+    Ok(vec![path.into()])
+}
+
+/// [`line_chart`] above a second panel of `errors` on a logarithmic y axis over `error_y`.
+pub(super) fn line_and_error_chart(
+    path: &Path,
+    frame: &Frame,
+    lines: &[Line],
+    error_label: &str,
+    error_y: Range<f64>,
+    errors: &[Line],
+) -> Result<Vec<PathBuf>, ReproduceError> {
+    let root = SVGBackend::new(path, (900, 900)).into_drawing_area();
+    let (upper, lower) = root.split_vertically(560);
+    let mut chart = framed_chart(&upper, frame)?;
+    draw_lines(
+        &mut chart,
+        lines,
+        frame.y.clone(),
+        SeriesLabelPosition::UpperLeft,
+    )?;
+    let mut bottom = ChartBuilder::on(&lower)
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(frame.x.clone(), error_y.clone().log_scale())
+        .map_err(plot_error)?;
+    bottom
+        .configure_mesh()
+        .x_desc(frame.x_label)
+        .y_desc(error_label)
+        .x_label_formatter(&|v| tidy(*v))
+        .y_label_formatter(&|v| format!("{v:.0e}"))
+        .draw()
+        .map_err(plot_error)?;
+    draw_lines(&mut bottom, errors, error_y, SeriesLabelPosition::UpperLeft)?;
+    root.present().map_err(plot_error)?;
+    Ok(vec![path.into()])
+}
+
+fn draw_lines<'a, DB, Y>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, Y>>,
+    lines: &[Line],
+    y: Range<f64>,
+    legend: SeriesLabelPosition,
+) -> Result<(), ReproduceError>
+where
+    DB: DrawingBackend + 'a,
+    Y: Ranged<ValueType = f64>,
+{
     for line in lines {
         let style = line.color.stroke_width(2);
-        let (lo, hi) = (frame.y.start, frame.y.end);
+        let (lo, hi) = (y.start, y.end);
         let mut segments: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
-        for &(x, y) in &line.points {
-            if y.is_finite() {
+        for &(x, v) in &line.points {
+            if v.is_finite() {
                 segments
                     .last_mut()
                     .expect("non-empty")
-                    .push((x, y.clamp(lo, hi)));
+                    .push((x, v.clamp(lo, hi)));
             } else if !segments.last().expect("non-empty").is_empty() {
                 segments.push(Vec::new());
             }
@@ -114,10 +188,9 @@ pub(super) fn line_chart(path: &Path, frame: &Frame, lines: &[Line]) -> Result<(
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperLeft)
+        .position(legend)
         .draw()
         .map_err(plot_error)?;
-    root.present().map_err(plot_error)?;
     Ok(())
 }
 
@@ -146,7 +219,7 @@ pub(super) fn box_chart(
     path: &Path,
     frame: &Frame,
     groups: &[BoxGroup],
-) -> Result<(), ReproduceError> {
+) -> Result<Vec<PathBuf>, ReproduceError> {
     let root = SVGBackend::new(path, (1000, 560)).into_drawing_area();
     let mut chart = framed_chart(&root, frame)?;
     let slot = 0.8 / groups.len().max(1) as f64;
@@ -208,5 +281,5 @@ pub(super) fn box_chart(
         .draw()
         .map_err(plot_error)?;
     root.present().map_err(plot_error)?;
-    Ok(())
+    Ok(vec![path.into()])
 }
