@@ -85,6 +85,9 @@ impl MeasurementModel {
                         noise: Matrix2::identity(),
                     };
                 }
+                // ∂‖p_a − p_b‖/∂p_a = +u (and −u for b). Eq. (25) prints the opposite sign
+                // (h⁰_i = −(p_i − p_j)/d): harmless, the filter and the cost use only
+                // HᵀR⁻¹H, and the EKF's innovation uses our (correct) sign consistently.
                 let u = delta / distance;
                 LinkJacobian {
                     a,

@@ -15,7 +15,7 @@ use nalgebra::{Matrix2, Vector2};
 use clamp_domain::link::{Method, RelativeGaussian, link_seed, predict_relative};
 
 use super::hiprec::{HighPrecisionSeries, PRECISION};
-use super::plot::{Frame, Line, PALETTE, line_and_error_chart};
+use super::plot::{Frame, Line, PALETTE, Panel, line_and_error_chart, scatter_panels};
 use super::stats::max;
 use super::{ReproduceError, write_csv, write_text};
 
@@ -24,6 +24,8 @@ pub(super) const DEGREES: [u32; 4] = [5, 20, 50, 150];
 /// Monte Carlo samples per ρ (reference; standard error ≤ 0.0016).
 pub(super) const MONTE_CARLO_SAMPLES: u32 = 100_000;
 const SEED: u64 = 2;
+/// Points per cloud of Fig. 2A–D.
+const CLOUD_SAMPLES: usize = 1000;
 /// ρ from 0.05 m to 10 m.
 const RHO_STEPS: usize = 200;
 
@@ -219,8 +221,8 @@ pub(super) fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
                 dashed: false,
             });
         }
-        // Error panel: |method − exact|, floored at 1e-12 for the log scale.
-        let floor = 1e-12;
+        // Error panel: |method − exact|, floored at 1e-16 for the log scale.
+        let floor = 1e-16;
         let error_line = |name: &str, v: &[f64], color, dashed| Line {
             name: name.into(),
             points: c
@@ -254,11 +256,98 @@ pub(super) fn run(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
                 y: -0.5..1.5,
             },
             &lines,
-            "|error| against exact (floor 1e-12)",
+            "|error| against exact (floor 1e-16)",
             floor..1e3,
             &error_lines,
         )?);
     }
     written.push(write_text(&out.join("fig2.md"), &table)?);
+    written.extend(distributions(out)?);
     Ok(written)
+}
+
+/// The ellipse {x : (x − μ)ᵀ Σ⁻¹ (x − μ) = radius²}, as a closed line.
+fn ellipse(mean: Vector2<f64>, covariance: &Matrix2<f64>, radius: f64) -> Vec<(f64, f64)> {
+    let (l, v) = clamp_domain::link::eigen_sorted(covariance);
+    (0..=120)
+        .map(|i| {
+            let t = i as f64 * std::f64::consts::TAU / 120.0;
+            let p = mean
+                + v * Vector2::new(
+                    radius * l[0].max(0.0).sqrt() * t.cos(),
+                    radius * l[1].max(0.0).sqrt() * t.sin(),
+                );
+            (p.x, p.y)
+        })
+        .collect()
+}
+
+fn cloud(mean: Vector2<f64>, covariance: &Matrix2<f64>, seed: u64) -> Vec<(f64, f64)> {
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..CLOUD_SAMPLES)
+        .map(|_| {
+            let p = mean + crate::world::sample_gaussian(covariance, &mut rng);
+            (p.x, p.y)
+        })
+        .collect()
+}
+
+/// Fig. 2A–D: the two nodes' distributions and that of Δ = p₁ − p₂ with the range circle
+/// ρ = 5 m about the origin, for Case 1 (A, B) and Case 2 (C, D): samples and 3σ ellipses.
+fn distributions(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
+    let (m1, s1, m2, s2) = case_one();
+    let mut panels = Vec::new();
+    for (case, scale, letters) in [(1, 1.0, ["A", "B"]), (2, 0.1, ["C", "D"])] {
+        let (s1, s2) = (s1 * scale, s2 * scale);
+        let seed = |k: u64| link_seed(SEED + 10 * case, k);
+        let curve = |name: &str, points, color| Line {
+            name: name.into(),
+            points,
+            color,
+            dashed: false,
+        };
+        panels.push(Panel {
+            title: format!("{}: case {case}, nodes 1 and 2", letters[0]),
+            x: -2.0..7.0,
+            y: -1.5..7.5,
+            clouds: vec![
+                ("node 1".into(), PALETTE[0], cloud(m1, &s1, seed(1))),
+                ("node 2".into(), PALETTE[1], cloud(m2, &s2, seed(2))),
+            ],
+            curves: vec![
+                curve("3 sigma, node 1", ellipse(m1, &s1, 3.0), PALETTE[0]),
+                curve("3 sigma, node 2", ellipse(m2, &s2, 3.0), PALETTE[1]),
+            ],
+        });
+        let rel = relative(scale);
+        let circle: Vec<(f64, f64)> = (0..=120)
+            .map(|i| {
+                let t = i as f64 * std::f64::consts::TAU / 120.0;
+                (5.0 * t.cos(), 5.0 * t.sin())
+            })
+            .collect();
+        panels.push(Panel {
+            title: format!(
+                "{}: case {case}, Delta = p1 - p2 ~ N(mu, Sigma1 + Sigma2)",
+                letters[1]
+            ),
+            x: -8.0..2.0,
+            y: -8.0..2.0,
+            clouds: vec![(
+                "Delta".into(),
+                PALETTE[2],
+                cloud(rel.mean, &rel.covariance, seed(3)),
+            )],
+            curves: vec![
+                curve(
+                    "3 sigma (the 3-delta area)",
+                    ellipse(rel.mean, &rel.covariance, 3.0),
+                    PALETTE[2],
+                ),
+                curve("range rho = 5 m", circle, PALETTE[3]),
+            ],
+        });
+    }
+    scatter_panels(&out.join("fig2_distributions.svg"), &panels)
 }

@@ -1,5 +1,7 @@
 //! SVG charts (plotters, SVG back end, no font libraries: text is laid out by plotters'
-//! built-in estimate and rendered by the viewer). Output depends only on the data.
+//! built-in estimate and rendered by the viewer), each with a PNG rendering beside it
+//! (resvg, with the system's fonts: DejaVu Sans where installed). The SVG depends only on
+//! the data; the PNG also on the fonts installed.
 
 use std::ops::Range;
 use std::path::{Path, PathBuf};
@@ -73,6 +75,26 @@ fn framed_chart<'r, 'b>(
     Ok(chart)
 }
 
+/// Renders the SVG at `svg` to a PNG of the same name beside it.
+fn png_beside(svg: &Path) -> Result<PathBuf, ReproduceError> {
+    use resvg::{tiny_skia, usvg};
+    let data = std::fs::read(svg).map_err(|source| ReproduceError::Io {
+        path: svg.into(),
+        source,
+    })?;
+    let mut options = usvg::Options::default();
+    options.fontdb_mut().load_system_fonts();
+    options.fontdb_mut().set_sans_serif_family("DejaVu Sans");
+    let tree = usvg::Tree::from_data(&data, &options).map_err(plot_error)?;
+    let size = tree.size().to_int_size();
+    let mut pixmap = tiny_skia::Pixmap::new(size.width(), size.height())
+        .ok_or_else(|| ReproduceError::Plot(format!("{}: empty picture", svg.display())))?;
+    resvg::render(&tree, tiny_skia::Transform::default(), &mut pixmap.as_mut());
+    let png = svg.with_extension("png");
+    pixmap.save_png(&png).map_err(plot_error)?;
+    Ok(png)
+}
+
 /// A tick label without trailing zeros or a negative zero: 2.0 → "2", −0.0 → "0", 0.25 → "0.25".
 pub(super) fn tidy(v: f64) -> String {
     let s = format!("{v:.3}");
@@ -100,7 +122,7 @@ pub(super) fn line_chart(
         SeriesLabelPosition::UpperLeft,
     )?;
     root.present().map_err(plot_error)?;
-    Ok(vec![path.into()])
+    Ok(vec![path.into(), png_beside(path)?])
 }
 
 /// [`line_chart`] above a second panel of `errors` on a logarithmic y axis over `error_y`.
@@ -137,7 +159,7 @@ pub(super) fn line_and_error_chart(
         .map_err(plot_error)?;
     draw_lines(&mut bottom, errors, error_y, SeriesLabelPosition::UpperLeft)?;
     root.present().map_err(plot_error)?;
-    Ok(vec![path.into()])
+    Ok(vec![path.into(), png_beside(path)?])
 }
 
 fn draw_lines<'a, DB, Y>(
@@ -192,6 +214,64 @@ where
         .draw()
         .map_err(plot_error)?;
     Ok(())
+}
+
+/// One panel of [`scatter_panels`]: point clouds and curves in equal-aspect axes.
+pub(super) struct Panel {
+    pub title: String,
+    pub x: Range<f64>,
+    pub y: Range<f64>,
+    /// (name, colour, points) drawn as small dots.
+    pub clouds: Vec<(String, RGBColor, Vec<(f64, f64)>)>,
+    pub curves: Vec<Line>,
+}
+
+/// Panels side by side in a 2 × ⌈n/2⌉ grid, one figure (Fig. 2A–D).
+pub(super) fn scatter_panels(
+    path: &Path,
+    panels: &[Panel],
+) -> Result<Vec<PathBuf>, ReproduceError> {
+    let rows = panels.len().div_ceil(2);
+    let root = SVGBackend::new(path, (1000, 480 * rows as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let areas = root.split_evenly((rows, 2));
+    for (area, panel) in areas.iter().zip(panels) {
+        let mut chart = ChartBuilder::on(area)
+            .caption(panel.title.as_str(), ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(45)
+            .build_cartesian_2d(panel.x.clone(), panel.y.clone())
+            .map_err(plot_error)?;
+        chart
+            .configure_mesh()
+            .x_desc("x (m)")
+            .y_desc("y (m)")
+            .x_label_formatter(&|v| tidy(*v))
+            .y_label_formatter(&|v| tidy(*v))
+            .draw()
+            .map_err(plot_error)?;
+        for (name, color, points) in &panel.clouds {
+            let color = *color;
+            chart
+                .draw_series(
+                    points
+                        .iter()
+                        .map(|&p| Circle::new(p, 1, color.mix(0.5).filled())),
+                )
+                .map_err(plot_error)?
+                .label(name.as_str())
+                .legend(move |(x, y)| Circle::new((x + 8, y), 3, color.filled()));
+        }
+        draw_lines(
+            &mut chart,
+            &panel.curves,
+            panel.y.clone(),
+            SeriesLabelPosition::UpperLeft,
+        )?;
+    }
+    root.present().map_err(plot_error)?;
+    Ok(vec![path.into(), png_beside(path)?])
 }
 
 /// One group of box plots: a value sample per x position.
@@ -281,5 +361,5 @@ pub(super) fn box_chart(
         .draw()
         .map_err(plot_error)?;
     root.present().map_err(plot_error)?;
-    Ok(vec![path.into()])
+    Ok(vec![path.into(), png_beside(path)?])
 }

@@ -187,8 +187,10 @@ pub(super) fn run(out: &Path, config: &SweepConfig) -> Result<Vec<PathBuf>, Repr
     );
     let mut where_md = String::from(
         "### Where the paper's numbers fall (steps 13, 20, 25 over the grid)\n\n\
-         | model | step | OS-MDP means (min–max) | paper | cells whose interval holds it | A-optimality means (min–max) | paper | cells | A-opt. (expected trace) means (min–max) | cells holding the paper's A-opt. | improvement vs A-opt. (min–max) | paper |\n\
-         | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
+         Means and improvements are the cells' point estimates (min–max over the cells); \
+         \"holds\": the number of cells whose 95 % interval contains the paper's value.\n\n\
+         | model | step | OS-MDP | holds paper's | A-optimality | holds paper's | A-opt. (expected trace) | holds paper's A-opt. | improvement vs A-opt. | vs A-opt. (expected trace) | holds paper's improvement (vs A-opt. / vs expected trace) |\n\
+         | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n",
     );
     let mut cell_index = 0u64;
     for model in ["linear", "range"] {
@@ -201,7 +203,7 @@ pub(super) fn run(out: &Path, config: &SweepConfig) -> Result<Vec<PathBuf>, Repr
             label(POLICIES[2]),
         ));
         // Per step: the intervals of every cell, for the summary.
-        let mut collected: Vec<Vec<[Interval; 4]>> = vec![Vec::new(); steps.len()];
+        let mut collected: Vec<Vec<[Interval; 5]>> = vec![Vec::new(); steps.len()];
         {
             for cell in cells(model) {
                 {
@@ -302,7 +304,7 @@ pub(super) fn run(out: &Path, config: &SweepConfig) -> Result<Vec<PathBuf>, Repr
                                     .join(" "),
                             ]);
                         }
-                        collected[si].push([means[0], means[1], means[2], gains[0]]);
+                        collected[si].push([means[0], means[1], means[2], gains[0], gains[1]]);
                     }
                 }
             }
@@ -323,16 +325,19 @@ pub(super) fn run(out: &Path, config: &SweepConfig) -> Result<Vec<PathBuf>, Repr
                 format!("{lo:.d$}–{hi:.d$}", d = digits)
             };
             let holding = |j: usize, v: f64| cells.iter().filter(|c| c[j].contains(v)).count();
+            let n = cells.len();
             where_md.push_str(&format!(
-                "| {model} | {k} | {} | {paper_ours} | {} of {} | {} | {paper_base} | {} | {} | {} | {} % | {paper_gain:.1} % |\n",
+                "| {model} | {k} | {} | {paper_ours}: {} of {n} | {} | {paper_base}: {} of {n} | {} | {} of {n} | {} % | {} % | {paper_gain:.1} %: {} / {} of {n} |\n",
                 span(0, 4),
                 holding(0, paper_ours),
-                cells.len(),
                 span(1, 4),
                 holding(1, paper_base),
                 span(2, 4),
                 holding(2, paper_base),
                 span(3, 1),
+                span(4, 1),
+                holding(3, paper_gain),
+                holding(4, paper_gain),
             ));
         }
     }
