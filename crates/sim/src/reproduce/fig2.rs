@@ -15,7 +15,7 @@ use nalgebra::{Matrix2, Vector2};
 use clamp_domain::link::{Method, RelativeGaussian, link_seed, predict_relative};
 
 use super::hiprec::{HighPrecisionSeries, PRECISION};
-use super::plot::{Frame, Line, PALETTE, Panel, line_and_error_chart, scatter_panels};
+use super::plot::{Cloud, Frame, Line, PALETTE, Panel, line_and_error_chart, scatter_panels};
 use super::stats::max;
 use super::{ReproduceError, write_csv, write_text};
 
@@ -312,8 +312,16 @@ fn distributions(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
             x: -2.0..7.0,
             y: -1.5..7.5,
             clouds: vec![
-                ("node 1".into(), PALETTE[0], cloud(m1, &s1, seed(1))),
-                ("node 2".into(), PALETTE[1], cloud(m2, &s2, seed(2))),
+                Cloud {
+                    name: "node 1".into(),
+                    color: PALETTE[0],
+                    points: cloud(m1, &s1, seed(1)),
+                },
+                Cloud {
+                    name: "node 2".into(),
+                    color: PALETTE[1],
+                    points: cloud(m2, &s2, seed(2)),
+                },
             ],
             curves: vec![
                 curve("3 sigma, node 1", ellipse(m1, &s1, 3.0), PALETTE[0]),
@@ -334,11 +342,11 @@ fn distributions(out: &Path) -> Result<Vec<PathBuf>, ReproduceError> {
             ),
             x: -8.0..2.0,
             y: -8.0..2.0,
-            clouds: vec![(
-                "Delta".into(),
-                PALETTE[2],
-                cloud(rel.mean, &rel.covariance, seed(3)),
-            )],
+            clouds: vec![Cloud {
+                name: "Delta".into(),
+                color: PALETTE[2],
+                points: cloud(rel.mean, &rel.covariance, seed(3)),
+            }],
             curves: vec![
                 curve(
                     "3 sigma (the 3-delta area)",

@@ -115,11 +115,13 @@ pub(super) fn line_chart(
 ) -> Result<Vec<PathBuf>, ReproduceError> {
     let root = SVGBackend::new(path, (900, 560)).into_drawing_area();
     let mut chart = framed_chart(&root, frame)?;
+    // Only Fig. 4 draws here: its cumulative curves rise on the left, so the legend goes
+    // where they have ended.
     draw_lines(
         &mut chart,
         lines,
         frame.y.clone(),
-        SeriesLabelPosition::UpperLeft,
+        SeriesLabelPosition::LowerRight,
     )?;
     root.present().map_err(plot_error)?;
     Ok(vec![path.into(), png_beside(path)?])
@@ -216,13 +218,19 @@ where
     Ok(())
 }
 
+/// Points drawn as small dots.
+pub(super) struct Cloud {
+    pub name: String,
+    pub color: RGBColor,
+    pub points: Vec<(f64, f64)>,
+}
+
 /// One panel of [`scatter_panels`]: point clouds and curves in equal-aspect axes.
 pub(super) struct Panel {
     pub title: String,
     pub x: Range<f64>,
     pub y: Range<f64>,
-    /// (name, colour, points) drawn as small dots.
-    pub clouds: Vec<(String, RGBColor, Vec<(f64, f64)>)>,
+    pub clouds: Vec<Cloud>,
     pub curves: Vec<Line>,
 }
 
@@ -251,7 +259,12 @@ pub(super) fn scatter_panels(
             .y_label_formatter(&|v| tidy(*v))
             .draw()
             .map_err(plot_error)?;
-        for (name, color, points) in &panel.clouds {
+        for Cloud {
+            name,
+            color,
+            points,
+        } in &panel.clouds
+        {
             let color = *color;
             chart
                 .draw_series(

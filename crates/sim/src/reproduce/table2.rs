@@ -672,6 +672,71 @@ pub(super) fn run(out: &Path, config: &Config) -> Result<Vec<PathBuf>, Reproduce
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clamp_domain::cancel::Cancel;
+    use clamp_domain::link::{LinkQuery, Method, NodeBelief, predict};
+    use clamp_domain::planner::plan;
+
+    /// The headline OS-MDP is Algorithm 1 as published: line 5's Σ = Σ₁ + Σ₂ for every link,
+    /// although the filter's joint belief correlates the robots; the extension uses the
+    /// cross-covariance.
+    #[test]
+    fn headline_os_mdp_predicts_links_from_sigma1_plus_sigma2() {
+        let headline = variants()[0];
+        assert!(headline.is_headline());
+        assert_eq!(
+            headline.kind,
+            Kind::OsMdp {
+                method: ALGORITHM_1,
+                correlated: false
+            }
+        );
+        let scenario = trial_scenario(models()[0].1, &headline, 0, 8);
+        assert!(!scenario.correlated_links);
+        let mut sim = crate::Simulation::new(&scenario);
+        assert!(sim.options().assume_independent);
+        // Links whose probability the cross-covariance would have changed: the check below
+        // must not pass only because every link was certain either way.
+        let mut correlated_differs = 0;
+        for _ in 0..scenario.steps {
+            let problem = sim.planning_problem();
+            let team = &problem.team;
+            let n = team.robot_count();
+            let chosen = plan(&problem, sim.options(), &Cancel::never()).unwrap();
+            let control = |i: usize| {
+                chosen
+                    .follower_controls
+                    .iter()
+                    .find(|(f, _)| *f == i)
+                    .map_or(team.robots[i].control, |(_, u)| *u)
+            };
+            let node = |i: usize| NodeBelief {
+                mean: team.position(i),
+                covariance: team.block(i, i),
+                control: control(i),
+                motion_noise: team.robots[i].motion_noise,
+            };
+            for link in chosen.links.iter().filter(|l| l.b < n) {
+                let cross = team.block(link.a, link.b);
+                let query = |cross_covariance| LinkQuery {
+                    a: node(link.a),
+                    b: node(link.b),
+                    cross_covariance,
+                    range: problem.range,
+                };
+                let method = Method::Paper { degree: 150 };
+                let independent = predict(&query(None), method);
+                assert_eq!(link.probability, independent.probability);
+                if predict(&query(Some(cross)), method).probability != independent.probability {
+                    correlated_differs += 1;
+                }
+            }
+            sim.step(&mut InProcess).unwrap();
+        }
+        assert!(
+            correlated_differs > 0,
+            "some link would differ with the cross-covariance"
+        );
+    }
 
     #[test]
     fn quick_table_is_rewritten_bit_for_bit() {
