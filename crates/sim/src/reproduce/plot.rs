@@ -1,8 +1,10 @@
 //! SVG charts (plotters, SVG back end, no font libraries: text is laid out by plotters'
-//! built-in estimate and rendered by the viewer). Output depends only on the data.
+//! built-in estimate and rendered by the viewer), each with a PNG rendering beside it
+//! (resvg, with the system's fonts: DejaVu Sans where installed). The SVG depends only on
+//! the data; the PNG also on the fonts installed.
 
 use std::ops::Range;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 
@@ -66,26 +68,122 @@ fn framed_chart<'r, 'b>(
         .configure_mesh()
         .x_desc(frame.x_label)
         .y_desc(frame.y_label)
+        .x_label_formatter(&|v| tidy(*v))
+        .y_label_formatter(&|v| tidy(*v))
         .draw()
         .map_err(plot_error)?;
     Ok(chart)
 }
 
+/// Renders the SVG at `svg` to a PNG of the same name beside it.
+fn png_beside(svg: &Path) -> Result<PathBuf, ReproduceError> {
+    use resvg::{tiny_skia, usvg};
+    let data = std::fs::read(svg).map_err(|source| ReproduceError::Io {
+        path: svg.into(),
+        source,
+    })?;
+    let mut options = usvg::Options::default();
+    options.fontdb_mut().load_system_fonts();
+    options.fontdb_mut().set_sans_serif_family("DejaVu Sans");
+    let tree = usvg::Tree::from_data(&data, &options).map_err(plot_error)?;
+    let size = tree.size().to_int_size();
+    let mut pixmap = tiny_skia::Pixmap::new(size.width(), size.height())
+        .ok_or_else(|| ReproduceError::Plot(format!("{}: empty picture", svg.display())))?;
+    resvg::render(&tree, tiny_skia::Transform::default(), &mut pixmap.as_mut());
+    let png = svg.with_extension("png");
+    pixmap.save_png(&png).map_err(plot_error)?;
+    Ok(png)
+}
+
+/// A tick label without trailing zeros or a negative zero: 2.0 → "2", −0.0 → "0", 0.25 → "0.25".
+pub(super) fn tidy(v: f64) -> String {
+    let s = format!("{v:.3}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" || s.is_empty() {
+        "0".into()
+    } else {
+        s.into()
+    }
+}
+
 /// Lines on one chart; points outside the y range are clipped to it, non-finite ones split
 /// the line (a raw series that diverges is drawn up to where it leaves the frame).
-pub(super) fn line_chart(path: &Path, frame: &Frame, lines: &[Line]) -> Result<(), ReproduceError> {
+pub(super) fn line_chart(
+    path: &Path,
+    frame: &Frame,
+    lines: &[Line],
+) -> Result<Vec<PathBuf>, ReproduceError> {
     let root = SVGBackend::new(path, (900, 560)).into_drawing_area();
     let mut chart = framed_chart(&root, frame)?;
+    // Only Fig. 4 draws here: its cumulative curves rise on the left, so the legend goes
+    // where they have ended.
+    draw_lines(
+        &mut chart,
+        lines,
+        frame.y.clone(),
+        SeriesLabelPosition::LowerRight,
+    )?;
+    root.present().map_err(plot_error)?;
+    Ok(vec![path.into(), png_beside(path)?])
+}
+
+/// [`line_chart`] above a second panel of `errors` on a logarithmic y axis over `error_y`.
+pub(super) fn line_and_error_chart(
+    path: &Path,
+    frame: &Frame,
+    lines: &[Line],
+    error_label: &str,
+    error_y: Range<f64>,
+    errors: &[Line],
+) -> Result<Vec<PathBuf>, ReproduceError> {
+    let root = SVGBackend::new(path, (900, 900)).into_drawing_area();
+    let (upper, lower) = root.split_vertically(560);
+    let mut chart = framed_chart(&upper, frame)?;
+    draw_lines(
+        &mut chart,
+        lines,
+        frame.y.clone(),
+        SeriesLabelPosition::UpperLeft,
+    )?;
+    let mut bottom = ChartBuilder::on(&lower)
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(frame.x.clone(), error_y.clone().log_scale())
+        .map_err(plot_error)?;
+    bottom
+        .configure_mesh()
+        .x_desc(frame.x_label)
+        .y_desc(error_label)
+        .x_label_formatter(&|v| tidy(*v))
+        .y_label_formatter(&|v| format!("{v:.0e}"))
+        .draw()
+        .map_err(plot_error)?;
+    draw_lines(&mut bottom, errors, error_y, SeriesLabelPosition::UpperLeft)?;
+    root.present().map_err(plot_error)?;
+    Ok(vec![path.into(), png_beside(path)?])
+}
+
+fn draw_lines<'a, DB, Y>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, Y>>,
+    lines: &[Line],
+    y: Range<f64>,
+    legend: SeriesLabelPosition,
+) -> Result<(), ReproduceError>
+where
+    DB: DrawingBackend + 'a,
+    Y: Ranged<ValueType = f64>,
+{
     for line in lines {
         let style = line.color.stroke_width(2);
-        let (lo, hi) = (frame.y.start, frame.y.end);
+        let (lo, hi) = (y.start, y.end);
         let mut segments: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
-        for &(x, y) in &line.points {
-            if y.is_finite() {
+        for &(x, v) in &line.points {
+            if v.is_finite() {
                 segments
                     .last_mut()
                     .expect("non-empty")
-                    .push((x, y.clamp(lo, hi)));
+                    .push((x, v.clamp(lo, hi)));
             } else if !segments.last().expect("non-empty").is_empty() {
                 segments.push(Vec::new());
             }
@@ -114,11 +212,79 @@ pub(super) fn line_chart(path: &Path, frame: &Frame, lines: &[Line]) -> Result<(
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperLeft)
+        .position(legend)
         .draw()
         .map_err(plot_error)?;
-    root.present().map_err(plot_error)?;
     Ok(())
+}
+
+/// Points drawn as small dots.
+pub(super) struct Cloud {
+    pub name: String,
+    pub color: RGBColor,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// One panel of [`scatter_panels`]: point clouds and curves in equal-aspect axes.
+pub(super) struct Panel {
+    pub title: String,
+    pub x: Range<f64>,
+    pub y: Range<f64>,
+    pub clouds: Vec<Cloud>,
+    pub curves: Vec<Line>,
+}
+
+/// Panels side by side in a 2 × ⌈n/2⌉ grid, one figure (Fig. 2A–D).
+pub(super) fn scatter_panels(
+    path: &Path,
+    panels: &[Panel],
+) -> Result<Vec<PathBuf>, ReproduceError> {
+    let rows = panels.len().div_ceil(2);
+    let root = SVGBackend::new(path, (1000, 480 * rows as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_error)?;
+    let areas = root.split_evenly((rows, 2));
+    for (area, panel) in areas.iter().zip(panels) {
+        let mut chart = ChartBuilder::on(area)
+            .caption(panel.title.as_str(), ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(35)
+            .y_label_area_size(45)
+            .build_cartesian_2d(panel.x.clone(), panel.y.clone())
+            .map_err(plot_error)?;
+        chart
+            .configure_mesh()
+            .x_desc("x (m)")
+            .y_desc("y (m)")
+            .x_label_formatter(&|v| tidy(*v))
+            .y_label_formatter(&|v| tidy(*v))
+            .draw()
+            .map_err(plot_error)?;
+        for Cloud {
+            name,
+            color,
+            points,
+        } in &panel.clouds
+        {
+            let color = *color;
+            chart
+                .draw_series(
+                    points
+                        .iter()
+                        .map(|&p| Circle::new(p, 1, color.mix(0.5).filled())),
+                )
+                .map_err(plot_error)?
+                .label(name.as_str())
+                .legend(move |(x, y)| Circle::new((x + 8, y), 3, color.filled()));
+        }
+        draw_lines(
+            &mut chart,
+            &panel.curves,
+            panel.y.clone(),
+            SeriesLabelPosition::UpperLeft,
+        )?;
+    }
+    root.present().map_err(plot_error)?;
+    Ok(vec![path.into(), png_beside(path)?])
 }
 
 /// One group of box plots: a value sample per x position.
@@ -146,7 +312,7 @@ pub(super) fn box_chart(
     path: &Path,
     frame: &Frame,
     groups: &[BoxGroup],
-) -> Result<(), ReproduceError> {
+) -> Result<Vec<PathBuf>, ReproduceError> {
     let root = SVGBackend::new(path, (1000, 560)).into_drawing_area();
     let mut chart = framed_chart(&root, frame)?;
     let slot = 0.8 / groups.len().max(1) as f64;
@@ -208,5 +374,5 @@ pub(super) fn box_chart(
         .draw()
         .map_err(plot_error)?;
     root.present().map_err(plot_error)?;
-    Ok(())
+    Ok(vec![path.into(), png_beside(path)?])
 }
