@@ -11,6 +11,11 @@ use crate::belief::{Role, TeamBelief};
 use crate::cancel::{Cancel, Interrupted};
 use crate::link::{self, LinkQuery, Method, NodeBelief};
 use crate::measurement::{LinkJacobian, MeasurementModel};
+use crate::world::{self, LinkModel, Workspace};
+
+/// The seed of the line-of-sight draws of every closed-form method: link `index` uses
+/// `link_seed(SIGHT_SEED, index)`, the same under every joint action (common random numbers).
+const SIGHT_SEED: u64 = 0x5349_4748_5421;
 
 /// A possible link: `a` is a robot, `b > a` a robot or an anchor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,24 +51,37 @@ pub struct LinkOutcome {
 
 /// Predicts links under joint actions, caching per (link, action of a, action of b): a
 /// link only depends on its two ends' moves, so a joint-action search re-predicts little.
-/// Between two followers it depends only on the difference of their moves (the relative
-/// position's mean moves by u_a − u_b, its covariance not at all), so pairs of actions with
-/// the same difference share one prediction: with the paper's five actions, 13 of 25.
+/// Between two followers with the same action list it depends only on the difference of
+/// their moves (the relative position's mean moves by u_a − u_b, its covariance not at all),
+/// so pairs of actions with the same difference share one prediction: with the paper's five
+/// actions, 13 of 25. (Under line of sight the absolute positions matter: no sharing.)
+/// Each follower has its own action list (its feasible moves); link l's slots are the
+/// k_a × k_b pairs of its ends' actions (1 for a leader's or an anchor's end).
 pub struct LinkPredictor<'a> {
     team: &'a TeamBelief,
     model: MeasurementModel,
-    range: f64,
+    /// Per node (robots, then anchors), its range; a link's is the smaller of its ends'.
+    ranges: Vec<f64>,
     method: Method,
     independent: bool,
-    actions: &'a [Vector2<f64>],
+    /// Per follower slot, its actions.
+    actions: Vec<Vec<Vector2<f64>>>,
+    /// Where obstacles block links (line of sight); `None`: disk links.
+    sight: Option<&'a Workspace>,
     /// Robot → index among the followers.
     follower_slot: Vec<Option<usize>>,
     links: Vec<LinkSpec>,
     /// Per link, the follower slots of its two ends (`None`: a leader or an anchor, whose
     /// move does not depend on the joint action).
     ends: Vec<(Option<usize>, Option<usize>)>,
-    /// Action pair (i·k + j) → the first pair with the same difference of moves.
-    same_difference: Vec<usize>,
+    /// Per link, its first cache slot and the number of actions of its `b` end (1 if fixed).
+    offsets: Vec<usize>,
+    widths: Vec<usize>,
+    /// Per link between two followers with the same action list, that list's group.
+    shared: Vec<Option<usize>>,
+    /// Per group of identical action lists: action pair (i·k + j) → the first pair with the
+    /// same difference of moves.
+    same_difference: Vec<Vec<usize>>,
     /// Slot (link × action pair) → index into `outcomes`, or [`EMPTY`]: 4 bytes per slot to
     /// initialise instead of a whole outcome (a plan fills a few tens of its slots).
     cache: Vec<u32>,
@@ -81,9 +99,8 @@ const EMPTY: u32 = u32::MAX;
 #[derive(Clone, Copy)]
 struct Place {
     slot: usize,
-    /// Index into the k × k action pairs (follower–follower: the pair's representative).
+    /// Index into the link's k_a × k_b action pairs (same group: the pair's representative).
     pair: usize,
-    followers: bool,
 }
 
 impl<'a> LinkPredictor<'a> {
@@ -98,6 +115,30 @@ impl<'a> LinkPredictor<'a> {
         independent: bool,
         actions: &'a [Vector2<f64>],
     ) -> Self {
+        let followers = team.followers().count();
+        let ranges = vec![range; team.robot_count() + team.anchors.len()];
+        Self::in_world(
+            team,
+            model,
+            ranges,
+            method,
+            independent,
+            vec![actions.to_vec(); followers],
+            None,
+        )
+    }
+
+    /// A predictor with per-node ranges (robots, then anchors), per-follower action lists
+    /// (robot order) and, with `sight`, links that need line of sight in that workspace.
+    pub fn in_world(
+        team: &'a TeamBelief,
+        model: MeasurementModel,
+        ranges: Vec<f64>,
+        method: Method,
+        independent: bool,
+        actions: Vec<Vec<Vector2<f64>>>,
+        sight: Option<&'a Workspace>,
+    ) -> Self {
         let mut next = 0;
         let follower_slot: Vec<Option<usize>> = team
             .robots
@@ -111,35 +152,55 @@ impl<'a> LinkPredictor<'a> {
             .collect();
         let links = possible_links(team.robot_count(), team.anchors.len());
         let slot_of = |node: usize| follower_slot.get(node).copied().flatten();
-        let ends = links.iter().map(|l| (slot_of(l.a), slot_of(l.b))).collect();
-        let k = actions.len();
-        let slots = links.len() * k * k;
-        // The k² differences once, then a scan for each pair's first equal one (recomputing
-        // them in the scan took two integer divisions per candidate: 1.5 % of a paper-team
-        // plan's instructions).
-        let differences: Vec<Vector2<f64>> = (0..k * k)
-            .map(|pair| actions[pair / k] - actions[pair % k])
-            .collect();
-        let same_difference = differences
+        let ends: Vec<_> = links.iter().map(|l| (slot_of(l.a), slot_of(l.b))).collect();
+        // Followers with identical action lists form a group (all of them without a map).
+        let mut lists: Vec<&[Vector2<f64>]> = Vec::new();
+        let group: Vec<usize> = actions
             .iter()
-            .enumerate()
-            .map(|(pair, difference)| {
-                differences[..pair]
+            .map(|list| {
+                lists
                     .iter()
-                    .position(|earlier| earlier == difference)
-                    .unwrap_or(pair)
+                    .position(|l| *l == &list[..])
+                    .unwrap_or_else(|| {
+                        lists.push(list);
+                        lists.len() - 1
+                    })
+            })
+            .collect();
+        let same_difference = lists
+            .iter()
+            .map(|list| same_difference(list, sight.is_some()))
+            .collect();
+        let count = |slot: Option<usize>| slot.map_or(1, |f| actions[f].len());
+        let mut offsets = Vec::with_capacity(links.len());
+        let mut widths = Vec::with_capacity(links.len());
+        let mut slots = 0;
+        for &(a, b) in &ends {
+            offsets.push(slots);
+            widths.push(count(b));
+            slots += count(a) * count(b);
+        }
+        let shared = ends
+            .iter()
+            .map(|&(a, b)| match (a, b) {
+                (Some(a), Some(b)) if group[a] == group[b] => Some(group[a]),
+                _ => None,
             })
             .collect();
         Self {
             team,
             model,
-            range,
+            ranges,
             method,
             independent,
             actions,
+            sight,
             follower_slot,
             links,
             ends,
+            offsets,
+            widths,
+            shared,
             same_difference,
             cache: vec![EMPTY; slots],
             outcomes: Vec::new(),
@@ -156,7 +217,7 @@ impl<'a> LinkPredictor<'a> {
     /// Robot `i`'s move under `joint` (one action index per follower, in robot order).
     pub fn control(&self, i: usize, joint: &[usize]) -> Vector2<f64> {
         match self.follower_slot[i] {
-            Some(f) => self.actions[joint[f]],
+            Some(f) => self.actions[f][joint[f]],
             None => self.team.robots[i].control,
         }
     }
@@ -239,36 +300,30 @@ impl<'a> LinkPredictor<'a> {
     /// Where link `index` under `joint` is cached.
     fn place(&self, index: usize, joint: &[usize]) -> Place {
         let (a, b) = self.ends[index];
-        let k = self.actions.len();
         let action = |slot: Option<usize>| slot.map_or(0, |f| joint[f]);
-        let mut pair = action(a) * k + action(b);
-        let followers = a.is_some() && b.is_some();
-        if followers {
-            pair = self.same_difference[pair];
+        let mut pair = action(a) * self.widths[index] + action(b);
+        if let Some(group) = self.shared[index] {
+            pair = self.same_difference[group][pair];
         }
         Place {
-            slot: index * k * k + pair,
+            slot: self.offsets[index] + pair,
             pair,
-            followers,
         }
     }
 
     /// Predicts link `index` under `joint` and caches it at `place`.
     fn fill(&mut self, index: usize, joint: &[usize], place: Place) -> LinkOutcome {
         let spec = self.links[index];
-        let k = self.actions.len();
-        let Place {
-            slot,
-            pair,
-            followers,
-        } = place;
-        let (control_a, control_b) = if followers {
-            (self.actions[pair / k], self.actions[pair % k])
-        } else {
-            (
+        let k = self.widths[index];
+        let Place { slot, pair } = place;
+        let (control_a, control_b) = match self.ends[index] {
+            // The pair may be a representative (same group): it indexes the same list at
+            // both ends.
+            (Some(fa), Some(fb)) => (self.actions[fa][pair / k], self.actions[fb][pair % k]),
+            _ => (
                 self.control(spec.a, joint),
                 self.node_control(spec.b, joint),
-            )
+            ),
         };
         let fresh = self.predict(index, spec, control_a, control_b);
         // Past u32 indices (links × k² slots of that size could not be allocated anyway)
@@ -320,7 +375,7 @@ impl<'a> LinkPredictor<'a> {
             a,
             b,
             cross_covariance: cross,
-            range: self.range,
+            range: self.ranges[spec.a].min(self.ranges[spec.b]),
         };
         // Monte Carlo: one stream per link index, the same under every joint action
         // (common random numbers across the candidates being compared).
@@ -331,7 +386,16 @@ impl<'a> LinkPredictor<'a> {
             },
             other => other,
         };
-        let prediction = link::predict(&query, method);
+        let prediction = match self.sight {
+            None => link::predict(&query, method),
+            Some(workspace) => world::predict_in(
+                &query,
+                workspace,
+                LinkModel::LineOfSight,
+                method,
+                link::link_seed(SIGHT_SEED, index as u64),
+            ),
+        };
         let jacobian = self.model.jacobian(
             spec.a,
             (spec.b < n).then_some(spec.b),
@@ -344,4 +408,29 @@ impl<'a> LinkPredictor<'a> {
             jacobian,
         }
     }
+}
+
+/// Action pair (i·k + j) → the first pair with the same difference of moves, or itself when
+/// `absolute` (line of sight depends on where both ends are, not only on their difference).
+fn same_difference(actions: &[Vector2<f64>], absolute: bool) -> Vec<usize> {
+    let k = actions.len();
+    if absolute {
+        return (0..k * k).collect();
+    }
+    // The k² differences once, then a scan for each pair's first equal one (recomputing
+    // them in the scan took two integer divisions per candidate: 1.5 % of a paper-team
+    // plan's instructions).
+    let differences: Vec<Vector2<f64>> = (0..k * k)
+        .map(|pair| actions[pair / k] - actions[pair % k])
+        .collect();
+    differences
+        .iter()
+        .enumerate()
+        .map(|(pair, difference)| {
+            differences[..pair]
+                .iter()
+                .position(|earlier| earlier == difference)
+                .unwrap_or(pair)
+        })
+        .collect()
 }

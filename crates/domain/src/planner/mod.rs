@@ -32,9 +32,10 @@ mod states;
 pub use cost::PredictedPrior;
 pub use links::{LinkOutcome, LinkPredictor, LinkSpec, possible_links};
 pub use outcome::{CostEstimate, Plan, PlanError, PlannedLink};
-pub use plan::{evaluate_joint, evaluate_joint_below, plan};
+pub use plan::{evaluate_joint, evaluate_joint_below, plan, plan_in};
 pub use problem::{
-    PlanOptions, PlanningProblem, Policy, StateOptions, TieBreak, default_follower_actions,
+    PlanOptions, PlanWorld, PlanningProblem, Policy, StateOptions, TieBreak,
+    default_follower_actions,
 };
 pub use state_table::StateCostTable;
 pub use states::{expected_cost, expected_cost_below};

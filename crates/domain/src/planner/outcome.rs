@@ -27,6 +27,8 @@ pub struct PlannedLink {
 pub struct Plan {
     /// One displacement per follower, in robot order.
     pub follower_controls: Vec<(usize, Vector2<f64>)>,
+    /// Per follower (same order), how many of its candidate moves were feasible.
+    pub feasible_actions: Vec<usize>,
     /// Expected trace of the leaders' posterior covariance (eqs. 19–20).
     pub expected_cost: f64,
     /// Rigorous bounds on the exact expected cost of the chosen action.
@@ -68,6 +70,12 @@ pub enum PlanError {
     /// The follower action set is empty.
     #[error("no follower actions")]
     NoActions,
+    /// Robot `robot`, a follower, has no feasible move in the workspace.
+    #[error("follower {robot} has no feasible move")]
+    NoFeasibleAction {
+        /// The robot's index (request order).
+        robot: usize,
+    },
     /// Sizes, values or noise of the problem are invalid; the message says which.
     #[error("invalid problem: {0}")]
     InvalidProblem(String),

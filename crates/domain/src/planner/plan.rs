@@ -8,7 +8,7 @@ use nalgebra::Vector2;
 use super::cost::PredictedPrior;
 use super::links::LinkPredictor;
 use super::outcome::{CostEstimate, Plan, PlanError, PlannedLink};
-use super::problem::{PlanOptions, PlanningProblem, Policy, StateOptions};
+use super::problem::{PlanOptions, PlanWorld, PlanningProblem, Policy, StateOptions};
 use super::search;
 use super::state_table::{self, StateCostTable};
 use super::states;
@@ -16,6 +16,7 @@ use crate::belief::Role;
 use crate::cancel::Cancel;
 use crate::link::Method;
 use crate::measurement::MeasurementModel;
+use crate::world::{LinkModel, Workspace};
 
 /// Joint actions priced from the shared state table between two deadline checks.
 const TABLE_ACTIONS_PER_CHECK: usize = 16;
@@ -30,15 +31,43 @@ pub fn plan(
     options: &PlanOptions,
     cancel: &Cancel,
 ) -> Result<Plan, PlanError> {
+    plan_in(problem, &PlanWorld::default(), options, cancel)
+}
+
+/// [`plan`] in `world`: each follower chooses among its own candidate moves that are
+/// feasible in the workspace (infeasible ones are never evaluated), links have the smaller
+/// of their ends' ranges and, under [`LinkModel::LineOfSight`], need line of sight. A
+/// follower without a feasible move is [`PlanError::NoFeasibleAction`].
+pub fn plan_in(
+    problem: &PlanningProblem,
+    world: &PlanWorld,
+    options: &PlanOptions,
+    cancel: &Cancel,
+) -> Result<Plan, PlanError> {
     // The budget counts from here; `checked_add`: an absurd budget is no budget.
     let stop_at = options
         .planning_time
         .and_then(|budget| Instant::now().checked_add(budget));
-    validate(problem)?;
+    validate(problem, world)?;
     cancel.check()?;
     let team = &problem.team;
-    let followers: Vec<usize> = team.followers().collect();
-    let action_count = problem.follower_actions.len();
+    let per_follower = world.follower_actions(problem);
+    for (robot, feasible) in &per_follower {
+        if feasible.is_empty() {
+            return Err(if world.candidate_actions(problem, *robot).is_empty() {
+                PlanError::NoActions
+            } else {
+                PlanError::NoFeasibleAction { robot: *robot }
+            });
+        }
+    }
+    let followers: Vec<usize> = per_follower.iter().map(|(i, _)| *i).collect();
+    let lists: Vec<Vec<Vector2<f64>>> = per_follower.into_iter().map(|(_, l)| l).collect();
+    let radix: Vec<usize> = lists.iter().map(Vec::len).collect();
+    let ranges: Vec<f64> = (0..team.robot_count() + team.anchors.len())
+        .map(|node| world.node_range(problem, node))
+        .collect();
+    let sight = sight(world);
     let prior = PredictedPrior::new(crate::ekf::predicted_covariance(team), team.leaders());
     let state_options = StateOptions {
         epsilon: options.epsilon,
@@ -56,25 +85,29 @@ pub fn plan(
         Policy::ExpectedCost => options.method,
         Policy::MeanDistance => Method::MeanDistance,
     };
-    let mut predictor = LinkPredictor::new(
+    let mut predictor = LinkPredictor::in_world(
         team,
         problem.model,
-        problem.range,
+        ranges.clone(),
         method,
         options.assume_independent,
-        &problem.follower_actions,
+        lists.clone(),
+        sight,
     );
-    let stay = problem
-        .follower_actions
+    // Each follower's Stay (its first action if it has none).
+    let all_stay: Vec<usize> = lists
         .iter()
-        .position(|a| *a == Vector2::zeros())
-        .unwrap_or(0);
-    let all_stay = vec![stay; followers.len()];
-    let exhaustive = (action_count as u128)
-        .checked_pow(followers.len() as u32)
-        .is_some_and(|total| total <= options.action_budget as u128);
+        .map(|list| {
+            list.iter()
+                .position(|a| *a == Vector2::zeros())
+                .unwrap_or(0)
+        })
+        .collect();
+    let exhaustive =
+        search::joint_count(&radix).is_some_and(|total| total <= options.action_budget);
 
-    let mut table = shared_state_table(problem, options, &prior, &predictor, followers.len());
+    let sweep: usize = radix.iter().sum();
+    let mut table = shared_state_table(problem, options, &prior, &predictor, sweep);
     let mut states_evaluated = table.as_ref().map_or(0, StateCostTable::states);
     let mut baseline_actions = 0u64;
     let mut table_actions = 0usize;
@@ -100,23 +133,31 @@ pub fn plan(
             Ok(estimate)
         };
         if exhaustive {
-            let mut memo = search::Memo::for_exhaustive(evaluate, followers.len(), action_count)
-                .until(stop_at);
-            memo.exhaustive(followers.len(), action_count)?;
+            let mut memo = search::Memo::for_exhaustive(evaluate, &radix).until(stop_at);
+            memo.exhaustive(&radix)?;
             search_cut = memo.out_of_time;
             memo.seen
         } else {
             let mut memo = search::Memo::new(evaluate).until(stop_at);
             let mut seeds = vec![all_stay.clone()];
             if options.policy == Policy::ExpectedCost {
+                let baseline = LinkPredictor::in_world(
+                    team,
+                    problem.model,
+                    ranges.clone(),
+                    Method::MeanDistance,
+                    true,
+                    lists.clone(),
+                    sight,
+                );
                 let (seed, evaluated, cut) =
-                    baseline_descent(problem, &prior, &all_stay, stop_at, cancel)?;
+                    baseline_descent(baseline, &radix, &prior, &all_stay, stop_at, cancel)?;
                 baseline_actions = evaluated;
                 search_cut |= cut;
                 seeds.push(seed);
             }
             for seed in seeds {
-                memo.descend(&seed, action_count)?;
+                memo.descend(&seed, &radix)?;
             }
             search_cut |= memo.out_of_time;
             memo.seen
@@ -151,8 +192,10 @@ pub fn plan(
         follower_controls: followers
             .iter()
             .zip(&chosen)
-            .map(|(&i, &a)| (i, problem.follower_actions[a]))
+            .zip(&lists)
+            .map(|((&i, &a), list)| (i, list[a]))
             .collect(),
+        feasible_actions: radix.clone(),
         expected_cost: estimate.expected,
         cost_lower: estimate.lower,
         cost_upper: estimate.upper,
@@ -187,7 +230,7 @@ fn shared_state_table(
     options: &PlanOptions,
     prior: &PredictedPrior,
     predictor: &LinkPredictor<'_>,
-    followers: usize,
+    sweep: usize,
 ) -> Option<StateCostTable> {
     // Every relative-position link carries information (two rows), so the table has a
     // state per subset of all the links.
@@ -197,7 +240,7 @@ fn shared_state_table(
     }
     let states = 1u64 << links.len();
     // At least one sweep of the search: every follower tries every action.
-    let actions = (followers * problem.follower_actions.len()) as u64;
+    let actions = sweep as u64;
     if states > 8 * actions.max(1) || states > options.state_budget as u64 {
         return None;
     }
@@ -241,22 +284,16 @@ pub fn evaluate_joint_below(
     states::expected_cost_below(prior, jacobians, probabilities, options, bar, cancel)
 }
 
-/// The A-optimality baseline's coordinate descent from `start`: the OS-MDP search's seed.
+/// The A-optimality baseline's coordinate descent from `start` (with `predictor`, a
+/// mean-distance one): the OS-MDP search's seed.
 fn baseline_descent(
-    problem: &PlanningProblem,
+    mut predictor: LinkPredictor<'_>,
+    radix: &[usize],
     prior: &PredictedPrior,
     start: &[usize],
     stop_at: Option<Instant>,
     cancel: &Cancel,
 ) -> Result<(Vec<usize>, u64, bool), PlanError> {
-    let mut predictor = LinkPredictor::new(
-        &problem.team,
-        problem.model,
-        problem.range,
-        Method::MeanDistance,
-        true,
-        &problem.follower_actions,
-    );
     let options = StateOptions {
         epsilon: 0.0,
         delta: 0.0,
@@ -269,12 +306,18 @@ fn baseline_descent(
         evaluate_joint_below(&mut predictor, prior, joint, &options, bar, cancel)
     })
     .until(stop_at);
-    let end = memo.descend(start, problem.follower_actions.len())?;
+    let end = memo.descend(start, radix)?;
     Ok((end, memo.seen.len() as u64, memo.out_of_time))
 }
 
+/// The workspace whose obstacles block links, under line of sight with obstacles.
+fn sight(world: &PlanWorld) -> Option<&Workspace> {
+    (world.link_model == LinkModel::LineOfSight && !world.workspace.obstacles.is_empty())
+        .then_some(&world.workspace)
+}
+
 /// Shape and value checks the planner relies on (the service validates earlier too).
-fn validate(problem: &PlanningProblem) -> Result<(), PlanError> {
+fn validate(problem: &PlanningProblem, world: &PlanWorld) -> Result<(), PlanError> {
     let team = &problem.team;
     let invalid = |m: &str| Err(PlanError::InvalidProblem(m.to_string()));
     if !team.robots.iter().any(|r| r.role == Role::Leader) {
@@ -283,8 +326,33 @@ fn validate(problem: &PlanningProblem) -> Result<(), PlanError> {
     if !team.robots.iter().any(|r| r.role == Role::Follower) {
         return Err(PlanError::NoFollower);
     }
-    if problem.follower_actions.is_empty() {
+    let shared_used = team
+        .followers()
+        .any(|i| !matches!(world.robot_actions.get(i), Some(Some(_))));
+    if shared_used && problem.follower_actions.is_empty() {
         return Err(PlanError::NoActions);
+    }
+    if world.robot_ranges.len() > team.robot_count()
+        || world.robot_actions.len() > team.robot_count()
+    {
+        return invalid("more per-robot ranges or actions than robots");
+    }
+    let ranges_ok = world
+        .robot_ranges
+        .iter()
+        .flatten()
+        .all(|r| r.is_finite() && *r > 0.0);
+    if !ranges_ok {
+        return invalid("a robot's range must be finite and > 0");
+    }
+    let own_actions_finite = world
+        .robot_actions
+        .iter()
+        .flatten()
+        .flatten()
+        .all(|a| a.iter().all(|v| v.is_finite()));
+    if !own_actions_finite {
+        return invalid("non-finite robot action");
     }
     let dim = 2 * team.robot_count();
     if team.mean.len() != dim || team.covariance.shape() != (dim, dim) {

@@ -5,9 +5,10 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Vector2;
 
-use crate::belief::TeamBelief;
+use crate::belief::{Role, TeamBelief};
 use crate::link::Method;
 use crate::measurement::MeasurementModel;
+use crate::world::{LinkModel, Workspace};
 
 /// What to plan for: the team's belief before the move and the world's parameters.
 #[derive(Debug, Clone, PartialEq)]
@@ -20,6 +21,67 @@ pub struct PlanningProblem {
     pub model: MeasurementModel,
     /// Candidate displacements, the same set for every follower.
     pub follower_actions: Vec<Vector2<f64>>,
+}
+
+/// What a [`PlanningProblem`] leaves out, all optional (the default is the paper's world: an
+/// empty plane, disk links, every follower with the shared actions and range): the map, the
+/// link model, and each robot's own candidate moves and range.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct PlanWorld {
+    /// Where followers may move (a move is feasible when it stays inside the boundary and
+    /// meets no obstacle) and what blocks line of sight.
+    pub workspace: Workspace,
+    /// When a link exists: within range, or within range and in line of sight.
+    pub link_model: LinkModel,
+    /// Per robot (request order), its own candidate moves, overriding the problem's
+    /// `follower_actions`; `None`, or a robot past the end: the shared set. Leaders' are unused.
+    pub robot_actions: Vec<Option<Vec<Vector2<f64>>>>,
+    /// Per robot, its own range ρ (m); `None`, or past the end: the problem's. A link's range
+    /// is the smaller of its two nodes' (anchors have the problem's).
+    pub robot_ranges: Vec<Option<f64>>,
+}
+
+impl PlanWorld {
+    /// Robot `i`'s candidate moves.
+    pub fn candidate_actions<'a>(
+        &'a self,
+        problem: &'a PlanningProblem,
+        i: usize,
+    ) -> &'a [Vector2<f64>] {
+        match self.robot_actions.get(i) {
+            Some(Some(own)) => own,
+            _ => &problem.follower_actions,
+        }
+    }
+
+    /// Node `node`'s range (robots `0..n`, anchors after them).
+    pub fn node_range(&self, problem: &PlanningProblem, node: usize) -> f64 {
+        self.robot_ranges
+            .get(node)
+            .copied()
+            .flatten()
+            .unwrap_or(problem.range)
+    }
+
+    /// Per follower (robot order): its index and the candidate moves feasible from its mean
+    /// in the workspace, in candidate order (all of them without a map).
+    pub fn follower_actions(&self, problem: &PlanningProblem) -> Vec<(usize, Vec<Vector2<f64>>)> {
+        let team = &problem.team;
+        (0..team.robot_count())
+            .filter(|&i| team.robots[i].role == Role::Follower)
+            .map(|i| {
+                let candidates = self.candidate_actions(problem, i);
+                let from = team.position(i);
+                let feasible = self
+                    .workspace
+                    .feasible_actions(from, candidates)
+                    .into_iter()
+                    .map(|a| candidates[a])
+                    .collect();
+                (i, feasible)
+            })
+            .collect()
+    }
 }
 
 /// The per-follower action set of the paper: North, South, East, West, Stay with 1 m steps

@@ -2,7 +2,8 @@
 //!
 //! Enumeration order: lexicographic over the followers in robot order (the first follower
 //! is the most significant digit), each follower's actions in the given order. With the
-//! default actions, "all North" comes first and "all Stay" last.
+//! default actions, "all North" comes first and "all Stay" last. Followers may have
+//! different numbers of actions (`radix[f]` for follower f): a mixed-radix count.
 //!
 //! Ties are decided by [`super::outcome`]'s tolerance; [`choose`] breaks them.
 
@@ -29,12 +30,11 @@ pub(super) const DENSE_MAX_SLOTS: usize = 1 << 16;
 /// The estimates evaluated so far, by joint action.
 pub(super) enum Seen {
     /// Every joint action has a slot, in enumeration order (slot = the joint action read as
-    /// a number in base `actions`, first follower most significant): for the exhaustive
+    /// a mixed-radix number, digit f in base `radix[f]`, first follower most significant): for the exhaustive
     /// search, which visits them all, index arithmetic instead of a tree of keys (measured:
     /// the tree's inserts were 2.5 % of a paper-team plan's server CPU).
     Dense {
-        actions: usize,
-        followers: usize,
+        radix: Vec<usize>,
         slots: Vec<Option<CostEstimate>>,
         filled: usize,
     },
@@ -43,13 +43,16 @@ pub(super) enum Seen {
 }
 
 impl Seen {
-    fn slot(actions: usize, joint: &[usize]) -> usize {
-        joint.iter().fold(0, |slot, &a| slot * actions + a)
+    fn slot(radix: &[usize], joint: &[usize]) -> usize {
+        joint
+            .iter()
+            .zip(radix)
+            .fold(0, |slot, (&a, &base)| slot * base + a)
     }
 
     pub(super) fn get(&self, joint: &[usize]) -> Option<&CostEstimate> {
         match self {
-            Seen::Dense { actions, slots, .. } => slots[Self::slot(*actions, joint)].as_ref(),
+            Seen::Dense { radix, slots, .. } => slots[Self::slot(radix, joint)].as_ref(),
             Seen::Sparse(map) => map.get(joint),
         }
     }
@@ -57,12 +60,11 @@ impl Seen {
     fn insert(&mut self, joint: &[usize], estimate: CostEstimate) {
         match self {
             Seen::Dense {
-                actions,
+                radix,
                 slots,
                 filled,
-                ..
             } => {
-                let slot = &mut slots[Self::slot(*actions, joint)];
+                let slot = &mut slots[Self::slot(radix, joint)];
                 *filled += usize::from(slot.is_none());
                 *slot = Some(estimate);
             }
@@ -91,24 +93,19 @@ impl Seen {
     /// Every evaluated joint action and its estimate, in enumeration order.
     pub(super) fn iter(&self) -> Box<dyn Iterator<Item = (Joint, &CostEstimate)> + '_> {
         match self {
-            Seen::Dense {
-                actions,
-                followers,
-                slots,
-                ..
-            } => {
-                let (actions, followers) = (*actions, *followers);
+            Seen::Dense { radix, slots, .. } => {
+                let radix = &radix[..];
                 Box::new(
                     slots
                         .iter()
                         .enumerate()
                         .filter_map(move |(slot, estimate)| {
                             let estimate = estimate.as_ref()?;
-                            let mut joint: Joint = smallvec::smallvec![0; followers];
+                            let mut joint: Joint = smallvec::smallvec![0; radix.len()];
                             let mut rest = slot;
-                            for a in joint.iter_mut().rev() {
-                                *a = rest % actions;
-                                rest /= actions;
+                            for (a, &base) in joint.iter_mut().zip(radix).rev() {
+                                *a = rest % base;
+                                rest /= base;
                             }
                             Some((joint, estimate))
                         }),
@@ -145,22 +142,18 @@ where
         }
     }
 
-    /// For the exhaustive search over all `actions`^`followers` joint actions: dense up to
+    /// For the exhaustive search over all Π radix[f] joint actions: dense up to
     /// [`DENSE_MAX_SLOTS`] of them (a few MB), sparse beyond (the action budget of a direct
     /// caller may allow more than should be allocated at once).
-    pub(super) fn for_exhaustive(evaluate: F, followers: usize, actions: usize) -> Self {
-        let total = u32::try_from(followers)
-            .ok()
-            .and_then(|f| actions.checked_pow(f))
-            .filter(|&total| total <= DENSE_MAX_SLOTS);
+    pub(super) fn for_exhaustive(evaluate: F, radix: &[usize]) -> Self {
+        let total = joint_count(radix).filter(|&total| total <= DENSE_MAX_SLOTS);
         let Some(total) = total else {
             return Self::new(evaluate);
         };
         Self {
             evaluate,
             seen: Seen::Dense {
-                actions,
-                followers,
+                radix: radix.to_vec(),
                 slots: vec![None; total],
                 filled: 0,
             },
@@ -209,7 +202,8 @@ where
     /// one is refined against the best upper bound so far; once a lower bound is beyond it,
     /// no later action (larger lower bound) can beat or tie the best and the rest stay
     /// pruned. Safe for the argmin and for the tie set (overlapping intervals are refined).
-    pub(super) fn exhaustive(&mut self, followers: usize, actions: usize) -> Result<(), PlanError> {
+    pub(super) fn exhaustive(&mut self, radix: &[usize]) -> Result<(), PlanError> {
+        let followers = radix.len();
         let mut joint: Joint = smallvec::smallvec![0; followers];
         // The least first-pass upper bound: the best action costs at most this.
         let mut best_upper = f64::INFINITY;
@@ -227,7 +221,7 @@ where
                 }
                 f -= 1;
                 joint[f] += 1;
-                if joint[f] < actions {
+                if joint[f] < radix[f] {
                     break;
                 }
                 joint[f] = 0;
@@ -260,7 +254,7 @@ where
     pub(super) fn descend(
         &mut self,
         start: &[usize],
-        actions: usize,
+        radix: &[usize],
     ) -> Result<Vec<usize>, PlanError> {
         let mut current = start.to_vec();
         let mut current_cost = self.get(&current, None)?;
@@ -268,7 +262,7 @@ where
             let mut changed = false;
             for f in 0..current.len() {
                 let mut best = (current[f], current_cost);
-                for a in 0..actions {
+                for a in 0..radix[f] {
                     if self.time_is_up() {
                         return Ok(current);
                     }
@@ -293,6 +287,13 @@ where
         }
         Ok(current)
     }
+}
+
+/// Π radix[f], the number of joint actions (`None` past `usize`).
+pub(super) fn joint_count(radix: &[usize]) -> Option<usize> {
+    radix
+        .iter()
+        .try_fold(1usize, |total, &base| total.checked_mul(base))
 }
 
 /// The chosen joint action among the evaluated ones, its estimate, and how many tied with
@@ -348,12 +349,12 @@ mod tests {
 
     #[test]
     fn dense_and_sparse_memos_agree_on_order_choice_and_ties() {
-        let mut dense = Memo::for_exhaustive(|j: &[usize], _| cost(j), 3, 3);
+        let mut dense = Memo::for_exhaustive(|j: &[usize], _| cost(j), &[3, 3, 3]);
         let mut sparse = Memo::new(|j: &[usize], _| cost(j));
         assert!(matches!(dense.seen, Seen::Dense { .. }));
         // The sparse memo is filled in reverse order: its iteration must not depend on it.
         let mut all = Vec::new();
-        dense.exhaustive(3, 3).unwrap();
+        dense.exhaustive(&[3, 3, 3]).unwrap();
         for (joint, _) in dense.seen.iter() {
             all.push(joint);
         }
@@ -383,9 +384,36 @@ mod tests {
 
     #[test]
     fn too_many_joint_actions_for_dense_slots_fall_back_to_a_map() {
-        let memo = Memo::for_exhaustive(|j: &[usize], _| cost(j), 17, 2);
+        let memo = Memo::for_exhaustive(|j: &[usize], _| cost(j), &[2; 17]);
         assert!(matches!(memo.seen, Seen::Sparse(_)));
-        let memo = Memo::for_exhaustive(|j: &[usize], _| cost(j), 64, 25);
+        let memo = Memo::for_exhaustive(|j: &[usize], _| cost(j), &[25; 64]);
         assert!(matches!(memo.seen, Seen::Sparse(_)));
+    }
+
+    /// Followers with 3, 1 and 2 actions: 6 joint actions, each visited once, in
+    /// lexicographic order, and the dense and sparse memos agree.
+    #[test]
+    fn mixed_radix_joint_actions_are_enumerated_once_in_order() {
+        let radix = [3, 1, 2];
+        let mut dense = Memo::for_exhaustive(|j: &[usize], _| cost(j), &radix);
+        dense.exhaustive(&radix).unwrap();
+        let order: Vec<Vec<usize>> = dense.seen.iter().map(|(j, _)| j.to_vec()).collect();
+        assert_eq!(
+            order,
+            vec![
+                vec![0, 0, 0],
+                vec![0, 0, 1],
+                vec![1, 0, 0],
+                vec![1, 0, 1],
+                vec![2, 0, 0],
+                vec![2, 0, 1]
+            ]
+        );
+        let mut sparse = Memo::new(|j: &[usize], _| cost(j));
+        let end = sparse.descend(&[0, 0, 0], &radix).unwrap();
+        // Descent never leaves the radix: the second follower stays at its only action.
+        assert_eq!(end[1], 0);
+        assert!(end[0] < 3 && end[2] < 2);
+        assert_eq!(joint_count(&radix), Some(6));
     }
 }
