@@ -216,7 +216,7 @@ pub(crate) fn predict_request(
         series_degree: 0,
         monte_carlo_samples: 0,
         seed: 7,
-        link_columns: None,
+        ..Default::default()
     }
 }
 
@@ -229,6 +229,7 @@ pub(crate) fn paper_plan_request() -> pb::PlanFollowersRequest {
         mean: vec2(robot_position(i)[0], robot_position(i)[1]),
         motion_noise: cov2(MOTION_NOISE, 0.0, MOTION_NOISE),
         control,
+        ..Default::default()
     };
     let n = 3;
     let mut covariance = vec![0.0; 4 * n * n];

@@ -404,6 +404,7 @@ async fn an_undecodable_message_is_internal_and_the_server_keeps_serving() {
     let not_a_request = pb::FollowerCommand {
         robot_id: "\u{7f}".into(),
         control: None,
+        ..Default::default()
     };
     grpc.ready().await.expect("channel ready");
     let result = grpc

@@ -143,6 +143,7 @@ fn heavy_plan_request() -> pb::PlanFollowersRequest {
             mean: vec2(f64::from(i % 4) * 2.0, f64::from(i / 4) * 2.0),
             motion_noise: cov2(MOTION_NOISE, 0.0, MOTION_NOISE),
             control: vec2(0.6, 0.8),
+            ..Default::default()
         })
         .collect();
     let n = robots.len();

@@ -37,6 +37,13 @@ pub struct Limits {
     /// exhaustively; each is remembered by the search).
     #[arg(long, env = "CLAMP_MAX_ACTION_BUDGET", default_value_t = Limits::DEFAULT.max_action_budget)]
     pub max_action_budget: usize,
+    /// Most vertices of one polygon (a workspace's boundary or an obstacle); the simplicity
+    /// check is quadratic in it.
+    #[arg(long, env = "CLAMP_MAX_POLYGON_VERTICES", default_value_t = Limits::DEFAULT.max_polygon_vertices)]
+    pub max_polygon_vertices: usize,
+    /// Most obstacles in one workspace.
+    #[arg(long, env = "CLAMP_MAX_OBSTACLES", default_value_t = Limits::DEFAULT.max_obstacles)]
+    pub max_obstacles: usize,
     /// Largest encoded request message (bytes).
     #[arg(long, env = "CLAMP_MAX_MESSAGE_BYTES", default_value_t = Limits::DEFAULT.max_message_bytes)]
     pub max_message_bytes: usize,
@@ -60,6 +67,9 @@ impl Limits {
         max_state_budget: 65_536,
         // 5^6: exhaustive search over six followers with the paper's five actions.
         max_action_budget: 15_625,
+        // 256² edge pairs per polygon: ~0.5 ms for the simplicity check.
+        max_polygon_vertices: 256,
+        max_obstacles: 256,
         max_message_bytes: 16 * 1024 * 1024,
         max_planning_time: Duration::from_secs(10),
     };

@@ -298,6 +298,7 @@ fn robot(id: &str, role: Role, x: f64, y: f64, control: (f64, f64)) -> Robot {
         mean: vec2(x, y),
         motion_noise: isotropic(0.04),
         control: vec2(control.0, control.1),
+        ..Robot::default()
     }
 }
 

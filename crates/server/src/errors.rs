@@ -134,6 +134,11 @@ pub(crate) fn from_plan_error(
             "no follower (at least one robot needs ROLE_FOLLOWER)",
         ),
         PlanError::NoActions => ServiceError::invalid("follower_actions", "no follower actions"),
+        // Conversion names the robot's id first; this is the planner's own refusal.
+        PlanError::NoFeasibleAction { robot } => ServiceError::invalid(
+            format!("robots[{robot}]"),
+            "the follower has no feasible move in the workspace",
+        ),
         // Conversion validates every field first, so what reaches here is the planner's own
         // numerical refusal (e.g. a singular predicted covariance): about the request as a whole.
         PlanError::InvalidProblem(reason) => ServiceError::invalid("request", reason),

@@ -14,6 +14,7 @@ use clamp_api::pb;
 use clamp_domain::cancel::Cancel;
 use clamp_domain::link::{self, Method};
 use clamp_domain::planner;
+use clamp_domain::world::{self, LinkModel, Workspace};
 
 use super::admission::Permits;
 use clamp_api::limits::Limits;
@@ -214,7 +215,11 @@ fn link_count(request: &pb::PredictConnectivityRequest) -> usize {
 }
 
 fn predict_placement(request: &pb::PredictConnectivityRequest) -> Placement {
-    if link_count(request) <= INLINE_MAX_LINKS && cheap_method(request.method) {
+    // A workspace (validation of its polygons, line-of-sight draws) is never "cheap".
+    if link_count(request) <= INLINE_MAX_LINKS
+        && cheap_method(request.method)
+        && request.workspace.is_none()
+    {
         Placement::Inline
     } else {
         Placement::Blocking
@@ -244,7 +249,10 @@ fn plan_placement(request: &pb::PlanFollowersRequest) -> Placement {
     let joint_actions = u32::try_from(followers)
         .ok()
         .and_then(|f| actions.checked_pow(f));
-    let small = request.robots.len() + request.anchors.len() <= INLINE_MAX_PLAN_NODES
+    // Own action lists or a workspace: the plain count above does not describe the plan.
+    let plain = request.workspace.is_none() && request.robots.iter().all(|r| r.actions.is_empty());
+    let small = plain
+        && request.robots.len() + request.anchors.len() <= INLINE_MAX_PLAN_NODES
         && joint_actions.is_some_and(|j| j <= INLINE_MAX_JOINT_ACTIONS)
         && cheap_method(request.prediction_method);
     if small {
@@ -270,10 +278,22 @@ pub fn predict_links(
     cancel: &Cancel,
     threads: usize,
 ) -> Result<Vec<link::LinkPrediction>, clamp_domain::cancel::Interrupted> {
+    predict_links_in(queries, method, None, cancel, threads)
+}
+
+/// [`predict_links`] with links that need line of sight in `sight` (`(workspace, seed)`:
+/// link `i`'s draws use `link_seed(seed, i)`, or its Monte Carlo seed).
+pub(crate) fn predict_links_in(
+    queries: &[link::LinkQuery],
+    method: Method,
+    sight: Option<(&Workspace, u64)>,
+    cancel: &Cancel,
+    threads: usize,
+) -> Result<Vec<link::LinkPrediction>, clamp_domain::cancel::Interrupted> {
     let threads = threads.min(queries.len() / MIN_LINKS_PER_THREAD).max(1);
     if threads == 1 {
         let mut out = Vec::with_capacity(queries.len());
-        predict_chunk(queries, 0, method, cancel, &mut out)?;
+        predict_chunk(queries, 0, method, sight, cancel, &mut out)?;
         return Ok(out);
     }
     let next_block = AtomicUsize::new(0);
@@ -289,7 +309,7 @@ pub fn predict_links(
                 }
                 let part = &queries[first..(first + LINKS_PER_BLOCK).min(queries.len())];
                 let mut out = Vec::with_capacity(part.len());
-                predict_chunk(part, first, method, cancel, &mut out)?;
+                predict_chunk(part, first, method, sight, cancel, &mut out)?;
                 done.push((block, out));
             }
         };
@@ -323,10 +343,12 @@ fn predict_chunk(
     queries: &[link::LinkQuery],
     first: usize,
     method: Method,
+    sight: Option<(&Workspace, u64)>,
     cancel: &Cancel,
     out: &mut Vec<link::LinkPrediction>,
 ) -> Result<(), clamp_domain::cancel::Interrupted> {
-    let check_every = if matches!(method, Method::MonteCarlo { .. }) {
+    // Line of sight near an obstacle samples 4096 draws per link: checked like Monte Carlo.
+    let check_every = if matches!(method, Method::MonteCarlo { .. }) || sight.is_some() {
         1
     } else {
         LINKS_PER_CHECK
@@ -342,7 +364,16 @@ fn predict_chunk(
             },
             other => other,
         };
-        out.push(link::predict(query, method));
+        out.push(match sight {
+            None => link::predict(query, method),
+            Some((workspace, seed)) => world::predict_in(
+                query,
+                workspace,
+                LinkModel::LineOfSight,
+                method,
+                link::link_seed(seed, (first + i) as u64),
+            ),
+        });
     }
     Ok(())
 }
@@ -371,8 +402,10 @@ impl pb::planner_service_server::PlannerService for PlannerService {
             .run(RPC, &extensions, placement, move |cancel| {
                 let threads = spare_threads(cores, permits.in_use());
                 let input = convert::predict_input(&message, &limits)?;
-                let predictions = predict_links(&input.queries, input.method, cancel, threads)
-                    .map_err(|i| errors::from_interrupted(i, Duration::ZERO, Duration::ZERO))?;
+                let sight = input.sight.as_ref().map(|w| (w, input.seed));
+                let predictions =
+                    predict_links_in(&input.queries, input.method, sight, cancel, threads)
+                        .map_err(|i| errors::from_interrupted(i, Duration::ZERO, Duration::ZERO))?;
                 metrics::record_links_predicted(predictions.len());
                 convert::series_refusal(&predictions, input.method, input.columnar)?;
                 Ok(convert::predict_response(
@@ -406,8 +439,9 @@ impl pb::planner_service_server::PlannerService for PlannerService {
         let result = self
             .run(RPC, &extensions, placement, move |cancel| {
                 let input = convert::plan_input(&message, &limits)?;
-                let plan = planner::plan(&input.problem, &input.options, cancel)
-                    .map_err(|e| errors::from_plan_error(e, Duration::ZERO, Duration::ZERO))?;
+                let plan =
+                    planner::plan_in(&input.problem, &input.world, &input.options, cancel)
+                        .map_err(|e| errors::from_plan_error(e, Duration::ZERO, Duration::ZERO))?;
                 metrics::record_planner_work(plan.states_evaluated, plan.actions_evaluated);
                 Ok(convert::plan_response(&input.problem.team, &plan))
             })

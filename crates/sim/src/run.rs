@@ -345,6 +345,7 @@ mod tests {
                     .followers()
                     .map(|f| (f, Vector2::zeros()))
                     .collect(),
+                feasible_actions: problem.team.followers().map(|_| 1).collect(),
                 expected_cost: 0.0,
                 cost_lower: 0.0,
                 cost_upper: 0.0,

@@ -7,7 +7,10 @@ use nalgebra::Vector2;
 use clamp_domain::belief::{Role, TeamBelief};
 use clamp_domain::link::Method;
 use clamp_domain::measurement::MeasurementModel;
-use clamp_domain::planner::{Plan, PlanOptions, PlannedLink, PlanningProblem, Policy, TieBreak};
+use clamp_domain::planner::{
+    Plan, PlanOptions, PlanWorld, PlannedLink, PlanningProblem, Policy, TieBreak,
+};
+use clamp_domain::world::{LinkModel, Polygon, Workspace};
 
 use crate::pb;
 
@@ -31,9 +34,41 @@ pub(crate) fn cov2(m: &nalgebra::Matrix2<f64>) -> pb::Cov2 {
     }
 }
 
+fn polygon(p: &Polygon) -> pb::Polygon {
+    pb::Polygon {
+        vertices: p.vertices().iter().map(|&v| vec2(v)).collect(),
+    }
+}
+
+/// The `Workspace` message of `workspace` (`None` for the empty plane).
+pub fn workspace_message(workspace: &Workspace) -> Option<pb::Workspace> {
+    (!workspace.is_empty()).then(|| pb::Workspace {
+        boundary: workspace.boundary.as_ref().map(polygon),
+        obstacles: workspace.obstacles.iter().map(polygon).collect(),
+    })
+}
+
+/// The `LinkModel` enum value of `model`.
+pub fn link_model_value(model: LinkModel) -> i32 {
+    let value = match model {
+        LinkModel::Disk => pb::LinkModel::Disk,
+        LinkModel::LineOfSight => pb::LinkModel::LineOfSight,
+    };
+    value as i32
+}
+
 /// The `PlanFollowers` request that carries `problem` and `options` exactly.
 pub fn plan_request(
     problem: &PlanningProblem,
+    options: &PlanOptions,
+) -> Result<pb::PlanFollowersRequest, EncodeError> {
+    plan_request_in(problem, &PlanWorld::default(), options)
+}
+
+/// [`plan_request`] in `world`: the workspace, the link model, per-robot actions and ranges.
+pub fn plan_request_in(
+    problem: &PlanningProblem,
+    world: &PlanWorld,
     options: &PlanOptions,
 ) -> Result<pb::PlanFollowersRequest, EncodeError> {
     let team = &problem.team;
@@ -52,6 +87,12 @@ pub fn plan_request(
                 mean: Some(vec2(team.position(i))),
                 motion_noise: Some(cov2(&r.motion_noise)),
                 control: Some(vec2(r.control)),
+                actions: world
+                    .robot_actions
+                    .get(i)
+                    .and_then(Option::as_ref)
+                    .map_or_else(Vec::new, |own| own.iter().map(|&u| vec2(u)).collect()),
+                range: world.robot_ranges.get(i).copied().flatten(),
             })
             .collect(),
         anchors: team
@@ -78,6 +119,8 @@ pub fn plan_request(
             Policy::ExpectedCost => pb::PlanningPolicy::ExpectedCost,
             Policy::MeanDistance => pb::PlanningPolicy::MeanDistance,
         } as i32,
+        workspace: workspace_message(&world.workspace),
+        link_model: link_model_value(world.link_model),
         ..Default::default()
     };
     match problem.model {
@@ -153,6 +196,11 @@ pub fn plan_from_response(
             .iter()
             .map(|c| Ok((node_index(team, &c.robot_id)?, vector(&c.control))))
             .collect::<Result<_, String>>()?,
+        feasible_actions: response
+            .commands
+            .iter()
+            .map(|c| c.feasible_actions as usize)
+            .collect(),
         expected_cost: response.expected_cost,
         cost_lower: response.expected_cost_lower,
         cost_upper: response.expected_cost_upper,
@@ -371,6 +419,7 @@ mod tests {
         let problem = problem(false);
         let plan = Plan {
             follower_controls: vec![(1, Vector2::new(0.0, 1.0)), (2, Vector2::new(-1.0, 0.0))],
+            feasible_actions: vec![5, 3],
             expected_cost: 0.1,
             cost_lower: 0.09,
             cost_upper: 0.11,
@@ -393,6 +442,40 @@ mod tests {
         assert_eq!(
             plan_from_response(&problem.team, &response).unwrap(),
             wire_view(&plan)
+        );
+    }
+
+    /// A map, line of sight, a follower's own actions and ranges survive the round trip.
+    #[test]
+    fn a_world_decodes_on_the_server_to_the_same_world() {
+        let problem = problem(false);
+        let v = Vector2::new;
+        let world = PlanWorld {
+            workspace: Workspace {
+                boundary: Some(Polygon::rectangle(v(-10.0, -10.0), v(10.0, 10.0)).unwrap()),
+                obstacles: vec![
+                    Polygon::new(vec![v(1.0, 1.0), v(2.0, 1.0), v(1.5, 2.0)]).unwrap(),
+                    Polygon::rectangle(v(-6.0, 0.5), v(-5.5, 1.5)).unwrap(),
+                ],
+            },
+            link_model: LinkModel::LineOfSight,
+            robot_actions: vec![None, Some(vec![v(0.5, 0.0), v(0.0, 0.0)]), None],
+            robot_ranges: vec![Some(4.0), None, Some(6.5)],
+        };
+        let request = plan_request_in(&problem, &world, &PlanOptions::default()).unwrap();
+        let decoded = plan_input(&request, &Limits::default()).unwrap();
+        assert_eq!(decoded.problem, problem);
+        assert_eq!(decoded.world, world);
+        // The default world sends nothing new.
+        let plain = plan_request(&problem, &PlanOptions::default()).unwrap();
+        assert_eq!(plain.workspace, None);
+        assert_eq!(
+            plan_input(&plain, &Limits::default()).unwrap().world,
+            PlanWorld {
+                robot_actions: vec![None; 3],
+                robot_ranges: vec![None; 3],
+                ..PlanWorld::default()
+            }
         );
     }
 

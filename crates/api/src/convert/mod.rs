@@ -16,7 +16,10 @@ use clamp_domain::link::{
     self, DEFAULT_MONTE_CARLO_SAMPLES, DEFAULT_SERIES_DEGREE, Method, NodeBelief,
 };
 use clamp_domain::measurement::MeasurementModel;
-use clamp_domain::planner::{self, Plan, PlanOptions, PlanningProblem, Policy, TieBreak};
+use clamp_domain::planner::{
+    self, Plan, PlanOptions, PlanWorld, PlanningProblem, Policy, TieBreak,
+};
+use clamp_domain::world::{LinkModel, Polygon, PolygonError, Workspace};
 
 /// Why a request was refused: the field path and the reason, or the limit it exceeds.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -61,6 +64,11 @@ pub struct PredictInput {
     pub method: Method,
     /// The request sent `link_columns`: answer with `prediction_columns`.
     pub columnar: bool,
+    /// Under LINK_MODEL_LINE_OF_SIGHT with obstacles, the workspace whose obstacles block
+    /// links; `None`: disk links (today's answer, bit for bit).
+    pub sight: Option<Workspace>,
+    /// The request's seed: link `i`'s line-of-sight draws use `link_seed(seed, i)`.
+    pub seed: u64,
 }
 
 /// A validated PlanFollowers request.
@@ -68,6 +76,8 @@ pub struct PredictInput {
 pub struct PlanInput {
     pub problem: PlanningProblem,
     pub options: PlanOptions,
+    /// The map, link model and per-robot actions and ranges (default: none of them).
+    pub world: PlanWorld,
 }
 
 // ---------------------------------------------------------------- field paths
@@ -275,6 +285,75 @@ fn enumeration<E: TryFrom<i32>>(path: Path<'_>, value: i32) -> Result<E> {
     E::try_from(value).map_err(|_| invalid(path, format!("unknown enum value {value}")))
 }
 
+// ---------------------------------------------------------------- workspace
+
+fn polygon(path: Path<'_>, polygon: Option<&pb::Polygon>, limits: &Limits) -> Result<Polygon> {
+    let Some(polygon) = polygon else {
+        return Err(invalid(path, "required"));
+    };
+    let vertices_path = path.field("vertices");
+    limit(
+        vertices_path,
+        "max_polygon_vertices",
+        limits.max_polygon_vertices,
+        polygon.vertices.len(),
+    )?;
+    let vertices = collect_n(polygon.vertices.len(), |i| {
+        vec2(vertices_path.index(i), &polygon.vertices[i])
+    })?;
+    Polygon::new(vertices).map_err(|error| match error {
+        PolygonError::TooFewVertices(_) => invalid(vertices_path, error.to_string()),
+        PolygonError::NotFinite(i) => invalid(vertices_path.index(i), "must be finite"),
+        other => invalid(path, other.to_string()),
+    })
+}
+
+/// The workspace at `root` (absent: the empty plane) and the link model at `model_field`.
+fn workspace(
+    root: &'static str,
+    workspace: Option<&pb::Workspace>,
+    limits: &Limits,
+) -> Result<Workspace> {
+    let Some(w) = workspace else {
+        return Ok(Workspace::default());
+    };
+    let path = Path::Root(root);
+    let obstacles_path = path.field("obstacles");
+    limit(
+        obstacles_path,
+        "max_obstacles",
+        limits.max_obstacles,
+        w.obstacles.len(),
+    )?;
+    Ok(Workspace {
+        boundary: w
+            .boundary
+            .as_ref()
+            .map(|b| polygon(path.field("boundary"), Some(b), limits))
+            .transpose()?,
+        obstacles: collect_n(w.obstacles.len(), |i| {
+            polygon(obstacles_path.index(i), Some(&w.obstacles[i]), limits)
+        })?,
+    })
+}
+
+fn link_model(field: &'static str, value: i32) -> Result<LinkModel> {
+    Ok(
+        match enumeration::<pb::LinkModel>(Path::Root(field), value)? {
+            pb::LinkModel::Unspecified | pb::LinkModel::Disk => LinkModel::Disk,
+            pb::LinkModel::LineOfSight => LinkModel::LineOfSight,
+        },
+    )
+}
+
+/// A node's position must not be inside (or on) an obstacle.
+fn outside_obstacles(path: Path<'_>, workspace: &Workspace, p: Vector2<f64>) -> Result<()> {
+    match workspace.obstacle_at(p) {
+        Some(k) => Err(invalid(path, format!("inside workspace.obstacles[{k}]"))),
+        None => Ok(()),
+    }
+}
+
 // ---------------------------------------------------------------- prediction method
 
 fn method(
@@ -383,30 +462,50 @@ pub fn predict_input(
         request.seed,
         limits,
     )?;
-    if let Some(columns) = &request.link_columns {
+    let model = link_model("link_model", request.link_model)?;
+    let map = workspace("workspace", request.workspace.as_ref(), limits)?;
+    let (queries, columnar) = if let Some(columns) = &request.link_columns {
         if !request.links.is_empty() {
             return Err(RequestError::invalid(
                 "link_columns",
                 "send either links or link_columns, not both",
             ));
         }
-        return Ok(PredictInput {
-            queries: column_queries(columns, limits)?,
-            method,
-            columnar: true,
-        });
+        (column_queries(columns, limits)?, true)
+    } else {
+        limit(
+            Path::Root("links"),
+            "max_links",
+            limits.max_links,
+            request.links.len(),
+        )?;
+        let queries = collect_n(request.links.len(), |i| link_query(i, &request.links[i]))?;
+        (queries, false)
+    };
+    if !map.obstacles.is_empty() {
+        for (i, query) in queries.iter().enumerate() {
+            for (end, node) in [("a", &query.a), ("b", &query.b)] {
+                let at = |p| outside_obstacles(p, &map, node.mean);
+                if columnar {
+                    let parent = Path::Root("link_columns");
+                    let field = parent.field(if end == "a" { "a_mean" } else { "b_mean" });
+                    at(field.index(i))?;
+                } else {
+                    let links = Path::Root("links");
+                    let link = links.index(i);
+                    let node_path = link.field(end);
+                    at(node_path.field("mean"))?;
+                }
+            }
+        }
     }
-    limit(
-        Path::Root("links"),
-        "max_links",
-        limits.max_links,
-        request.links.len(),
-    )?;
-    let queries = collect_n(request.links.len(), |i| link_query(i, &request.links[i]))?;
+    let sight = (model == LinkModel::LineOfSight && !map.obstacles.is_empty()).then_some(map);
     Ok(PredictInput {
         queries,
         method,
-        columnar: false,
+        columnar,
+        sight,
+        seed: request.seed,
     })
 }
 
@@ -905,6 +1004,8 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
     let mut seen = HashSet::new();
     let mut robots = Vec::with_capacity(request.robots.len());
     let mut mean = DVector::zeros(2 * request.robots.len());
+    let mut robot_actions = Vec::with_capacity(request.robots.len());
+    let mut robot_ranges = Vec::with_capacity(request.robots.len());
     for (i, robot) in request.robots.iter().enumerate() {
         let robots_path = Path::Root("robots");
         let path = robots_path.index(i);
@@ -915,6 +1016,32 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
         mean[2 * i + 1] = position.y;
         let motion_noise = cov2(path.field("motion_noise"), robot.motion_noise.as_ref())?;
         let control = optional_vec2(path.field("control"), robot.control.as_ref())?;
+        let actions_path = path.field("actions");
+        limit(
+            actions_path,
+            "max_actions",
+            limits.max_actions,
+            robot.actions.len(),
+        )?;
+        // Checked for every robot, kept for followers (a leader's moves are its control).
+        robot_actions.push(if robot.actions.is_empty() {
+            None
+        } else if role == Role::Leader {
+            for (j, a) in robot.actions.iter().enumerate() {
+                vec2(actions_path.index(j), a)?;
+            }
+            None
+        } else {
+            Some(collect_n(robot.actions.len(), |j| {
+                vec2(actions_path.index(j), &robot.actions[j])
+            })?)
+        });
+        robot_ranges.push(
+            robot
+                .range
+                .map(|r| positive_range(path.field("range"), r))
+                .transpose()?,
+        );
         robots.push(Robot {
             id: robot.id.clone(),
             role,
@@ -965,6 +1092,37 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
             .map(|(i, a)| vec2(Path::Root("follower_actions").index(i), a))
             .collect::<Result<Vec<_>>>()?
     };
+
+    let map = workspace("workspace", request.workspace.as_ref(), limits)?;
+    let link_model = link_model("link_model", request.link_model)?;
+    for (i, robot) in robots.iter().enumerate() {
+        let robots_path = Path::Root("robots");
+        let path = robots_path.index(i);
+        let p = Vector2::new(mean[2 * i], mean[2 * i + 1]);
+        if !map.within_boundary(p) {
+            return Err(invalid(path.field("mean"), "outside workspace.boundary"));
+        }
+        outside_obstacles(path.field("mean"), &map, p)?;
+        if robot.role == Role::Follower {
+            let candidates = robot_actions[i].as_ref().unwrap_or(&follower_actions);
+            if map.feasible_actions(p, candidates).is_empty() {
+                return Err(invalid(
+                    path,
+                    format!(
+                        "follower {:?} has no feasible move: each of its {} candidate moves \
+                         leaves workspace.boundary or meets an obstacle",
+                        robot.id,
+                        candidates.len()
+                    ),
+                ));
+            }
+        }
+    }
+    for (i, anchor) in anchors.iter().enumerate() {
+        let anchors_path = Path::Root("anchors");
+        let path = anchors_path.index(i);
+        outside_obstacles(path.field("position"), &map, anchor.position)?;
+    }
 
     let method = method(
         "prediction_method",
@@ -1026,6 +1184,12 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
             follower_actions,
         },
         options,
+        world: PlanWorld {
+            workspace: map,
+            link_model,
+            robot_actions,
+            robot_ranges,
+        },
     })
 }
 
@@ -1055,9 +1219,11 @@ pub fn plan_response(team: &TeamBelief, plan: &Plan) -> pb::PlanFollowersRespons
         commands: plan
             .follower_controls
             .iter()
-            .map(|(i, u)| pb::FollowerCommand {
+            .zip(&plan.feasible_actions)
+            .map(|((i, u), &feasible)| pb::FollowerCommand {
                 robot_id: node_id(team, *i),
                 control: Some(pb::Vec2 { x: u.x, y: u.y }),
+                feasible_actions: u32::try_from(feasible).unwrap_or(u32::MAX),
             })
             .collect(),
         expected_cost: plan.expected_cost,

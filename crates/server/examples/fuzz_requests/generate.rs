@@ -484,7 +484,7 @@ impl<'a> Gen<'a> {
             series_degree,
             monte_carlo_samples,
             seed,
-            link_columns: None,
+            ..Default::default()
         };
         if self.bad() && self.rng.random_bool(0.2) {
             // Both forms: refused.
@@ -579,6 +579,7 @@ impl<'a> Gen<'a> {
                     mean: (!missing_mean).then(|| self.vec2(6.0)),
                     motion_noise: self.cov2(0.08),
                     control: self.rng.random_bool(0.7).then(|| self.vec2(1.0)),
+                    ..Default::default()
                 }
             })
             .collect();
@@ -731,6 +732,7 @@ impl<'a> Gen<'a> {
             assume_independent,
             tie_break,
             planning_time,
+            ..Default::default()
         }
     }
 

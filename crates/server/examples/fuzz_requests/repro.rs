@@ -58,6 +58,7 @@ fn robot(id: &str, role: pb::Role, mean: (f64, f64)) -> pb::Robot {
         mean: v(mean.0, mean.1),
         motion_noise: None,
         control: None,
+        ..Default::default()
     }
 }
 

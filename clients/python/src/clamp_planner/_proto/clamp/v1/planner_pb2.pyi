@@ -26,6 +26,30 @@ else:
 
 DESCRIPTOR: _descriptor.FileDescriptor
 
+class _LinkModel:
+    ValueType = _typing.NewType("ValueType", _builtins.int)
+    V: _TypeAlias = ValueType  # noqa: Y015
+
+class _LinkModelEnumTypeWrapper(_enum_type_wrapper._EnumTypeWrapper[_LinkModel.ValueType], _builtins.type):
+    DESCRIPTOR: _descriptor.EnumDescriptor
+    LINK_MODEL_UNSPECIFIED: _LinkModel.ValueType  # 0
+    """Same as LINK_MODEL_DISK."""
+    LINK_MODEL_DISK: _LinkModel.ValueType  # 1
+    """The two true positions are within range (eq. 3)."""
+    LINK_MODEL_LINE_OF_SIGHT: _LinkModel.ValueType  # 2
+    """Within range and the segment between them meets no obstacle of the workspace."""
+
+class LinkModel(_LinkModel, metaclass=_LinkModelEnumTypeWrapper):
+    """When a link exists."""
+
+LINK_MODEL_UNSPECIFIED: LinkModel.ValueType  # 0
+"""Same as LINK_MODEL_DISK."""
+LINK_MODEL_DISK: LinkModel.ValueType  # 1
+"""The two true positions are within range (eq. 3)."""
+LINK_MODEL_LINE_OF_SIGHT: LinkModel.ValueType  # 2
+"""Within range and the segment between them meets no obstacle of the workspace."""
+Global___LinkModel: _TypeAlias = LinkModel  # noqa: Y015
+
 class _PredictionMethod:
     ValueType = _typing.NewType("ValueType", _builtins.int)
     V: _TypeAlias = ValueType  # noqa: Y015
@@ -278,6 +302,63 @@ class Mat2(_message.Message):
 Global___Mat2: _TypeAlias = Mat2  # noqa: Y015
 
 @_typing.final
+class Polygon(_message.Message):
+    """A simple polygon (no two edges meet except consecutive ones at their shared vertex), in
+    either orientation; edge i joins vertex i to vertex i + 1, the last to the first. Closed:
+    its edges belong to it.
+    """
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    VERTICES_FIELD_NUMBER: _builtins.int
+    @_builtins.property
+    def vertices(self) -> _containers.RepeatedCompositeFieldContainer[Global___Vec2]:
+        """At least 3 finite vertices (m)."""
+
+    def __init__(
+        self,
+        *,
+        vertices: _abc.Iterable[Global___Vec2] | None = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["vertices", b"vertices"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___Polygon: _TypeAlias = Polygon  # noqa: Y015
+
+@_typing.final
+class Workspace(_message.Message):
+    """The map: followers' moves stay inside `boundary` and meet no obstacle; under
+    LINK_MODEL_LINE_OF_SIGHT obstacles also block links (the boundary does not).
+    """
+
+    DESCRIPTOR: _descriptor.Descriptor
+
+    BOUNDARY_FIELD_NUMBER: _builtins.int
+    OBSTACLES_FIELD_NUMBER: _builtins.int
+    @_builtins.property
+    def boundary(self) -> Global___Polygon:
+        """The outline; absent means the unbounded plane."""
+
+    @_builtins.property
+    def obstacles(self) -> _containers.RepeatedCompositeFieldContainer[Global___Polygon]: ...
+    def __init__(
+        self,
+        *,
+        boundary: Global___Polygon | None = ...,
+        obstacles: _abc.Iterable[Global___Polygon] | None = ...,
+    ) -> None: ...
+    _HasFieldArgType: _TypeAlias = _typing.Literal["boundary", b"boundary"]  # noqa: Y015
+    def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["boundary", b"boundary", "obstacles", b"obstacles"]  # noqa: Y015
+    def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
+    def WhichOneof(self, oneof_group: _Never) -> None: ...
+
+Global___Workspace: _TypeAlias = Workspace  # noqa: Y015
+
+@_typing.final
 class NodeState(_message.Message):
     """One node's belief before the move and the move itself."""
 
@@ -365,6 +446,8 @@ class PredictConnectivityRequest(_message.Message):
     MONTE_CARLO_SAMPLES_FIELD_NUMBER: _builtins.int
     SEED_FIELD_NUMBER: _builtins.int
     LINK_COLUMNS_FIELD_NUMBER: _builtins.int
+    WORKSPACE_FIELD_NUMBER: _builtins.int
+    LINK_MODEL_FIELD_NUMBER: _builtins.int
     method: Global___PredictionMethod.ValueType
     series_degree: _builtins.int
     """Series degree for PAPER and SERIES; 0 means 150."""
@@ -372,6 +455,7 @@ class PredictConnectivityRequest(_message.Message):
     """Samples per link for MONTE_CARLO; 0 means 1000."""
     seed: _builtins.int
     """Seed for MONTE_CARLO; link i uses a stream derived from (seed, i)."""
+    link_model: Global___LinkModel.ValueType
     @_builtins.property
     def links(self) -> _containers.RepeatedCompositeFieldContainer[Global___LinkQuery]:
         """The links, one message each. A request sends either `links` or `link_columns`."""
@@ -383,6 +467,12 @@ class PredictConnectivityRequest(_message.Message):
         answer comes as `prediction_columns`.
         """
 
+    @_builtins.property
+    def workspace(self) -> Global___Workspace:
+        """Obstacles for LINK_MODEL_LINE_OF_SIGHT (the boundary is validated, not used); absent
+        means none. No node's mean may be inside an obstacle.
+        """
+
     def __init__(
         self,
         *,
@@ -392,10 +482,12 @@ class PredictConnectivityRequest(_message.Message):
         monte_carlo_samples: _builtins.int = ...,
         seed: _builtins.int = ...,
         link_columns: Global___LinkColumns | None = ...,
+        workspace: Global___Workspace | None = ...,
+        link_model: Global___LinkModel.ValueType = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["link_columns", b"link_columns"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["link_columns", b"link_columns", "workspace", b"workspace"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["link_columns", b"link_columns", "links", b"links", "method", b"method", "monte_carlo_samples", b"monte_carlo_samples", "seed", b"seed", "series_degree", b"series_degree"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["link_columns", b"link_columns", "link_model", b"link_model", "links", b"links", "method", b"method", "monte_carlo_samples", b"monte_carlo_samples", "seed", b"seed", "series_degree", b"series_degree", "workspace", b"workspace"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
@@ -642,9 +734,15 @@ class Robot(_message.Message):
     MEAN_FIELD_NUMBER: _builtins.int
     MOTION_NOISE_FIELD_NUMBER: _builtins.int
     CONTROL_FIELD_NUMBER: _builtins.int
+    ACTIONS_FIELD_NUMBER: _builtins.int
+    RANGE_FIELD_NUMBER: _builtins.int
     id: _builtins.str
     """Unique among robots and anchors."""
     role: Global___Role.ValueType
+    range: _builtins.float
+    """This robot's range (m), > 0; absent means the request's `range`. A link's range is the
+    smaller of its two nodes' (anchors have the request's).
+    """
     @_builtins.property
     def mean(self) -> Global___Vec2:
         """Position mean (m)."""
@@ -657,6 +755,12 @@ class Robot(_message.Message):
     def control(self) -> Global___Vec2:
         """A leader's own planned move (m); ignored for followers."""
 
+    @_builtins.property
+    def actions(self) -> _containers.RepeatedCompositeFieldContainer[Global___Vec2]:
+        """This follower's candidate displacements, overriding `follower_actions`; empty means
+        `follower_actions`. Ignored for leaders.
+        """
+
     def __init__(
         self,
         *,
@@ -665,12 +769,16 @@ class Robot(_message.Message):
         mean: Global___Vec2 | None = ...,
         motion_noise: Global___Cov2 | None = ...,
         control: Global___Vec2 | None = ...,
+        actions: _abc.Iterable[Global___Vec2] | None = ...,
+        range: _builtins.float | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["control", b"control", "mean", b"mean", "motion_noise", b"motion_noise"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_range", b"_range", "control", b"control", "mean", b"mean", "motion_noise", b"motion_noise", "range", b"range"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["control", b"control", "id", b"id", "mean", b"mean", "motion_noise", b"motion_noise", "role", b"role"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_range", b"_range", "actions", b"actions", "control", b"control", "id", b"id", "mean", b"mean", "motion_noise", b"motion_noise", "range", b"range", "role", b"role"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
-    def WhichOneof(self, oneof_group: _Never) -> None: ...
+    _WhichOneofReturnType__range: _TypeAlias = _typing.Literal["range"]  # noqa: Y015
+    _WhichOneofArgType__range: _TypeAlias = _typing.Literal["_range", b"_range"]  # noqa: Y015
+    def WhichOneof(self, oneof_group: _WhichOneofArgType__range) -> _WhichOneofReturnType__range | None: ...
 
 Global___Robot: _TypeAlias = Robot  # noqa: Y015
 
@@ -723,6 +831,8 @@ class PlanFollowersRequest(_message.Message):
     ASSUME_INDEPENDENT_FIELD_NUMBER: _builtins.int
     TIE_BREAK_FIELD_NUMBER: _builtins.int
     PLANNING_TIME_FIELD_NUMBER: _builtins.int
+    WORKSPACE_FIELD_NUMBER: _builtins.int
+    LINK_MODEL_FIELD_NUMBER: _builtins.int
     range: _builtins.float
     """Range rho (m), > 0."""
     measurement_model: Global___MeasurementModel.ValueType
@@ -756,6 +866,7 @@ class PlanFollowersRequest(_message.Message):
     assume_independent: _builtins.bool
     """Ignore the joint covariance's cross terms when predicting links (the paper's assumption)."""
     tie_break: Global___TieBreak.ValueType
+    link_model: Global___LinkModel.ValueType
     @_builtins.property
     def robots(self) -> _containers.RepeatedCompositeFieldContainer[Global___Robot]:
         """Leaders and followers; at least one of each."""
@@ -785,6 +896,14 @@ class PlanFollowersRequest(_message.Message):
         max_planning_time (default 10 s), or negative: INVALID_ARGUMENT.
         """
 
+    @_builtins.property
+    def workspace(self) -> Global___Workspace:
+        """The map; absent means the unbounded plane without obstacles. Every robot's mean must be
+        inside the boundary and no robot's or anchor's inside an obstacle; a follower's move is
+        feasible when it stays inside the boundary and meets no obstacle, and infeasible moves
+        are never chosen. A follower with no feasible move: INVALID_ARGUMENT naming it.
+        """
+
     def __init__(
         self,
         *,
@@ -808,10 +927,12 @@ class PlanFollowersRequest(_message.Message):
         assume_independent: _builtins.bool = ...,
         tie_break: Global___TieBreak.ValueType = ...,
         planning_time: _duration_pb2.Duration | None = ...,
+        workspace: Global___Workspace | None = ...,
+        link_model: Global___LinkModel.ValueType = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "delta", b"delta", "epsilon", b"epsilon", "planning_time", b"planning_time", "relative_position_noise", b"relative_position_noise"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "delta", b"delta", "epsilon", b"epsilon", "planning_time", b"planning_time", "relative_position_noise", b"relative_position_noise", "workspace", b"workspace"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "action_budget", b"action_budget", "anchors", b"anchors", "assume_independent", b"assume_independent", "covariance", b"covariance", "delta", b"delta", "epsilon", b"epsilon", "follower_actions", b"follower_actions", "measurement_model", b"measurement_model", "monte_carlo_samples", b"monte_carlo_samples", "planning_time", b"planning_time", "policy", b"policy", "prediction_method", b"prediction_method", "range", b"range", "range_noise_variance", b"range_noise_variance", "relative_position_noise", b"relative_position_noise", "robots", b"robots", "seed", b"seed", "series_degree", b"series_degree", "state_budget", b"state_budget", "tie_break", b"tie_break"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "action_budget", b"action_budget", "anchors", b"anchors", "assume_independent", b"assume_independent", "covariance", b"covariance", "delta", b"delta", "epsilon", b"epsilon", "follower_actions", b"follower_actions", "link_model", b"link_model", "measurement_model", b"measurement_model", "monte_carlo_samples", b"monte_carlo_samples", "planning_time", b"planning_time", "policy", b"policy", "prediction_method", b"prediction_method", "range", b"range", "range_noise_variance", b"range_noise_variance", "relative_position_noise", b"relative_position_noise", "robots", b"robots", "seed", b"seed", "series_degree", b"series_degree", "state_budget", b"state_budget", "tie_break", b"tie_break", "workspace", b"workspace"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__delta: _TypeAlias = _typing.Literal["delta"]  # noqa: Y015
     _WhichOneofArgType__delta: _TypeAlias = _typing.Literal["_delta", b"_delta"]  # noqa: Y015
@@ -832,7 +953,10 @@ class FollowerCommand(_message.Message):
 
     ROBOT_ID_FIELD_NUMBER: _builtins.int
     CONTROL_FIELD_NUMBER: _builtins.int
+    FEASIBLE_ACTIONS_FIELD_NUMBER: _builtins.int
     robot_id: _builtins.str
+    feasible_actions: _builtins.int
+    """How many of this follower's candidate moves were feasible in the workspace."""
     @_builtins.property
     def control(self) -> Global___Vec2: ...
     def __init__(
@@ -840,10 +964,11 @@ class FollowerCommand(_message.Message):
         *,
         robot_id: _builtins.str = ...,
         control: Global___Vec2 | None = ...,
+        feasible_actions: _builtins.int = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["control", b"control"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["control", b"control", "robot_id", b"robot_id"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["control", b"control", "feasible_actions", b"feasible_actions", "robot_id", b"robot_id"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
