@@ -13,3 +13,4 @@ mod simulation_balanced;
 mod simulation_grpc;
 mod transport_limits;
 mod validation_defects;
+mod world;

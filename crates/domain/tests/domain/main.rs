@@ -12,4 +12,5 @@ mod planner_bound_tree;
 mod planner_expected_cost;
 mod planner_plan;
 mod planner_state_table;
+mod planner_world;
 mod support;
