@@ -180,3 +180,39 @@ def test_budget_exhausted_comes_back_in_the_diagnostics():
     response = pb.PlanFollowersResponse(expected_cost=0.1, budget_exhausted=True)
     assert convert.plan_from_proto(response).diagnostics.budget_exhausted
     assert not convert.plan_from_proto(pb.PlanFollowersResponse()).diagnostics.budget_exhausted
+
+
+def test_plan_request_carries_the_workspace_link_model_and_robots_own_actions_and_range():
+    from clamp_planner import LinkModel, Polygon, Workspace
+
+    team = _team(
+        robots=[
+            Robot("r1", Role.LEADER, (0.0, 3.0), range=4.0),
+            Robot("r2", "follower", (3.0, 5.0), actions=[(0.5, 0.0), (0.0, 0.0)]),
+        ],
+        workspace=Workspace(
+            boundary=Polygon([(-1, -1), (9, -1), (9, 9), (-1, 9)]),
+            obstacles=[Polygon(np.array([[1.0, 1.0], [2.0, 1.0], [1.5, 2.0]]))],
+        ),
+        link_model=LinkModel.LINE_OF_SIGHT,
+    )
+    request = convert.plan_request(team)
+    assert request.link_model == pb.LINK_MODEL_LINE_OF_SIGHT
+    assert [(v.x, v.y) for v in request.workspace.boundary.vertices][2] == (9.0, 9.0)
+    assert len(request.workspace.obstacles) == 1
+    assert [(v.x, v.y) for v in request.workspace.obstacles[0].vertices][2] == (1.5, 2.0)
+    assert request.robots[0].HasField("range") and request.robots[0].range == 4.0
+    assert not request.robots[1].HasField("range")
+    assert [(a.x, a.y) for a in request.robots[1].actions] == [(0.5, 0.0), (0.0, 0.0)]
+    # Absent: no workspace on the wire, DISK.
+    plain = convert.plan_request(_team())
+    assert not plain.HasField("workspace")
+    assert plain.link_model == pb.LINK_MODEL_DISK
+
+
+def test_a_misshapen_vertex_is_named_by_its_path():
+    from clamp_planner import Polygon, Workspace
+
+    team = _team(workspace=Workspace(obstacles=[Polygon([(0, 0), (1, 2, 3), (1, 1)])]))
+    with pytest.raises(ValueError, match=r"workspace\.obstacles\[0\]\.vertices\[1\]"):
+        convert.plan_request(team)

@@ -8,20 +8,22 @@ each step; `python -m clamp_planner.demo` runs it.
 
 from clamp_planner.client import SERVICE_NAME, PlannerClient
 from clamp_planner.errors import PlannerError
-from clamp_planner.options import Method, Model, Policy, Regulation, Role, TieBreak
+from clamp_planner.options import LinkModel, Method, Model, Policy, Regulation, Role, TieBreak
 from clamp_planner.results import Connectivity, FollowerCommand, Plan, PlanDiagnostics, PlannedLink
-from clamp_planner.team import Anchor, Robot, Team
+from clamp_planner.team import Anchor, Polygon, Robot, Team, Workspace
 
 __all__ = [
     "SERVICE_NAME",
     "Anchor",
     "Connectivity",
     "FollowerCommand",
+    "LinkModel",
     "Method",
     "Model",
     "Plan",
     "PlanDiagnostics",
     "PlannedLink",
+    "Polygon",
     "PlannerClient",
     "PlannerError",
     "Policy",
@@ -30,4 +32,5 @@ __all__ = [
     "Role",
     "Team",
     "TieBreak",
+    "Workspace",
 ]

@@ -15,9 +15,9 @@ from numpy.typing import ArrayLike
 from clamp_planner import convert
 from clamp_planner._proto.clamp.v1 import planner_pb2_grpc
 from clamp_planner.errors import PlannerError
-from clamp_planner.options import Method
+from clamp_planner.options import LinkModel, Method
 from clamp_planner.results import Connectivity, Plan
-from clamp_planner.team import Team
+from clamp_planner.team import Team, Workspace
 
 SERVICE_NAME = "clamp.v1.PlannerService"
 
@@ -105,6 +105,8 @@ class PlannerClient:
         samples: int = 0,
         seed: int = 0,
         columnar: bool = False,
+        workspace: Workspace | None = None,
+        link_model: LinkModel | str = LinkModel.DISK,
         timeout: float | None = None,
     ) -> Connectivity:
         """P(|p_a - p_b| <= range) after the move, for one link or k links at once.
@@ -116,7 +118,8 @@ class PlannerClient:
         150), `samples` (MONTE_CARLO; 0 means 1000) and `seed` are passed through.
         `columnar` sends the links as packed columns (`LinkColumns`), several times cheaper
         to encode and decode for big batches; the answer is the same except that it carries
-        no raw series values (`raw_series` is all None).
+        no raw series values (`raw_series` is all None). Under `LinkModel.LINE_OF_SIGHT` a
+        link also needs the segment between the two positions to miss `workspace`'s obstacles.
         """
         request = convert.connectivity_request(
             mean_a=mean_a,
@@ -134,6 +137,8 @@ class PlannerClient:
             samples=samples,
             seed=seed,
             columnar=columnar,
+            workspace_=workspace,
+            link_model=link_model,
         )
         response = self._call("PredictConnectivity", self._stub.PredictConnectivity, request, timeout)
         return convert.connectivity_from_proto(response)

@@ -13,9 +13,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from clamp_planner._proto.clamp.v1 import planner_pb2 as pb
-from clamp_planner.options import Method, Model, Policy, Regulation, Role, TieBreak
+from clamp_planner.options import LinkModel, Method, Model, Policy, Regulation, Role, TieBreak
 from clamp_planner.results import Connectivity, FollowerCommand, Plan, PlanDiagnostics, PlannedLink
-from clamp_planner.team import Team
+from clamp_planner.team import Polygon, Robot, Team, Workspace
 
 _ZERO2 = np.zeros(2)
 _ZERO22 = np.zeros((2, 2))
@@ -76,6 +76,8 @@ def connectivity_request(
     samples: int,
     seed: int,
     columnar: bool = False,
+    workspace_: Workspace | None = None,
+    link_model: LinkModel | str = LinkModel.DISK,
 ) -> pb.PredictConnectivityRequest:
     """One LinkQuery per link, or (`columnar`) the links as packed `LinkColumns`; every
     argument is one value for all links or one per link."""
@@ -100,8 +102,14 @@ def connectivity_request(
         raise ValueError(f"range has {ranges.shape[0]} entries for {count} links")
     cross = None if cross_covariance is None else _per_link(cross_covariance, _ZERO22, count, "cross_covariance")
     request = pb.PredictConnectivityRequest(
-        method=Method(method).to_proto(), series_degree=degree, monte_carlo_samples=samples, seed=seed
+        method=Method(method).to_proto(),
+        series_degree=degree,
+        monte_carlo_samples=samples,
+        seed=seed,
+        link_model=LinkModel(link_model).to_proto(),
     )
+    if workspace_ is not None:
+        request.workspace.CopyFrom(workspace(workspace_))
     if columnar:
         request.link_columns.CopyFrom(_link_columns(per_link, ranges, cross, count))
         return request
@@ -181,21 +189,39 @@ def connectivity_from_proto(response: pb.PredictConnectivityResponse) -> Connect
     )
 
 
+def polygon(value: Polygon, what: str) -> pb.Polygon:
+    return pb.Polygon(vertices=[vec2(v, f"{what}.vertices[{i}]") for i, v in enumerate(value.vertices)])
+
+
+def workspace(value: Workspace, what: str = "workspace") -> pb.Workspace:
+    message = pb.Workspace(
+        obstacles=[polygon(o, f"{what}.obstacles[{i}]") for i, o in enumerate(value.obstacles)]
+    )
+    if value.boundary is not None:
+        message.boundary.CopyFrom(polygon(value.boundary, f"{what}.boundary"))
+    return message
+
+
+def _robot(i: int, robot: Robot) -> pb.Robot:
+    message = pb.Robot(
+        id=robot.id,
+        role=Role(robot.role).to_proto(),
+        mean=vec2(robot.mean, f"robots[{i}].mean"),
+        motion_noise=cov2(robot.motion_noise, f"robots[{i}].motion_noise"),
+        control=vec2(robot.control, f"robots[{i}].control"),
+        actions=[vec2(a, f"robots[{i}].actions[{j}]") for j, a in enumerate(robot.actions or ())],
+    )
+    if robot.range is not None:
+        message.range = float(robot.range)
+    return message
+
+
 def plan_request(team: Team) -> pb.PlanFollowersRequest:
     covariance = team.covariance_matrix()
     if covariance.ndim not in (1, 2):
         raise ValueError(f"covariance must be a (2n, 2n) matrix, got shape {covariance.shape}")
     request = pb.PlanFollowersRequest(
-        robots=[
-            pb.Robot(
-                id=robot.id,
-                role=Role(robot.role).to_proto(),
-                mean=vec2(robot.mean, f"robots[{i}].mean"),
-                motion_noise=cov2(robot.motion_noise, f"robots[{i}].motion_noise"),
-                control=vec2(robot.control, f"robots[{i}].control"),
-            )
-            for i, robot in enumerate(team.robots)
-        ],
+        robots=[_robot(i, robot) for i, robot in enumerate(team.robots)],
         anchors=[
             pb.Anchor(id=anchor.id, position=vec2(anchor.position, f"anchors[{i}].position"))
             for i, anchor in enumerate(team.anchors)
@@ -214,7 +240,10 @@ def plan_request(team: Team) -> pb.PlanFollowersRequest:
         action_budget=team.action_budget,
         assume_independent=team.assume_independent,
         tie_break=TieBreak(team.tie_break).to_proto(),
+        link_model=LinkModel(team.link_model).to_proto(),
     )
+    if team.workspace is not None:
+        request.workspace.CopyFrom(workspace(team.workspace))
     if team.relative_position_noise is not None:
         request.relative_position_noise.CopyFrom(cov2(team.relative_position_noise, "relative_position_noise"))
     if team.range_noise_variance is not None:
@@ -233,7 +262,11 @@ def plan_request(team: Team) -> pb.PlanFollowersRequest:
 def plan_from_proto(response: pb.PlanFollowersResponse) -> Plan:
     return Plan(
         commands=tuple(
-            FollowerCommand(robot_id=c.robot_id, control=np.array([c.control.x, c.control.y], dtype=float))
+            FollowerCommand(
+                robot_id=c.robot_id,
+                control=np.array([c.control.x, c.control.y], dtype=float),
+                feasible_actions=c.feasible_actions,
+            )
             for c in response.commands
         ),
         diagnostics=PlanDiagnostics(

@@ -48,6 +48,16 @@ class TieBreak(str, enum.Enum):
         return _TIE_BREAK[self]
 
 
+class LinkModel(str, enum.Enum):
+    """When a link exists (`LinkModel`): within range, or within range and in line of sight."""
+
+    DISK = "disk"
+    LINE_OF_SIGHT = "line-of-sight"
+
+    def to_proto(self) -> pb.LinkModel.ValueType:
+        return _LINK_MODEL[self]
+
+
 class Role(str, enum.Enum):
     LEADER = "leader"
     FOLLOWER = "follower"
@@ -86,6 +96,10 @@ _MODEL = {
     Model.RANGE: pb.MEASUREMENT_MODEL_RANGE,
 }
 _TIE_BREAK = {TieBreak.FIRST: pb.TIE_BREAK_FIRST, TieBreak.RANDOM: pb.TIE_BREAK_RANDOM}
+_LINK_MODEL = {
+    LinkModel.DISK: pb.LINK_MODEL_DISK,
+    LinkModel.LINE_OF_SIGHT: pb.LINK_MODEL_LINE_OF_SIGHT,
+}
 _ROLE = {Role.LEADER: pb.ROLE_LEADER, Role.FOLLOWER: pb.ROLE_FOLLOWER}
 _REGULATION_FROM_PROTO = {
     pb.REGULATION_NONE: Regulation.NONE,

@@ -31,6 +31,8 @@ class FollowerCommand:
     robot_id: str
     # Planned displacement (m), shape (2,).
     control: np.ndarray
+    # How many of the follower's candidate moves were feasible in the workspace.
+    feasible_actions: int = 0
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,23 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from clamp_planner.options import Method, Model, Policy, Role, TieBreak
+from clamp_planner.options import LinkModel, Method, Model, Policy, Role, TieBreak
+
+
+@dataclass(frozen=True)
+class Polygon:
+    """A simple polygon (m), either orientation: vertex i joins vertex i + 1, the last the first."""
+
+    vertices: Sequence[ArrayLike]
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """The map: followers' moves stay inside `boundary` (None: unbounded) and meet no
+    obstacle; under LinkModel.LINE_OF_SIGHT obstacles also block links."""
+
+    boundary: Polygon | None = None
+    obstacles: Sequence[Polygon] = ()
 
 
 @dataclass(frozen=True)
@@ -20,6 +36,10 @@ class Robot:
     mean: ArrayLike
     motion_noise: ArrayLike = ((0.04, 0.0), (0.0, 0.04))
     control: ArrayLike = (0.0, 0.0)
+    # A follower's own candidate moves (m), replacing `Team.follower_actions`; None: those.
+    actions: Sequence[ArrayLike] | None = None
+    # This robot's range (m); a link's range is the smaller of its two ends'. None: `Team.range`.
+    range: float | None = None
 
 
 @dataclass(frozen=True)
@@ -65,6 +85,9 @@ class Team:
     # Planning-time budget in seconds: the server answers its best plan so far when it runs
     # out (PlanDiagnostics.budget_exhausted). None: no budget.
     planning_time: float | None = None
+    # The map (None: the unbounded plane) and when a link exists.
+    workspace: Workspace | None = None
+    link_model: LinkModel | str = LinkModel.DISK
 
     def covariance_matrix(self) -> np.ndarray:
         return np.asarray(self.covariance, dtype=float)
