@@ -217,7 +217,7 @@ async fn robots_have_their_own_actions_and_ranges() {
     assert!(own.iter().any(|a| (a.x, a.y) == control(r2)));
     assert_eq!(command(&response, "r3").feasible_actions, 5);
     // r1–A: range min(2, 5) = 2 after r1's move (0.6, 0.8); the same link predicted alone.
-    let mut link = paper_links(PAPER_CONTROLS)[0].clone();
+    let mut link = paper_links(PAPER_CONTROLS)[0];
     assert_eq!(
         link.b.as_ref().unwrap().mean,
         vec2(0.0, 3.0),

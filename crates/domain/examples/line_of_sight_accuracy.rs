@@ -104,7 +104,10 @@ fn segment_meets_box(p: Vector2<f64>, q: Vector2<f64>, lo: [f64; 2], hi: [f64; 2
             }
             continue;
         }
-        let (mut a, mut b) = ((lo[axis] - p[axis]) / d[axis], (hi[axis] - p[axis]) / d[axis]);
+        let (mut a, mut b) = (
+            (lo[axis] - p[axis]) / d[axis],
+            (hi[axis] - p[axis]) / d[axis],
+        );
         if a > b {
             std::mem::swap(&mut a, &mut b);
         }

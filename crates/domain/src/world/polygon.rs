@@ -60,12 +60,7 @@ fn point_segment_distance(p: Vector2<f64>, a: Vector2<f64>, b: Vector2<f64>) -> 
 }
 
 /// Distance between the closed segments [a, b] and [c, d] (0 if they meet).
-pub fn segment_distance(
-    a: Vector2<f64>,
-    b: Vector2<f64>,
-    c: Vector2<f64>,
-    d: Vector2<f64>,
-) -> f64 {
+pub fn segment_distance(a: Vector2<f64>, b: Vector2<f64>, c: Vector2<f64>, d: Vector2<f64>) -> f64 {
     if segments_intersect(a, b, c, d) {
         return 0.0;
     }
@@ -358,7 +353,10 @@ mod tests {
         assert!(p.meets_segment(v(-1.0, 1.0), v(3.0, 1.0)), "through");
         assert!(p.meets_segment(v(0.5, 0.5), v(1.5, 1.5)), "inside");
         assert!(p.meets_segment(v(-1.0, 3.0), v(1.0, 1.0)), "one end in");
-        assert!(p.meets_segment(v(-1.0, 1.0), v(1.0, 3.0)), "grazes the corner (0, 2)");
+        assert!(
+            p.meets_segment(v(-1.0, 1.0), v(1.0, 3.0)),
+            "grazes the corner (0, 2)"
+        );
         assert!(!p.meets_segment(v(-1.0, 1.0), v(1.0, 3.0 + 1e-9)));
         assert!(!p.meets_segment(v(-1.0, -1.0), v(-1.0, 3.0)));
         assert_eq!(p.segment_distance(v(-1.0, -1.0), v(-1.0, 3.0)), 1.0);

@@ -73,14 +73,23 @@ mod tests {
     #[test]
     fn feasibility_rules() {
         let w = room();
-        let actions = [v(0.0, 1.0), v(0.0, -1.0), v(1.0, 0.0), v(-1.0, 0.0), v(0.0, 0.0)];
+        let actions = [
+            v(0.0, 1.0),
+            v(0.0, -1.0),
+            v(1.0, 0.0),
+            v(-1.0, 0.0),
+            v(0.0, 0.0),
+        ];
         // Next to the wall's west face: East ends inside the wall.
         assert_eq!(w.feasible_actions(v(3.5, 4.0), &actions), vec![0, 1, 3, 4]);
         // Off the map: from (0.5, 0.5), South and West leave the boundary.
         assert_eq!(w.feasible_actions(v(0.5, 0.5), &actions), vec![0, 2, 4]);
         // A long move whose end is free but whose segment crosses the wall.
         assert!(!w.move_feasible(v(3.0, 4.0), v(6.0, 4.0)));
-        assert!(w.move_feasible(v(3.0, 9.0), v(6.0, 9.0)), "over the wall's end");
+        assert!(
+            w.move_feasible(v(3.0, 9.0), v(6.0, 9.0)),
+            "over the wall's end"
+        );
         assert!(w.move_feasible(v(3.0, 4.0), v(3.0, 4.0)), "stay");
         assert!(Workspace::default().move_feasible(v(-1e9, 0.0), v(1e9, 0.0)));
     }

@@ -53,7 +53,8 @@ fn mixed_action_counts_choose_the_brute_force_best() {
         assert!(chosen.actions_exhaustive);
         assert_eq!(chosen.actions_evaluated, 15);
         assert_eq!(chosen.feasible_actions, vec![3, 5]);
-        let mut best: Option<(f64, (Vector2<f64>, Vector2<f64>))> = None;
+        // (cost, r2's move, r3's move) of the first cheapest joint action.
+        let mut best: Option<(f64, Vector2<f64>, Vector2<f64>)> = None;
         for &a in &r2 {
             for &b in &r3 {
                 let single = own([None, Some(vec![a]), Some(vec![b])]);
@@ -61,12 +62,12 @@ fn mixed_action_counts_choose_the_brute_force_best() {
                     .unwrap()
                     .expected_cost;
                 // Strictly cheaper beyond rounding: the first in order wins ties.
-                if best.is_none_or(|(c, _)| cost < c * (1.0 - 1e-12)) {
-                    best = Some((cost, (a, b)));
+                if best.is_none_or(|(c, _, _)| cost < c * (1.0 - 1e-12)) {
+                    best = Some((cost, a, b));
                 }
             }
         }
-        let (cost, (a, b)) = best.unwrap();
+        let (cost, a, b) = best.unwrap();
         assert_eq!(chosen.follower_controls, vec![(1, a), (2, b)], "{model:?}");
         assert!(
             (chosen.expected_cost - cost).abs() <= 1e-12 * cost,
