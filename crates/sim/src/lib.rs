@@ -12,7 +12,10 @@ pub use output::write_run_csv;
 pub use run::{
     BackendError, InProcess, PlannerBackend, RunRecord, SimError, Simulation, StepRecord, run,
 };
-pub use scenario::{MeasurementSpec, MethodSpec, NodeRole, NodeSpec, Scenario, ScenarioError};
+pub use scenario::{
+    LinkModelSpec, MapSpec, MeasurementSpec, MethodSpec, NodeRole, NodeSpec, Scenario,
+    ScenarioError,
+};
 pub use world::World;
 pub mod remote;
 pub mod reproduce;

@@ -9,7 +9,7 @@ use clamp_domain::belief::{Anchor, Robot, Role, TeamBelief};
 use clamp_domain::cancel::Cancel;
 use clamp_domain::ekf::{self, EkfError};
 use clamp_domain::planner::{
-    Plan, PlanError, PlanOptions, PlanningProblem, default_follower_actions,
+    Plan, PlanError, PlanOptions, PlanWorld, PlanningProblem, default_follower_actions,
 };
 
 use super::scenario::{NodeRole, Scenario, vector};
@@ -22,6 +22,23 @@ pub trait PlannerBackend {
         problem: &PlanningProblem,
         options: &PlanOptions,
     ) -> Result<Plan, BackendError>;
+
+    /// [`Self::plan`] in `world` (a map, a link model). A back end that cannot carry a world
+    /// refuses one rather than plan without it.
+    fn plan_in(
+        &mut self,
+        problem: &PlanningProblem,
+        world: &PlanWorld,
+        options: &PlanOptions,
+    ) -> Result<Plan, BackendError> {
+        if *world == PlanWorld::default() {
+            self.plan(problem, options)
+        } else {
+            Err(BackendError::Remote(
+                "this planner back end cannot plan in a map".into(),
+            ))
+        }
+    }
 }
 
 /// Why a backend gave no plan.
@@ -46,6 +63,20 @@ impl PlannerBackend for InProcess {
     ) -> Result<Plan, BackendError> {
         Ok(clamp_domain::planner::plan(
             problem,
+            options,
+            &Cancel::never(),
+        )?)
+    }
+
+    fn plan_in(
+        &mut self,
+        problem: &PlanningProblem,
+        world: &PlanWorld,
+        options: &PlanOptions,
+    ) -> Result<Plan, BackendError> {
+        Ok(clamp_domain::planner::plan_in(
+            problem,
+            world,
             options,
             &Cancel::never(),
         )?)
@@ -104,6 +135,8 @@ pub struct Simulation {
     world: World,
     belief: TeamBelief,
     problem_template: PlanningProblem,
+    /// The map and the planner's link model (default: the paper's plane).
+    plan_world: PlanWorld,
     options: PlanOptions,
     goal: Vector2<f64>,
     leader_speed: f64,
@@ -129,6 +162,21 @@ impl Simulation {
             model,
             scenario.seed,
         );
+        // Validated with the scenario: the map's polygons build.
+        let map = scenario
+            .map
+            .as_ref()
+            .and_then(|m| m.workspace().ok())
+            .unwrap_or_default();
+        let world = world.in_map(map.clone());
+        let plan_world = PlanWorld {
+            workspace: map,
+            link_model: scenario
+                .map
+                .as_ref()
+                .map_or_else(Default::default, |m| m.planner_link_model.model()),
+            ..PlanWorld::default()
+        };
         let mut rng = World::initial_estimate_rng(scenario.seed);
         let mut mean = DVector::zeros(2 * n);
         let mut covariance = DMatrix::zeros(2 * n, 2 * n);
@@ -187,6 +235,7 @@ impl Simulation {
             world,
             belief,
             problem_template,
+            plan_world,
             options,
             goal: vector(scenario.leader_goal),
             leader_speed: scenario.leader_speed,
@@ -242,7 +291,7 @@ impl Simulation {
         let step = self.step + 1;
         let problem = self.planning_problem();
         let plan = backend
-            .plan(&problem, &self.options)
+            .plan_in(&problem, &self.plan_world, &self.options)
             .map_err(|source| SimError::Backend { step, source })?;
         let mut controls: Vec<_> = self.belief.robots.iter().map(|r| r.control).collect();
         for follower in self.belief.followers().collect::<Vec<_>>() {

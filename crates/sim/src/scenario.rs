@@ -13,6 +13,7 @@ use clamp_domain::link::{CovarianceError, DEFAULT_SERIES_DEGREE, Method, check_c
 use clamp_domain::measurement::MeasurementModel;
 use clamp_domain::planner::{Policy, TieBreak};
 use clamp_domain::table1;
+use clamp_domain::world::{LinkModel, Polygon, Workspace};
 
 /// A 2-D vector in a scenario file: `[x, y]`.
 pub(crate) type Vec2 = [f64; 2];
@@ -118,6 +119,70 @@ impl MethodSpec {
     }
 }
 
+/// When the planner assumes a link exists (a serde mirror of [`LinkModel`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LinkModelSpec {
+    /// Within range (eq. 3).
+    #[default]
+    Disk,
+    /// Within range and in line of sight.
+    LineOfSight,
+}
+
+impl LinkModelSpec {
+    /// The domain model.
+    pub fn model(self) -> LinkModel {
+        match self {
+            Self::Disk => LinkModel::Disk,
+            Self::LineOfSight => LinkModel::LineOfSight,
+        }
+    }
+}
+
+/// A scenario's map. The world confines every robot to it (a true move whose segment leaves
+/// the boundary or meets an obstacle is stopped where it started) and a true link needs line
+/// of sight; the planner is given the map and `planner_link_model`.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MapSpec {
+    /// The outline, `[[x, y], …]`; absent: unbounded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub boundary: Option<Vec<Vec2>>,
+    /// Obstacles (walls), each a simple polygon.
+    #[serde(default)]
+    pub obstacles: Vec<Vec<Vec2>>,
+    /// What the planner assumes of links (the world always needs line of sight).
+    #[serde(default)]
+    pub planner_link_model: LinkModelSpec,
+}
+
+impl MapSpec {
+    /// The map as a workspace (valid: checked by [`Scenario::validate`]).
+    pub fn workspace(&self) -> Result<Workspace, ScenarioError> {
+        let polygon = |what: String, vertices: &[Vec2]| {
+            Polygon::new(vertices.iter().map(|&v| vector(v)).collect()).map_err(|e| {
+                ScenarioError::OutOfRange {
+                    what: format!("{what}: {e}"),
+                }
+            })
+        };
+        Ok(Workspace {
+            boundary: self
+                .boundary
+                .as_ref()
+                .map(|b| polygon("map.boundary".into(), b))
+                .transpose()?,
+            obstacles: self
+                .obstacles
+                .iter()
+                .enumerate()
+                .map(|(i, o)| polygon(format!("map.obstacles[{i}]"), o))
+                .collect::<Result<_, _>>()?,
+        })
+    }
+}
+
 /// A complete simulation scenario.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -158,6 +223,9 @@ pub struct Scenario {
     /// speed, so a run is no longer reproducible bit for bit from its seed.
     #[serde(default)]
     pub planning_time: Option<f64>,
+    /// The map; absent: the paper's empty plane.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map: Option<MapSpec>,
 }
 
 fn default_leader_speed() -> f64 {
@@ -259,6 +327,22 @@ impl Scenario {
         }
         positive("range", self.range)?;
         positive("leader_speed", self.leader_speed)?;
+        if let Some(map) = &self.map {
+            let workspace = map.workspace()?;
+            for node in &self.nodes {
+                let p = vector(node.position);
+                if let Some(k) = workspace.obstacle_at(p) {
+                    return Err(ScenarioError::OutOfRange {
+                        what: format!("{} is inside map.obstacles[{k}]", node.id),
+                    });
+                }
+                if node.role != NodeRole::Anchor && !workspace.within_boundary(p) {
+                    return Err(ScenarioError::OutOfRange {
+                        what: format!("{} is outside map.boundary", node.id),
+                    });
+                }
+            }
+        }
         finite("leader_goal", &self.leader_goal)?;
         if let Some(seconds) = self.planning_time {
             // Zero is a budget too (the first joint action, unrefined).
@@ -329,6 +413,7 @@ impl Scenario {
             correlated_links: true,
             seed: 1,
             planning_time: None,
+            map: None,
         }
     }
 }
@@ -420,10 +505,48 @@ mod tests {
         for entry in std::fs::read_dir(dir).unwrap() {
             let path = entry.unwrap().path();
             let scenario = Scenario::from_path(&path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
-            assert_eq!(scenario.robots().count(), 3, "{path:?}");
+            match &scenario.map {
+                // Table I's team.
+                None => assert_eq!(scenario.robots().count(), 3, "{path:?}"),
+                // The building: a larger team among walls.
+                Some(map) => {
+                    assert!(scenario.robots().count() >= 6, "{path:?}");
+                    assert!(map.workspace().unwrap().obstacles.len() >= 10, "{path:?}");
+                }
+            }
             count += 1;
         }
         assert!(count >= 3);
+    }
+
+    #[test]
+    fn a_map_must_hold_the_team_and_be_simple() {
+        let mut s = Scenario::table_one(MeasurementSpec::Range {
+            noise_variance: 0.01,
+        });
+        let wall = vec![[3.5, 1.5], [4.5, 1.5], [4.5, 2.5], [3.5, 2.5]];
+        s.map = Some(MapSpec {
+            obstacles: vec![wall],
+            ..MapSpec::default()
+        });
+        let error = s.validate().unwrap_err().to_string();
+        assert_eq!(error, "r3 is inside map.obstacles[0]");
+        s.map = Some(MapSpec {
+            boundary: Some(vec![[-1.0, -1.0], [3.5, -1.0], [3.5, 6.0], [-1.0, 6.0]]),
+            ..MapSpec::default()
+        });
+        assert_eq!(
+            s.validate().unwrap_err().to_string(),
+            "r3 is outside map.boundary"
+        );
+        s.map = Some(MapSpec {
+            obstacles: vec![vec![[6.0, 6.0], [7.0, 7.0], [7.0, 6.0], [6.0, 7.0]]],
+            ..MapSpec::default()
+        });
+        assert_eq!(
+            s.validate().unwrap_err().to_string(),
+            "map.obstacles[0]: not simple: edges 0 and 2 intersect"
+        );
     }
 
     #[test]

@@ -9,6 +9,7 @@ use rand_distr::{Distribution, StandardNormal};
 use clamp_domain::ekf::Measurement;
 use clamp_domain::link::eigen_sorted;
 use clamp_domain::measurement::MeasurementModel;
+use clamp_domain::world::Workspace;
 
 /// A node of the world: robots are `0..n`, anchors `n..n+o` (the planner's numbering).
 pub(crate) type NodeIndex = usize;
@@ -44,6 +45,8 @@ pub struct World {
     model: MeasurementModel,
     motion_rng: ChaCha8Rng,
     measurement_rng: ChaCha8Rng,
+    /// The map: it confines moves and blocks links (empty: the paper's plane).
+    map: Workspace,
 }
 
 impl World {
@@ -65,7 +68,16 @@ impl World {
             model,
             motion_rng: stream(seed, Stream::Motion),
             measurement_rng: stream(seed, Stream::Measurement),
+            map: Workspace::default(),
         }
+    }
+
+    /// The same world in `map`: a move whose segment leaves the boundary or meets an
+    /// obstacle is stopped where it started (the robot bumps and stays), and a link needs
+    /// line of sight.
+    pub fn in_map(mut self, map: Workspace) -> Self {
+        self.map = map;
+        self
     }
 
     /// The stream of the robots' initial estimation errors for a run seeded with `seed`.
@@ -95,7 +107,11 @@ impl World {
     pub fn step(&mut self, controls: &[Vector2<f64>]) {
         assert_eq!(controls.len(), self.robots.len(), "one control per robot");
         for ((p, u), q) in self.robots.iter_mut().zip(controls).zip(&self.motion_noise) {
-            *p += u + sample_gaussian(q, &mut self.motion_rng);
+            // The noise is drawn whether or not the move is stopped: the streams stay aligned.
+            let to = *p + u + sample_gaussian(q, &mut self.motion_rng);
+            if self.map.is_empty() || self.map.move_feasible(*p, to) {
+                *p = to;
+            }
         }
     }
 
@@ -106,7 +122,11 @@ impl World {
         let total = n + self.anchors.len();
         (0..n)
             .flat_map(|a| (a + 1..total).map(move |b| (a, b)))
-            .filter(|&(a, b)| (self.position(a) - self.position(b)).norm() <= self.range)
+            .filter(|&(a, b)| {
+                let (pa, pb) = (self.position(a), self.position(b));
+                (pa - pb).norm() <= self.range
+                    && (self.map.obstacles.is_empty() || self.map.segment_clear(pa, pb))
+            })
             .collect()
     }
 
@@ -198,5 +218,24 @@ mod tests {
             .sum::<f64>()
             / f64::from(n);
         assert!((var_x - 0.04).abs() < 0.004, "{var_x}");
+    }
+
+    #[test]
+    fn a_map_stops_moves_into_walls_and_blocks_links() {
+        use clamp_domain::world::Polygon;
+        // A wall between r0 (0, 3) and the anchor, and east of r1 (3, 5).
+        let map = Workspace {
+            boundary: None,
+            obstacles: vec![
+                Polygon::rectangle(Vector2::new(-1.0, 1.4), Vector2::new(1.0, 1.6)).unwrap(),
+                Polygon::rectangle(Vector2::new(3.4, 4.0), Vector2::new(3.6, 6.0)).unwrap(),
+            ],
+        };
+        let mut w = world(1).in_map(map);
+        // r0–A blocked by the wall; r0–r1 still present.
+        assert_eq!(w.present_links(), vec![(0, 1)]);
+        let before = w.robot_positions()[1];
+        w.step(&[Vector2::zeros(), Vector2::new(2.0, 0.0), Vector2::zeros()]);
+        assert_eq!(w.robot_positions()[1], before, "stopped by the wall");
     }
 }

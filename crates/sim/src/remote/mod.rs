@@ -6,9 +6,9 @@ use std::time::Duration;
 
 use tonic::transport::{Channel, Endpoint};
 
-use clamp_api::convert::client::{plan_from_response, plan_request};
+use clamp_api::convert::client::{plan_from_response, plan_request_in};
 use clamp_api::pb::planner_service_client::PlannerServiceClient;
-use clamp_domain::planner::{Plan, PlanOptions, PlanningProblem};
+use clamp_domain::planner::{Plan, PlanOptions, PlanWorld, PlanningProblem};
 
 use crate::{BackendError, PlannerBackend};
 
@@ -159,7 +159,16 @@ impl PlannerBackend for RemotePlanner {
         problem: &PlanningProblem,
         options: &PlanOptions,
     ) -> Result<Plan, BackendError> {
-        let message = plan_request(problem, options)
+        self.plan_in(problem, &PlanWorld::default(), options)
+    }
+
+    fn plan_in(
+        &mut self,
+        problem: &PlanningProblem,
+        world: &PlanWorld,
+        options: &PlanOptions,
+    ) -> Result<Plan, BackendError> {
+        let message = plan_request_in(problem, world, options)
             .map_err(|error| BackendError::Remote(error.to_string()))?;
         let started = std::time::Instant::now();
         let mut attempt = 1;
