@@ -33,8 +33,13 @@ impl Workspace {
     }
 
     /// A straight move from `from` to `to` is feasible: it stays inside the boundary, and
-    /// meets no obstacle (so its end point is outside every one).
+    /// meets no obstacle (so its end point is outside every one). Staying put (`from ==
+    /// to`) always is: it enters nothing, and a belief whose mean has drifted into a wall
+    /// (a simulated robot's, say) must still have a move.
     pub fn move_feasible(&self, from: Vector2<f64>, to: Vector2<f64>) -> bool {
+        if from == to {
+            return true;
+        }
         self.boundary
             .as_ref()
             .is_none_or(|b| b.contains_segment(from, to))
@@ -91,6 +96,11 @@ mod tests {
             "over the wall's end"
         );
         assert!(w.move_feasible(v(3.0, 4.0), v(3.0, 4.0)), "stay");
+        assert!(
+            w.move_feasible(v(4.5, 4.0), v(4.5, 4.0)),
+            "stay, even inside a wall"
+        );
+        assert_eq!(w.feasible_actions(v(4.5, 4.0), &actions), vec![4]);
         assert!(Workspace::default().move_feasible(v(-1e9, 0.0), v(1e9, 0.0)));
     }
 
