@@ -66,16 +66,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         finals.push((last, mean));
     }
     // Paired by seed: DISK − LINE_OF_SIGHT.
-    let paired = |pick: fn(&(Vec<f64>, Vec<f64>)) -> &Vec<f64>| {
-        let d: Vec<f64> = pick(&finals[0])
-            .iter()
-            .zip(pick(&finals[1]))
-            .map(|(a, b)| a - b)
-            .collect();
+    let paired = |disk: &[f64], sight: &[f64]| {
+        let d: Vec<f64> = disk.iter().zip(sight).map(|(a, b)| a - b).collect();
         mean_ci(&d)
     };
-    let (df, dfc) = paired(|p| &p.0);
-    let (dm, dmc) = paired(|p| &p.1);
+    let (df, dfc) = paired(&finals[0].0, &finals[1].0);
+    let (dm, dmc) = paired(&finals[0].1, &finals[1].1);
     println!(
         "| DISK − LINE_OF_SIGHT (paired by seed) | {df:+.4} ± {dfc:.4} | {dm:+.4} ± {dmc:.4} | |"
     );
