@@ -222,6 +222,39 @@ def test_custom_follower_actions_are_used(client):
         assert any(np.allclose(command.control, a) for a in actions)
 
 
+def test_a_wall_confines_a_follower_and_blocks_a_link(client):
+    from clamp_planner import LinkModel, Polygon, Workspace
+
+    def box(x0: float, y0: float, x1: float, y1: float) -> Polygon:
+        return Polygon([(x0, y0), (x1, y0), (x1, y1), (x0, y1)])
+
+    # Walls north, east and west of r2 (3, 5); one between the anchor and r1.
+    walls = [box(2.0, 5.5, 4.0, 5.7), box(3.5, 4.2, 3.7, 5.5), box(2.3, 4.2, 2.5, 5.5), box(-2.0, 1.4, 2.0, 1.6)]
+    plan = client.plan_followers(
+        table_one_team(workspace=Workspace(obstacles=walls), link_model=LinkModel.LINE_OF_SIGHT)
+    )
+    r2 = plan.controls()["r2"]
+    assert any(np.array_equal(r2, u) for u in (np.array([0.0, -1.0]), np.zeros(2)))
+    assert [c.feasible_actions for c in plan.commands] == [2, 5]
+    blocked = [l for l in plan.diagnostics.links if (l.node_a, l.node_b) == ("r1", "A")]
+    assert blocked[0].probability < 1e-3
+    # The same link predicted alone, with and without the wall.
+    link = dict(mean_a=(0.0, 3.0), covariance_a=0.3 * np.eye(2), control_a=(0.6, 0.8), motion_noise_a=Q, mean_b=(0.0, 0.0), range=5.0)
+    sight = client.predict_connectivity(**link, workspace=Workspace(obstacles=walls[3:]), link_model="line-of-sight")
+    disk = client.predict_connectivity(**link)
+    assert sight.probabilities[0] < 1e-3 < 0.9 < disk.probabilities[0]
+
+
+def test_a_self_intersecting_obstacle_is_invalid_argument_naming_it(client):
+    from clamp_planner import Polygon, Workspace
+
+    bow_tie = Polygon([(6.0, 6.0), (7.0, 7.0), (7.0, 6.0), (6.0, 7.0)])
+    with pytest.raises(PlannerError) as caught:
+        client.plan_followers(table_one_team(workspace=Workspace(obstacles=[bow_tie])))
+    assert caught.value.code is grpc.StatusCode.INVALID_ARGUMENT
+    assert caught.value.details == "workspace.obstacles[0]: not simple: edges 0 and 2 intersect"
+
+
 def test_nan_robot_mean_is_invalid_argument_with_the_field_path(client):
     team = table_one_team()
     robots = list(team.robots)
