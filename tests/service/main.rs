@@ -14,3 +14,4 @@ mod simulation_grpc;
 mod tls;
 mod transport_limits;
 mod validation_defects;
+mod world;

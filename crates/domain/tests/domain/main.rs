@@ -13,4 +13,5 @@ mod planner_degenerate_priors;
 mod planner_expected_cost;
 mod planner_plan;
 mod planner_state_table;
+mod planner_world;
 mod support;

@@ -110,6 +110,8 @@ impl PlannerBackend for TieBrokenBaseline {
                 .zip(&joints[chosen])
                 .map(|(&i, &a)| (i, problem.follower_actions[a]))
                 .collect(),
+            // No workspace in the reproduction: every move is feasible.
+            feasible_actions: vec![problem.follower_actions.len(); followers.len()],
             expected_cost: cost,
             cost_lower: cost,
             cost_upper: cost,
