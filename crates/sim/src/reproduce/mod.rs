@@ -102,3 +102,28 @@ pub(crate) fn write_csv(
     })?;
     Ok(path.into())
 }
+
+/// Runs `run` twice into fresh directories and asserts that it writes the same files with
+/// the same bytes, none empty: a reproduction target is a pure function of its seeds.
+#[cfg(test)]
+pub(crate) fn assert_rewritten_bit_for_bit(
+    tag: &str,
+    run: impl Fn(&Path) -> Result<Vec<PathBuf>, ReproduceError>,
+) {
+    let dir = std::env::temp_dir().join(format!("clamp-{tag}-{}", std::process::id()));
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    std::fs::create_dir_all(&a).unwrap();
+    std::fs::create_dir_all(&b).unwrap();
+    let files = run(&a).unwrap();
+    run(&b).unwrap();
+    for file in files {
+        let name = file.file_name().unwrap();
+        let (x, y) = (
+            std::fs::read(&file).unwrap(),
+            std::fs::read(b.join(name)).unwrap(),
+        );
+        assert!(!x.is_empty());
+        assert_eq!(x, y, "{name:?} differs between runs");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -409,27 +409,12 @@ mod tests {
 
     #[test]
     fn quick_sweep_is_rewritten_bit_for_bit() {
-        let dir = std::env::temp_dir().join(format!("clamp-sweep-{}", std::process::id()));
         let config = SweepConfig {
             trials: 2,
             steps: 2,
             seed_sets: 2,
             resamples: 50,
         };
-        let (a, b) = (dir.join("a"), dir.join("b"));
-        std::fs::create_dir_all(&a).unwrap();
-        std::fs::create_dir_all(&b).unwrap();
-        let files = run(&a, &config).unwrap();
-        run(&b, &config).unwrap();
-        for file in files {
-            let name = file.file_name().unwrap();
-            let (x, y) = (
-                std::fs::read(&file).unwrap(),
-                std::fs::read(b.join(name)).unwrap(),
-            );
-            assert!(!x.is_empty());
-            assert_eq!(x, y, "{name:?} differs between runs");
-        }
-        std::fs::remove_dir_all(&dir).unwrap();
+        crate::reproduce::assert_rewritten_bit_for_bit("sweep", |dir| run(dir, &config));
     }
 }

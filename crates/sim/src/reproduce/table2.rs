@@ -740,25 +740,10 @@ mod tests {
 
     #[test]
     fn quick_table_is_rewritten_bit_for_bit() {
-        let dir = std::env::temp_dir().join(format!("clamp-table2-{}", std::process::id()));
         let config = Config {
             trials: 2,
             steps: 3,
         };
-        let (a, b) = (dir.join("a"), dir.join("b"));
-        std::fs::create_dir_all(&a).unwrap();
-        std::fs::create_dir_all(&b).unwrap();
-        let files = run(&a, &config).unwrap();
-        run(&b, &config).unwrap();
-        for file in files {
-            let name = file.file_name().unwrap();
-            let (x, y) = (
-                std::fs::read(&file).unwrap(),
-                std::fs::read(b.join(name)).unwrap(),
-            );
-            assert!(!x.is_empty());
-            assert_eq!(x, y, "{name:?} differs between runs");
-        }
-        std::fs::remove_dir_all(&dir).unwrap();
+        crate::reproduce::assert_rewritten_bit_for_bit("table2", |dir| run(dir, &config));
     }
 }
