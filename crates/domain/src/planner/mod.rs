@@ -1,4 +1,5 @@
-//! CLAMP-LF planning: the one-step MDP (OS-MDP, eqs. 18–20) and the A-optimality baseline.
+//! CLAMP-LF planning: the one-step MDP (OS-MDP, eqs. 18–20), the A-optimality baseline, and
+//! the H-step look-ahead over the same model.
 //!
 //! Layered bottom to top; a module imports only from the layers below it:
 //!
@@ -13,12 +14,15 @@
 //!    and bound) and `state_table` (one table of every state's cost shared by all joint
 //!    actions, linear model);
 //! 4. `search`: the argmin over joint actions, exhaustive or by coordinate descent;
-//! 5. `plan`: the whole plan.
+//! 5. `plan`: the whole plan;
+//! 6. `horizon`: H steps ahead, expectimax over link states with `plan`'s kernels at every
+//!    step and its expectation at the last (issue 26).
 //!
 //! Decisions are written down in `docs/planner.md`.
 
 mod bound_tree;
 mod cost;
+mod horizon;
 mod kalman;
 mod links;
 mod outcome;
@@ -30,6 +34,7 @@ mod state_walk;
 mod states;
 
 pub use cost::PredictedPrior;
+pub use horizon::{HorizonOptions, HorizonPlan, plan_horizon, plan_horizon_in};
 pub use links::{LinkOutcome, LinkPredictor, LinkSpec, possible_links};
 pub use outcome::{CostEstimate, Plan, PlanError, PlannedLink};
 pub use plan::{evaluate_joint, evaluate_joint_below, plan, plan_in};

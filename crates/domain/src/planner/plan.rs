@@ -48,25 +48,14 @@ pub fn plan_in(
     let stop_at = options
         .planning_time
         .and_then(|budget| Instant::now().checked_add(budget));
-    validate(problem, world)?;
+    let Prepared {
+        followers,
+        lists,
+        radix,
+        ranges,
+    } = prepare(problem, world)?;
     cancel.check()?;
     let team = &problem.team;
-    let per_follower = world.follower_actions(problem);
-    for (robot, feasible) in &per_follower {
-        if feasible.is_empty() {
-            return Err(if world.candidate_actions(problem, *robot).is_empty() {
-                PlanError::NoActions
-            } else {
-                PlanError::NoFeasibleAction { robot: *robot }
-            });
-        }
-    }
-    let followers: Vec<usize> = per_follower.iter().map(|(i, _)| *i).collect();
-    let lists: Vec<Vec<Vector2<f64>>> = per_follower.into_iter().map(|(_, l)| l).collect();
-    let radix: Vec<usize> = lists.iter().map(Vec::len).collect();
-    let ranges: Vec<f64> = (0..team.robot_count() + team.anchors.len())
-        .map(|node| world.node_range(problem, node))
-        .collect();
     let sight = sight(world);
     let prior = PredictedPrior::new(crate::ekf::predicted_covariance(team), team.leaders());
     let state_options = StateOptions {
@@ -81,10 +70,7 @@ pub fn plan_in(
         screen: true,
         ..state_options
     };
-    let method = match options.policy {
-        Policy::ExpectedCost => options.method,
-        Policy::MeanDistance => Method::MeanDistance,
-    };
+    let method = method(options);
     let mut predictor = LinkPredictor::in_world(
         team,
         problem.model,
@@ -231,12 +217,59 @@ pub fn plan_in(
     Ok(plan)
 }
 
+/// What every plan of a problem starts from: its followers (robot order), each one's
+/// feasible moves and their counts, and every node's range (robots, then anchors).
+pub(super) struct Prepared {
+    pub followers: Vec<usize>,
+    pub lists: Vec<Vec<Vector2<f64>>>,
+    pub radix: Vec<usize>,
+    pub ranges: Vec<f64>,
+}
+
+/// Validates `problem` in `world` and gathers what [`plan_in`] and the H-step planner start
+/// from; a follower without a feasible move is [`PlanError::NoFeasibleAction`].
+pub(super) fn prepare(problem: &PlanningProblem, world: &PlanWorld) -> Result<Prepared, PlanError> {
+    validate(problem, world)?;
+    let team = &problem.team;
+    let per_follower = world.follower_actions(problem);
+    for (robot, feasible) in &per_follower {
+        if feasible.is_empty() {
+            return Err(if world.candidate_actions(problem, *robot).is_empty() {
+                PlanError::NoActions
+            } else {
+                PlanError::NoFeasibleAction { robot: *robot }
+            });
+        }
+    }
+    let followers: Vec<usize> = per_follower.iter().map(|(i, _)| *i).collect();
+    let lists: Vec<Vec<Vector2<f64>>> = per_follower.into_iter().map(|(_, l)| l).collect();
+    let radix: Vec<usize> = lists.iter().map(Vec::len).collect();
+    let ranges: Vec<f64> = (0..team.robot_count() + team.anchors.len())
+        .map(|node| world.node_range(problem, node))
+        .collect();
+    Ok(Prepared {
+        followers,
+        lists,
+        radix,
+        ranges,
+    })
+}
+
+/// The link prediction `options` ask for: theirs under [`Policy::ExpectedCost`], the
+/// predicted mean distances under the baseline's.
+pub(super) fn method(options: &PlanOptions) -> Method {
+    match options.policy {
+        Policy::ExpectedCost => options.method,
+        Policy::MeanDistance => Method::MeanDistance,
+    }
+}
+
 /// The table of every link state's cost, when it is shared by all joint actions (a linear
 /// measurement model, `state_table.rs`) and pays for itself: its 2^L states cost about as
 /// much as screening a few tens of joint actions one by one, so it is built when the
 /// search evaluates at least 2^L / 8 of them (the paper team: 64 states, 25 actions), and
 /// only when 2^L is within the caller's state budget.
-fn shared_state_table(
+pub(super) fn shared_state_table(
     problem: &PlanningProblem,
     options: &PlanOptions,
     prior: &PredictedPrior,
@@ -322,7 +355,7 @@ fn baseline_descent(
 }
 
 /// The workspace whose obstacles block links, under line of sight with obstacles.
-fn sight(world: &PlanWorld) -> Option<&Workspace> {
+pub(super) fn sight(world: &PlanWorld) -> Option<&Workspace> {
     (world.link_model == LinkModel::LineOfSight && !world.workspace.obstacles.is_empty())
         .then_some(&world.workspace)
 }

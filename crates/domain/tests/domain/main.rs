@@ -11,6 +11,7 @@ mod link_series_finite;
 mod planner_bound_tree;
 mod planner_degenerate_priors;
 mod planner_expected_cost;
+mod planner_horizon;
 mod planner_plan;
 mod planner_state_table;
 mod planner_world;

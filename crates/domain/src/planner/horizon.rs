@@ -1,0 +1,617 @@
+//! [`plan_horizon`]: the followers' first joint action of least expected cost over H steps,
+//! by expectimax over link states (issue 26; the OS-MDP of eqs. 18–20 is its H = 1).
+//!
+//! Semantics. Step t = 0, …, H − 1 from a belief b_t (mean μ, covariance P):
+//!
+//! 1. the followers take a joint action a_t, the leaders their step-t control
+//!    (`leader_controls[t]`), and the belief is predicted as the one-step planner does:
+//!    μ⁺ = μ + u, P⁺ = P + blockdiag(Qᵢ) (eq. 21);
+//! 2. the link state s_t is random: every link independent given b_t and a_t, with the
+//!    probability the [`LinkPredictor`] computes from the belief before the move (eqs. 18,
+//!    20), exactly as in [`crate::planner::plan`];
+//! 3. the belief is updated with s_t's measurements: P ← (P⁺⁻¹ + Σ_{l ∈ s_t} Hₗᵀ Rₗ⁻¹ Hₗ)⁻¹
+//!    (eq. 19, the EKF covariance update, Jacobians at μ⁺). **Decision:** the means stay at
+//!    their predicted values μ⁺. The measured values are unknown at planning time and their
+//!    expected innovation is zero; carrying the means along the mean path is the certainty-
+//!    equivalent choice (it ignores how the spread of the future means would change the next
+//!    links' probabilities and, for range links, their Jacobians);
+//! 4. the next joint action is chosen optimally for that belief.
+//!
+//! The value is V_H(b) = tr_L(P) (the leaders' block, the cost of eq. 19) and
+//! V_t(b) = min_a Σ_s p(s | b, a) V_{t+1}(update(b, a, s)): for H = 1 exactly eq. 20. The last
+//! step, V_{H−1}, is the one-step planner's expectation itself (`states.rs` or the shared
+//! state table, with its ε-fixing of links and its rigorous interval); the steps before it
+//! enumerate link states here.
+//!
+//! Pruning and bounds. A link state whose probability is below
+//! [`HorizonOptions::prune_below`] is not expanded (every state below a prefix of the link
+//! enumeration whose mass is below it: each of them is lighter still); its mass m enters the
+//! interval as [m·V_floor, m·V_ceiling], rigorous because the covariance recursion is monotone
+//! in the PSD order (a measurement only adds information; P ⪯ P' stays ordered through a
+//! prediction and a Kalman update):
+//!
+//! - V_ceiling = tr_L(P⁺) + k·Σ_{leaders} tr Qᵢ, no link ever measured again (k steps left);
+//! - V_floor = tr_L of P⁺ updated with every link of this step that has p > 0, then k times
+//!   predicted and updated with every possible link of the team, a range link replaced by a
+//!   relative-position link of noise σ²I (its information uuᵀ/σ² ⪯ I/σ²), whatever the
+//!   future actions, probabilities and means.
+//!
+//! Each node's value is an interval [min_a lower_a, min_a upper_a] around the chosen action's
+//! estimate; the answer is the chosen first action with its own interval, exact when no state
+//! was pruned and every value below it was exact (a node's minimum is exact when its chosen
+//! action's value is and every other action's is exact or bounded below by the chosen one's
+//! upper bound: an ε-fixed link of a losing action does not make the minimum inexact). With
+//! [`HorizonOptions::branch_and_bound`], an action whose floor is beyond (the tie tolerance)
+//! the least upper bound found so far at its node is skipped: it cannot be optimal.
+//!
+//! Actions at every step: every follower's moves feasible from its (predicted) mean, all
+//! joint actions, in lexicographic order; ties go to the first (`TieBreak::First`, whatever
+//! `PlanOptions::tie_break`). A node with more joint actions than `PlanOptions::action_budget`
+//! is an [`PlanError::InvalidProblem`]: the H-step search is exhaustive only.
+//! `PlanOptions::planning_time` is not honoured; `cancel` is checked per joint action and per
+//! link state.
+
+use nalgebra::{DMatrix, Matrix2, Vector2};
+
+use super::cost::PredictedPrior;
+use super::kalman::CovarianceUpdate;
+use super::links::{LinkPredictor, possible_links};
+use super::outcome::{CostEstimate, PlanError, beyond, ties, within};
+use super::plan::{self as one_step, Prepared};
+use super::problem::{PlanOptions, PlanWorld, PlanningProblem, StateOptions};
+use super::search::joint_count;
+use crate::belief::{Role, TeamBelief};
+use crate::cancel::Cancel;
+use crate::ekf;
+use crate::measurement::{LinkJacobian, MeasurementModel};
+
+/// Options of the H-step planner beyond [`PlanOptions`]; [`Default`]: exact (no pruning),
+/// branch and bound on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HorizonOptions {
+    /// Link states of a step before the last whose probability is below this are not expanded;
+    /// their mass is bounded (module docs). 0: every state of non-zero probability.
+    pub prune_below: f64,
+    /// Skip an action whose rigorous floor is beyond the best upper bound at its node.
+    pub branch_and_bound: bool,
+}
+
+impl Default for HorizonOptions {
+    fn default() -> Self {
+        Self {
+            prune_below: 0.0,
+            branch_and_bound: true,
+        }
+    }
+}
+
+/// The H-step planner's answer and what it did to get it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HorizonPlan {
+    /// The first step's displacement per follower, in robot order.
+    pub follower_controls: Vec<(usize, Vector2<f64>)>,
+    /// H, the number of steps looked ahead.
+    pub horizon: usize,
+    /// Expected trace of the leaders' covariance after H steps, taking the first action and
+    /// then acting optimally (module docs).
+    pub expected_cost: f64,
+    /// Rigorous lower bound on that expected cost.
+    pub cost_lower: f64,
+    /// Rigorous upper bound on that expected cost.
+    pub cost_upper: f64,
+    /// No link state was pruned and every expectation below the first action was exact.
+    pub cost_exact: bool,
+    /// Beliefs whose actions were evaluated (the root included).
+    pub nodes_expanded: u64,
+    /// Link states enumerated before the last step, plus the last step's states (or bound-tree
+    /// nodes, or shared-table states).
+    pub link_states_evaluated: u64,
+    /// Joint actions evaluated, at every node (the skipped ones included).
+    pub actions_evaluated: u64,
+    /// Joint actions skipped by branch and bound (floor beyond the best upper bound).
+    pub actions_pruned: u64,
+}
+
+/// [`plan_horizon_in`] in the paper's world ([`PlanWorld::default`]).
+pub fn plan_horizon(
+    problem: &PlanningProblem,
+    leader_controls: &[Vec<Vector2<f64>>],
+    horizon: usize,
+    options: &PlanOptions,
+    horizon_options: &HorizonOptions,
+    cancel: &Cancel,
+) -> Result<HorizonPlan, PlanError> {
+    plan_horizon_in(
+        problem,
+        &PlanWorld::default(),
+        leader_controls,
+        horizon,
+        options,
+        horizon_options,
+        cancel,
+    )
+}
+
+/// The followers' first joint action over `horizon` ≥ 1 steps (module docs), in `world`.
+/// `leader_controls[t][k]` is the k-th leader's (robot order) move at step t, one list per
+/// step; it replaces the leaders' `control` in the problem's team (for H = 1 pass those to get
+/// [`crate::planner::plan_in`]'s answer).
+pub fn plan_horizon_in(
+    problem: &PlanningProblem,
+    world: &PlanWorld,
+    leader_controls: &[Vec<Vector2<f64>>],
+    horizon: usize,
+    options: &PlanOptions,
+    horizon_options: &HorizonOptions,
+    cancel: &Cancel,
+) -> Result<HorizonPlan, PlanError> {
+    let invalid = |m: &str| Err(PlanError::InvalidProblem(m.to_string()));
+    if horizon == 0 {
+        return invalid("horizon must be ≥ 1");
+    }
+    if leader_controls.len() != horizon {
+        return invalid("one list of leader controls per step of the horizon");
+    }
+    let leaders = problem.team.leaders().count();
+    if leader_controls.iter().any(|step| step.len() != leaders) {
+        return invalid("one control per leader at every step");
+    }
+    if leader_controls
+        .iter()
+        .flatten()
+        .any(|u| !u.iter().all(|v| v.is_finite()))
+    {
+        return invalid("non-finite leader control");
+    }
+    let prune_below = horizon_options.prune_below;
+    if !(prune_below.is_finite() && (0.0..1.0).contains(&prune_below)) {
+        return invalid("prune_below must be in [0, 1)");
+    }
+    let team = &problem.team;
+    let leader_noise: f64 = team
+        .robots
+        .iter()
+        .filter(|r| r.role == Role::Leader)
+        .map(|r| r.motion_noise.trace())
+        .sum();
+    let mut search = Search {
+        problem,
+        world,
+        leader_controls,
+        horizon,
+        options,
+        horizon_options,
+        state_options: StateOptions {
+            epsilon: options.epsilon,
+            delta: options.delta,
+            state_budget: options.state_budget,
+            screen: false,
+            stop_at: None,
+        },
+        cancel,
+        dominating: dominating_links(team.robot_count(), team.anchors.len(), &problem.model),
+        leader_noise,
+        counters: Counters::default(),
+    };
+    let root = search.node(with_controls(team.clone(), leader_controls, 0), 0)?;
+    Ok(HorizonPlan {
+        follower_controls: root.controls,
+        horizon,
+        expected_cost: root.chosen.expected,
+        cost_lower: root.chosen.lower,
+        cost_upper: root.chosen.upper,
+        cost_exact: root.chosen.exact,
+        nodes_expanded: search.counters.nodes,
+        link_states_evaluated: search.counters.states,
+        actions_evaluated: search.counters.actions,
+        actions_pruned: search.counters.pruned,
+    })
+}
+
+/// An expected cost with its rigorous interval.
+#[derive(Debug, Clone, Copy)]
+struct Value {
+    expected: f64,
+    lower: f64,
+    upper: f64,
+    exact: bool,
+}
+
+impl Value {
+    fn of(estimate: &CostEstimate) -> Self {
+        Self {
+            expected: estimate.expected,
+            lower: estimate.lower,
+            upper: estimate.upper,
+            exact: estimate.exact && !estimate.budget_exhausted,
+        }
+    }
+}
+
+/// A node's answer: its value V_t (an interval over its actions) and its chosen action.
+struct NodeValue {
+    value: Value,
+    chosen: Value,
+    controls: Vec<(usize, Vector2<f64>)>,
+}
+
+#[derive(Default)]
+struct Counters {
+    nodes: u64,
+    states: u64,
+    actions: u64,
+    pruned: u64,
+}
+
+struct Search<'a> {
+    problem: &'a PlanningProblem,
+    world: &'a PlanWorld,
+    leader_controls: &'a [Vec<Vector2<f64>>],
+    horizon: usize,
+    options: &'a PlanOptions,
+    horizon_options: &'a HorizonOptions,
+    state_options: StateOptions,
+    cancel: &'a Cancel,
+    /// Every possible link with at least its real information (the floor's future steps).
+    dominating: Vec<LinkJacobian>,
+    /// Σ over the leaders of tr Qᵢ: the ceiling's growth per step.
+    leader_noise: f64,
+    counters: Counters,
+}
+
+/// The link states of one joint action at a step before the last (what the enumeration needs).
+struct Branching<'b> {
+    /// The uncertain links (0 < p < 1), with their probabilities.
+    uncertain: &'b [(LinkJacobian, f64)],
+    /// The belief after the move, whose covariance each state replaces.
+    moved: &'b TeamBelief,
+    step: usize,
+}
+
+/// Sums over the expanded link states.
+#[derive(Default)]
+struct Sums {
+    weighted: f64,
+    lower: f64,
+    upper: f64,
+    explored: f64,
+    dropped: f64,
+    exact: bool,
+}
+
+impl Search<'_> {
+    /// V_t of `team` (its leaders' controls those of step `step`) and its chosen action.
+    fn node(&mut self, team: TeamBelief, step: usize) -> Result<NodeValue, PlanError> {
+        self.counters.nodes += 1;
+        let problem = PlanningProblem {
+            team,
+            range: self.problem.range,
+            model: self.problem.model,
+            follower_actions: self.problem.follower_actions.clone(),
+        };
+        let Prepared {
+            followers,
+            lists,
+            radix,
+            ranges,
+        } = one_step::prepare(&problem, self.world)?;
+        self.cancel.check()?;
+        if !joint_count(&radix).is_some_and(|total| total <= self.options.action_budget) {
+            return Err(PlanError::InvalidProblem(
+                "the H-step planner is exhaustive: more joint actions than the action budget"
+                    .to_string(),
+            ));
+        }
+        let team = &problem.team;
+        let prior = PredictedPrior::new(ekf::predicted_covariance(team), team.leaders());
+        let mut predictor = LinkPredictor::in_world(
+            team,
+            problem.model,
+            ranges,
+            one_step::method(self.options),
+            self.options.assume_independent,
+            lists.clone(),
+            one_step::sight(self.world),
+        );
+        let remaining = self.horizon - 1 - step;
+        let mut table = if remaining == 0 {
+            let sweep = radix.iter().sum();
+            one_step::shared_state_table(&problem, self.options, &prior, &predictor, sweep)
+        } else {
+            None
+        };
+        if let Some(table) = &table {
+            self.counters.states += table.states();
+        }
+        let mut evaluated: Vec<(Vec<usize>, Value)> = Vec::new();
+        let mut best_upper = f64::INFINITY;
+        let mut joint = vec![0; radix.len()];
+        loop {
+            self.cancel.check()?;
+            self.counters.actions += 1;
+            let bar = (self.horizon_options.branch_and_bound && best_upper.is_finite())
+                .then_some(best_upper);
+            let value = if remaining == 0 {
+                let estimate = match &mut table {
+                    Some(table) => {
+                        let probabilities = predictor.joint_probabilities(&joint, self.cancel)?;
+                        table.expected(probabilities, &self.state_options)
+                    }
+                    None => one_step::evaluate_joint_below(
+                        &mut predictor,
+                        &prior,
+                        &joint,
+                        &self.state_options,
+                        bar,
+                        self.cancel,
+                    )?,
+                };
+                if table.is_none() {
+                    self.counters.states += estimate.states_evaluated;
+                }
+                (!estimate.pruned).then(|| Value::of(&estimate))
+            } else {
+                self.expand(team, &mut predictor, &prior, &joint, step, bar)?
+            };
+            match value {
+                Some(value) => {
+                    best_upper = best_upper.min(value.upper);
+                    evaluated.push((joint.clone(), value));
+                }
+                None => self.counters.pruned += 1,
+            }
+            if !next_joint(&mut joint, &radix) {
+                break;
+            }
+        }
+        // The least expected cost, the first of those tied with it (as `search::choose`).
+        let min = evaluated
+            .iter()
+            .map(|(_, v)| v.expected)
+            .fold(f64::INFINITY, f64::min);
+        let (chosen_joint, chosen) = evaluated
+            .iter()
+            .find(|(_, v)| ties(v.expected, min))
+            .cloned()
+            .expect("the first joint action is never pruned (no bar yet)");
+        let value = Value {
+            expected: chosen.expected,
+            lower: evaluated
+                .iter()
+                .map(|(_, v)| v.lower)
+                .fold(f64::INFINITY, f64::min),
+            upper: evaluated
+                .iter()
+                .map(|(_, v)| v.upper)
+                .fold(f64::INFINITY, f64::min),
+            // The minimum is exact when the chosen action's value is and every other action
+            // is exact too or cannot be below it (its lower bound is at or above the chosen
+            // one's upper bound).
+            exact: chosen.exact
+                && evaluated
+                    .iter()
+                    .all(|(_, v)| v.exact || v.lower >= chosen.upper),
+        };
+        let controls = followers
+            .iter()
+            .zip(&chosen_joint)
+            .zip(&lists)
+            .map(|((&i, &a), list)| (i, list[a]))
+            .collect();
+        Ok(NodeValue {
+            value: Value {
+                expected: within(value.expected, value.lower, value.upper),
+                ..value
+            },
+            chosen,
+            controls,
+        })
+    }
+
+    /// Σ_s p(s | b, a) V_{t+1}(update(b, a, s)) for the joint action `joint` at a step
+    /// before the last, or `None` when its floor is beyond `bar` (branch and bound).
+    fn expand(
+        &mut self,
+        team: &TeamBelief,
+        predictor: &mut LinkPredictor<'_>,
+        prior: &PredictedPrior,
+        joint: &[usize],
+        step: usize,
+        bar: Option<f64>,
+    ) -> Result<Option<Value>, PlanError> {
+        let remaining = self.horizon - 1 - step;
+        let (jacobians, probabilities) = predictor.joint_outcomes(joint, self.cancel)?;
+        let mut certain = Vec::new();
+        let mut uncertain = Vec::new();
+        let mut possible = Vec::new();
+        for (jac, &p) in jacobians.iter().zip(probabilities) {
+            let p = crate::link::clamp_probability(p);
+            if jac.rows == 0 || p == 0.0 {
+                continue;
+            }
+            possible.push(*jac);
+            if p == 1.0 {
+                certain.push(*jac);
+            } else {
+                uncertain.push((*jac, p));
+            }
+        }
+        let floor = self.floor(&prior.covariance, &possible, remaining, &prior.leader_coords);
+        if let Some(bar) = bar
+            && beyond(floor, bar)
+        {
+            return Ok(None);
+        }
+        let ceiling =
+            prior.leader_trace(&prior.covariance) + remaining as f64 * self.leader_noise;
+        let mut moved = with_controls(team.clone(), self.leader_controls, step + 1);
+        for i in 0..team.robot_count() {
+            let u = predictor.control(i, joint);
+            moved.mean[2 * i] += u.x;
+            moved.mean[2 * i + 1] += u.y;
+        }
+        let mut start = prior.covariance.clone();
+        let mut update = CovarianceUpdate::new(start.nrows());
+        for jac in &certain {
+            update
+                .apply(&mut start, jac, 1.0)
+                .ok_or(PlanError::Numerical(ekf::EkfError::NotPositiveDefinite))?;
+        }
+        let branching = Branching {
+            uncertain: &uncertain,
+            moved: &moved,
+            step,
+        };
+        let mut sums = Sums {
+            exact: true,
+            ..Sums::default()
+        };
+        self.states(&branching, 0, start, 1.0, &mut update, &mut sums)?;
+        let lower = sums.lower + sums.dropped * floor;
+        let upper = sums.upper + sums.dropped * ceiling;
+        let (lower, upper) = (lower.min(upper), lower.max(upper));
+        let expected = if sums.explored > 0.0 {
+            within(sums.weighted / sums.explored, lower, upper)
+        } else {
+            0.5 * (lower + upper)
+        };
+        Ok(Some(Value {
+            expected,
+            lower,
+            upper,
+            exact: sums.exact && sums.dropped == 0.0,
+        }))
+    }
+
+    /// The states of the uncertain links `depth..` below a prefix of mass `mass` whose
+    /// covariance is `covariance`: each expanded one recurses into V_{t+1}; a prefix whose
+    /// mass is below the pruning threshold is dropped whole.
+    fn states(
+        &mut self,
+        branching: &Branching<'_>,
+        depth: usize,
+        covariance: DMatrix<f64>,
+        mass: f64,
+        update: &mut CovarianceUpdate,
+        sums: &mut Sums,
+    ) -> Result<(), PlanError> {
+        if mass < self.horizon_options.prune_below {
+            sums.dropped += mass;
+            return Ok(());
+        }
+        let Some(&(jac, p)) = branching.uncertain.get(depth) else {
+            self.cancel.check()?;
+            self.counters.states += 1;
+            let mut next = branching.moved.clone();
+            next.covariance = covariance;
+            let child = self.node(next, branching.step + 1)?.value;
+            sums.weighted += mass * child.expected;
+            sums.lower += mass * child.lower;
+            sums.upper += mass * child.upper;
+            sums.explored += mass;
+            sums.exact &= child.exact;
+            return Ok(());
+        };
+        // Present first, then absent (the order of `state_walk`).
+        let mut present = covariance.clone();
+        update
+            .apply(&mut present, &jac, 1.0)
+            .ok_or(PlanError::Numerical(ekf::EkfError::NotPositiveDefinite))?;
+        self.states(branching, depth + 1, present, mass * p, update, sums)?;
+        self.states(branching, depth + 1, covariance, mass * (1.0 - p), update, sums)
+    }
+
+    /// A lower bound on V_{t+1} of every state of this step: `prior` updated with every
+    /// `possible` link, then `remaining` steps of prediction and an update with every link of
+    /// the team at its dominating information (module docs). 0 on a numerical failure (every
+    /// cost is a trace of a covariance, ≥ 0).
+    fn floor(
+        &self,
+        prior: &DMatrix<f64>,
+        possible: &[LinkJacobian],
+        remaining: usize,
+        leader_coords: &[usize],
+    ) -> f64 {
+        let mut p = prior.clone();
+        let mut update = CovarianceUpdate::new(p.nrows());
+        let mut all = |p: &mut DMatrix<f64>, links: &[LinkJacobian]| {
+            links
+                .iter()
+                .all(|jac| update.apply(p, jac, 1.0).is_some())
+        };
+        if !all(&mut p, possible) {
+            return 0.0;
+        }
+        for _ in 0..remaining {
+            for (i, robot) in self.problem.team.robots.iter().enumerate() {
+                let mut view = p.fixed_view_mut::<2, 2>(2 * i, 2 * i);
+                view += robot.motion_noise;
+            }
+            if !all(&mut p, &self.dominating) {
+                return 0.0;
+            }
+        }
+        let trace: f64 = leader_coords.iter().map(|&c| p[(c, c)]).sum();
+        trace.max(0.0)
+    }
+}
+
+/// `team` with its leaders' controls those of step `step` (zero past the horizon's last step)
+/// and its followers' zero.
+fn with_controls(
+    mut team: TeamBelief,
+    leader_controls: &[Vec<Vector2<f64>>],
+    step: usize,
+) -> TeamBelief {
+    let mut leader = 0;
+    for robot in &mut team.robots {
+        robot.control = match robot.role {
+            Role::Leader => {
+                let u = leader_controls
+                    .get(step)
+                    .map_or_else(Vector2::zeros, |step| step[leader]);
+                leader += 1;
+                u
+            }
+            Role::Follower => Vector2::zeros(),
+        };
+    }
+    team
+}
+
+/// Every possible link of a team with at least the information a real one can carry: the
+/// relative-position links themselves (their Jacobian does not depend on the means), and for
+/// range links a relative-position link of noise σ²I (uuᵀ/σ² ⪯ I/σ² for a unit u).
+fn dominating_links(robots: usize, anchors: usize, model: &MeasurementModel) -> Vec<LinkJacobian> {
+    possible_links(robots, anchors)
+        .into_iter()
+        .map(|spec| {
+            let b = (spec.b < robots).then_some(spec.b);
+            match *model {
+                MeasurementModel::RelativePosition { .. } => {
+                    model.jacobian(spec.a, b, Vector2::zeros(), Vector2::zeros())
+                }
+                MeasurementModel::Range { noise_variance } => LinkJacobian {
+                    a: spec.a,
+                    b,
+                    rows: 2,
+                    coeff: Matrix2::identity(),
+                    noise: Matrix2::identity() * noise_variance,
+                },
+            }
+        })
+        .collect()
+}
+
+/// The next joint action in lexicographic order (the last follower fastest, as the one-step
+/// exhaustive search), or `false` after the last.
+fn next_joint(joint: &mut [usize], radix: &[usize]) -> bool {
+    for f in (0..joint.len()).rev() {
+        joint[f] += 1;
+        if joint[f] < radix[f] {
+            return true;
+        }
+        joint[f] = 0;
+    }
+    false
+}
