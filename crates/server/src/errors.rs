@@ -142,6 +142,17 @@ pub(crate) fn from_plan_error(
         // Conversion validates every field first, so what reaches here is the planner's own
         // numerical refusal (e.g. a singular predicted covariance): about the request as a whole.
         PlanError::InvalidProblem(reason) => ServiceError::invalid("request", reason),
+        // Looking ahead is exhaustive at every step: the team's joint actions against the
+        // request's action budget.
+        PlanError::TooManyJointActions {
+            joint_actions,
+            budget,
+        } => ServiceError::Request(RequestError::LimitExceeded {
+            path: "horizon".to_string(),
+            limit: "action_budget",
+            max: budget as u64,
+            got: joint_actions,
+        }),
         // The only numbers an update factors are the joint covariance and the noises; the
         // covariance is the one that can be singular to rounding.
         numerical @ PlanError::Numerical(_) => {

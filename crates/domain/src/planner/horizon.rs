@@ -47,16 +47,23 @@
 //! Actions at every step: every follower's moves feasible from its (predicted) mean, all
 //! joint actions, in lexicographic order; ties go to the first (`TieBreak::First`, whatever
 //! `PlanOptions::tie_break`). A node with more joint actions than `PlanOptions::action_budget`
-//! is an [`PlanError::InvalidProblem`]: the H-step search is exhaustive only.
-//! `PlanOptions::planning_time` is not honoured; `cancel` is checked per joint action and per
-//! link state.
+//! is [`PlanError::TooManyJointActions`]: the H-step search is exhaustive only.
+//!
+//! Planning time. Once `PlanOptions::planning_time` has passed, every link state not yet
+//! expanded is dropped as a pruned one is (its mass bounded by the floor and the ceiling), and
+//! a node evaluates no further joint action: its value's lower end becomes the least of its
+//! evaluated actions' and the node's own floor (every action's value is above it), so every
+//! interval stays rigorous. The root answers with the best first action evaluated so far
+//! (`HorizonPlan::budget_exhausted`). `cancel` is checked per joint action and per link state.
+
+use std::time::Instant;
 
 use nalgebra::{DMatrix, Matrix2, Vector2};
 
 use super::cost::PredictedPrior;
 use super::kalman::CovarianceUpdate;
 use super::links::{LinkPredictor, possible_links};
-use super::outcome::{CostEstimate, PlanError, beyond, ties, within};
+use super::outcome::{CostEstimate, PlanError, PlannedLink, beyond, ties, within};
 use super::plan::{self as one_step, Prepared};
 use super::problem::{PlanOptions, PlanWorld, PlanningProblem, StateOptions};
 use super::search::joint_count;
@@ -90,6 +97,10 @@ impl Default for HorizonOptions {
 pub struct HorizonPlan {
     /// The first step's displacement per follower, in robot order.
     pub follower_controls: Vec<(usize, Vector2<f64>)>,
+    /// Per follower (same order), how many of its candidate moves were feasible at the root.
+    pub feasible_actions: Vec<usize>,
+    /// Every possible link of the first step under the chosen first action.
+    pub links: Vec<PlannedLink>,
     /// H, the number of steps looked ahead.
     pub horizon: usize,
     /// Expected trace of the leaders' covariance after H steps, taking the first action and
@@ -110,6 +121,9 @@ pub struct HorizonPlan {
     pub actions_evaluated: u64,
     /// Joint actions skipped by branch and bound (floor beyond the best upper bound).
     pub actions_pruned: u64,
+    /// The planning-time budget ran out: the answer is the best first action evaluated so
+    /// far, its interval rigorous but wider (module docs).
+    pub budget_exhausted: bool,
 }
 
 /// [`plan_horizon_in`] in the paper's world ([`PlanWorld::default`]).
@@ -167,6 +181,9 @@ pub fn plan_horizon_in(
     if !(prune_below.is_finite() && (0.0..1.0).contains(&prune_below)) {
         return invalid("prune_below must be in [0, 1)");
     }
+    let stop_at = options
+        .planning_time
+        .and_then(|budget| Instant::now().checked_add(budget));
     let team = &problem.team;
     let leader_noise: f64 = team
         .robots
@@ -192,10 +209,15 @@ pub fn plan_horizon_in(
         dominating: dominating_links(team.robot_count(), team.anchors.len(), &problem.model),
         leader_noise,
         counters: Counters::default(),
+        stop_at,
+        out_of_time: false,
     };
     let root = search.node(with_controls(team.clone(), leader_controls, 0), 0)?;
+    let (feasible_actions, links) = root.root.unwrap_or_default();
     Ok(HorizonPlan {
         follower_controls: root.controls,
+        feasible_actions,
+        links,
         horizon,
         expected_cost: root.chosen.expected,
         cost_lower: root.chosen.lower,
@@ -205,6 +227,7 @@ pub fn plan_horizon_in(
         link_states_evaluated: search.counters.states,
         actions_evaluated: search.counters.actions,
         actions_pruned: search.counters.pruned,
+        budget_exhausted: search.out_of_time,
     })
 }
 
@@ -233,6 +256,8 @@ struct NodeValue {
     value: Value,
     chosen: Value,
     controls: Vec<(usize, Vector2<f64>)>,
+    /// At the root only: the feasible move counts and the chosen action's links.
+    root: Option<(Vec<usize>, Vec<PlannedLink>)>,
 }
 
 #[derive(Default)]
@@ -257,6 +282,10 @@ struct Search<'a> {
     /// Σ over the leaders of tr Qᵢ: the ceiling's growth per step.
     leader_noise: f64,
     counters: Counters,
+    /// When the planning-time budget runs out (module docs).
+    stop_at: Option<Instant>,
+    /// The budget has run out (latched: once out, every later check is too).
+    out_of_time: bool,
 }
 
 /// The link states of one joint action at a step before the last (what the enumeration needs).
@@ -296,11 +325,12 @@ impl Search<'_> {
             ranges,
         } = one_step::prepare(&problem, self.world)?;
         self.cancel.check()?;
-        if !joint_count(&radix).is_some_and(|total| total <= self.options.action_budget) {
-            return Err(PlanError::InvalidProblem(
-                "the H-step planner is exhaustive: more joint actions than the action budget"
-                    .to_string(),
-            ));
+        let total = joint_count(&radix);
+        if total.is_none_or(|total| total > self.options.action_budget) {
+            return Err(PlanError::TooManyJointActions {
+                joint_actions: total.map_or(u64::MAX, |t| t as u64),
+                budget: self.options.action_budget,
+            });
         }
         let team = &problem.team;
         let prior = PredictedPrior::new(ekf::predicted_covariance(team), team.leaders());
@@ -326,8 +356,13 @@ impl Search<'_> {
         let mut evaluated: Vec<(Vec<usize>, Value)> = Vec::new();
         let mut best_upper = f64::INFINITY;
         let mut joint = vec![0; radix.len()];
+        let mut complete = true;
         loop {
             self.cancel.check()?;
+            if !evaluated.is_empty() && self.expired() {
+                complete = false;
+                break;
+            }
             self.counters.actions += 1;
             let bar = (self.horizon_options.branch_and_bound && best_upper.is_finite())
                 .then_some(best_upper);
@@ -376,9 +411,11 @@ impl Search<'_> {
             .expect("the first joint action is never pruned (no bar yet)");
         let value = Value {
             expected: chosen.expected,
+            // An action not evaluated for want of time is bounded below by the node's floor.
             lower: evaluated
                 .iter()
                 .map(|(_, v)| v.lower)
+                .chain((!complete).then(|| self.node_floor(&prior, remaining)))
                 .fold(f64::INFINITY, f64::min),
             upper: evaluated
                 .iter()
@@ -387,7 +424,8 @@ impl Search<'_> {
             // The minimum is exact when the chosen action's value is and every other action
             // is exact too or cannot be below it (its lower bound is at or above the chosen
             // one's upper bound).
-            exact: chosen.exact
+            exact: complete
+                && chosen.exact
                 && evaluated
                     .iter()
                     .all(|(_, v)| v.exact || v.lower >= chosen.upper),
@@ -398,6 +436,12 @@ impl Search<'_> {
             .zip(&lists)
             .map(|((&i, &a), list)| (i, list[a]))
             .collect();
+        let root = (step == 0).then(|| {
+            (
+                radix.clone(),
+                one_step::planned_links(&mut predictor, &chosen_joint),
+            )
+        });
         Ok(NodeValue {
             value: Value {
                 expected: within(value.expected, value.lower, value.upper),
@@ -405,7 +449,31 @@ impl Search<'_> {
             },
             chosen,
             controls,
+            root,
         })
+    }
+
+    /// The planning-time budget has run out (checked once per link state and joint action:
+    /// a clock read is far cheaper than either).
+    fn expired(&mut self) -> bool {
+        if !self.out_of_time
+            && let Some(stop_at) = self.stop_at
+        {
+            self.out_of_time = Instant::now() >= stop_at;
+        }
+        self.out_of_time
+    }
+
+    /// A lower bound on every action's value at a node `remaining` steps before the last:
+    /// its predicted prior updated with every link at its dominating information at this
+    /// step and each later one.
+    fn node_floor(&self, prior: &PredictedPrior, remaining: usize) -> f64 {
+        self.floor(
+            &prior.covariance,
+            &self.dominating,
+            remaining,
+            &prior.leader_coords,
+        )
     }
 
     /// Σ_s p(s | b, a) V_{t+1}(update(b, a, s)) for the joint action `joint` at a step
@@ -436,14 +504,18 @@ impl Search<'_> {
                 uncertain.push((*jac, p));
             }
         }
-        let floor = self.floor(&prior.covariance, &possible, remaining, &prior.leader_coords);
+        let floor = self.floor(
+            &prior.covariance,
+            &possible,
+            remaining,
+            &prior.leader_coords,
+        );
         if let Some(bar) = bar
             && beyond(floor, bar)
         {
             return Ok(None);
         }
-        let ceiling =
-            prior.leader_trace(&prior.covariance) + remaining as f64 * self.leader_noise;
+        let ceiling = prior.leader_trace(&prior.covariance) + remaining as f64 * self.leader_noise;
         let mut moved = with_controls(team.clone(), self.leader_controls, step + 1);
         for i in 0..team.robot_count() {
             let u = predictor.control(i, joint);
@@ -495,7 +567,7 @@ impl Search<'_> {
         update: &mut CovarianceUpdate,
         sums: &mut Sums,
     ) -> Result<(), PlanError> {
-        if mass < self.horizon_options.prune_below {
+        if mass < self.horizon_options.prune_below || self.expired() {
             sums.dropped += mass;
             return Ok(());
         }
@@ -518,7 +590,14 @@ impl Search<'_> {
             .apply(&mut present, &jac, 1.0)
             .ok_or(PlanError::Numerical(ekf::EkfError::NotPositiveDefinite))?;
         self.states(branching, depth + 1, present, mass * p, update, sums)?;
-        self.states(branching, depth + 1, covariance, mass * (1.0 - p), update, sums)
+        self.states(
+            branching,
+            depth + 1,
+            covariance,
+            mass * (1.0 - p),
+            update,
+            sums,
+        )
     }
 
     /// A lower bound on V_{t+1} of every state of this step: `prior` updated with every
@@ -535,9 +614,7 @@ impl Search<'_> {
         let mut p = prior.clone();
         let mut update = CovarianceUpdate::new(p.nrows());
         let mut all = |p: &mut DMatrix<f64>, links: &[LinkJacobian]| {
-            links
-                .iter()
-                .all(|jac| update.apply(p, jac, 1.0).is_some())
+            links.iter().all(|jac| update.apply(p, jac, 1.0).is_some())
         };
         if !all(&mut p, possible) {
             return 0.0;

@@ -76,6 +76,17 @@ pub enum PlanError {
         /// The robot's index (request order).
         robot: usize,
     },
+    /// The H-step planner is exhaustive at every step, and a step has more joint actions than
+    /// `PlanOptions::action_budget`.
+    #[error(
+        "the H-step planner evaluates every joint action: {joint_actions} exceed the action budget of {budget}"
+    )]
+    TooManyJointActions {
+        /// The joint actions of the step (saturating at `u64::MAX`).
+        joint_actions: u64,
+        /// The action budget.
+        budget: usize,
+    },
     /// Sizes, values or noise of the problem are invalid; the message says which.
     #[error("invalid problem: {0}")]
     InvalidProblem(String),

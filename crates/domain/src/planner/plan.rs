@@ -173,18 +173,7 @@ pub fn plan_in(
         )?;
         states_evaluated += estimate.states_evaluated;
     }
-    let links = (0..predictor.links().len())
-        .map(|l| {
-            let spec = predictor.links()[l];
-            let outcome = predictor.outcome(l, &chosen);
-            PlannedLink {
-                a: spec.a,
-                b: spec.b,
-                probability: outcome.probability,
-                mean_distance: outcome.mean_distance,
-            }
-        })
-        .collect();
+    let links = planned_links(&mut predictor, &chosen);
     let plan = Plan {
         follower_controls: followers
             .iter()
@@ -215,6 +204,25 @@ pub fn plan_in(
         "planned"
     );
     Ok(plan)
+}
+
+/// Every possible link under the joint action `joint`, with its probability and mean distance.
+pub(super) fn planned_links(
+    predictor: &mut LinkPredictor<'_>,
+    joint: &[usize],
+) -> Vec<PlannedLink> {
+    (0..predictor.links().len())
+        .map(|l| {
+            let spec = predictor.links()[l];
+            let outcome = predictor.outcome(l, joint);
+            PlannedLink {
+                a: spec.a,
+                b: spec.b,
+                probability: outcome.probability,
+                mean_distance: outcome.mean_distance,
+            }
+        })
+        .collect()
 }
 
 /// What every plan of a problem starts from: its followers (robot order), each one's

@@ -3,6 +3,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
+use std::time::Duration;
 
 use crate::support::{dense_h, team};
 use clamp_domain::belief::{Role, TeamBelief};
@@ -181,9 +182,8 @@ fn one_step_costs(problem: &PlanningProblem, t: &TeamBelief) -> Vec<f64> {
         .iter()
         .map(|joint| {
             let u = moves(t, actions, joint);
-            let mean: Vec<Vector2<f64>> = (0..t.robot_count())
-                .map(|i| t.position(i) + u[i])
-                .collect();
+            let mean: Vec<Vector2<f64>> =
+                (0..t.robot_count()).map(|i| t.position(i) + u[i]).collect();
             let links = links_at(t, &problem.model, &mean);
             let probabilities = predictor
                 .joint_outcomes(joint, &Cancel::never())
@@ -222,9 +222,8 @@ fn two_step_costs(problem: &PlanningProblem, second: Vector2<f64>) -> Vec<f64> {
         .iter()
         .map(|joint| {
             let u = moves(t, actions, joint);
-            let mean: Vec<Vector2<f64>> = (0..t.robot_count())
-                .map(|i| t.position(i) + u[i])
-                .collect();
+            let mean: Vec<Vector2<f64>> =
+                (0..t.robot_count()).map(|i| t.position(i) + u[i]).collect();
             let links = links_at(t, &problem.model, &mean);
             let probabilities = predictor
                 .joint_outcomes(joint, &Cancel::never())
@@ -238,9 +237,9 @@ fn two_step_costs(problem: &PlanningProblem, second: Vector2<f64>) -> Vec<f64> {
                     continue;
                 }
                 let mut next = t.clone();
-                for i in 0..t.robot_count() {
-                    next.mean[2 * i] = mean[i].x;
-                    next.mean[2 * i + 1] = mean[i].y;
+                for (i, m) in mean.iter().enumerate() {
+                    next.mean[2 * i] = m.x;
+                    next.mean[2 * i + 1] = m.y;
                     if next.robots[i].role == Role::Leader {
                         next.robots[i].control = second;
                     }
@@ -353,9 +352,15 @@ fn h1_is_the_one_step_plan() {
             .unwrap();
             assert_eq!(h.follower_controls, one.follower_controls);
             assert_eq!(h.expected_cost, one.expected_cost);
-            assert_eq!((h.cost_lower, h.cost_upper), (one.cost_lower, one.cost_upper));
+            assert_eq!(
+                (h.cost_lower, h.cost_upper),
+                (one.cost_lower, one.cost_upper)
+            );
             assert_eq!(h.cost_exact, one.cost_exact);
             assert_eq!(h.nodes_expanded, 1);
+            assert_eq!(h.feasible_actions, one.feasible_actions);
+            assert_eq!(h.links, one.links);
+            assert!(!h.budget_exhausted);
         }
     }
 }
@@ -451,7 +456,10 @@ fn the_same_inputs_give_the_same_plan() {
     let first = run();
     let second = run();
     assert_eq!(first, second);
-    assert_eq!(first.expected_cost.to_bits(), second.expected_cost.to_bits());
+    assert_eq!(
+        first.expected_cost.to_bits(),
+        second.expected_cost.to_bits()
+    );
     assert!(first.nodes_expanded > 1 && first.link_states_evaluated > 0);
 }
 
@@ -506,5 +514,72 @@ fn a_cancelled_horizon_plan_stops() {
     assert!(
         matches!(result, Err(PlanError::Interrupted(Interrupted::Cancelled))),
         "{result:?}"
+    );
+}
+
+#[test]
+fn a_spent_planning_time_answers_a_rigorous_interval() {
+    // H = 3 on the paper team takes seconds exactly; a zero budget stops after the first
+    // root action and bounds every state it did not expand.
+    let problem = paper_problem(linear());
+    let steps = leader_steps(&problem, 2);
+    let exact = plan_horizon(
+        &problem,
+        &steps,
+        2,
+        &exact_options(),
+        &HorizonOptions::default(),
+        &Cancel::never(),
+    )
+    .unwrap();
+    assert!(!exact.budget_exhausted);
+    let costs = two_step_costs(&problem, steps[1][0]);
+    for budget in [Duration::ZERO, Duration::from_micros(200)] {
+        let cut = plan_horizon(
+            &problem,
+            &steps,
+            2,
+            &PlanOptions {
+                planning_time: Some(budget),
+                ..exact_options()
+            },
+            &HorizonOptions::default(),
+            &Cancel::never(),
+        )
+        .unwrap();
+        assert!(cut.budget_exhausted, "{budget:?}: {cut:?}");
+        assert!(!cut.cost_exact);
+        assert!(cut.actions_evaluated < exact.actions_evaluated);
+        let truth = costs[index_of(&problem, &cut.follower_controls)];
+        assert!(
+            cut.cost_lower <= truth * (1.0 + 1e-12) && truth <= cut.cost_upper * (1.0 + 1e-12),
+            "{budget:?}: {truth} outside [{}, {}]",
+            cut.cost_lower,
+            cut.cost_upper
+        );
+    }
+}
+
+#[test]
+fn a_team_over_the_action_budget_is_refused() {
+    let problem = paper_problem(linear());
+    let options = PlanOptions {
+        action_budget: 24,
+        ..PlanOptions::default()
+    };
+    let result = plan_horizon(
+        &problem,
+        &leader_steps(&problem, 2),
+        2,
+        &options,
+        &HorizonOptions::default(),
+        &Cancel::never(),
+    );
+    assert_eq!(
+        result,
+        Err(PlanError::TooManyJointActions {
+            joint_actions: 25,
+            budget: 24
+        })
     );
 }
