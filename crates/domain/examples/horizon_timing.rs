@@ -79,13 +79,13 @@ fn main() {
         println!(
             "| {horizon} | {prune_below:e} | {ms:.3} | {} | {} | {} ({}) | {} | {:.9} | [{:.9}, {:.9}] | {} |",
             p.nodes_expanded,
-            p.link_states_evaluated,
-            p.actions_evaluated,
+            p.plan.states_evaluated,
+            p.plan.actions_evaluated,
             p.actions_pruned,
-            p.cost_exact,
-            p.expected_cost,
-            p.cost_lower,
-            p.cost_upper,
+            p.plan.cost_exact,
+            p.plan.expected_cost,
+            p.plan.cost_lower,
+            p.plan.cost_upper,
             moves.join(", ")
         );
     }

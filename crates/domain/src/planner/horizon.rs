@@ -63,7 +63,7 @@ use nalgebra::{DMatrix, Matrix2, Vector2};
 use super::cost::PredictedPrior;
 use super::kalman::CovarianceUpdate;
 use super::links::{LinkPredictor, possible_links};
-use super::outcome::{CostEstimate, PlanError, PlannedLink, beyond, ties, within};
+use super::outcome::{CostEstimate, Plan, PlanError, PlannedLink, beyond, ties, within};
 use super::plan::{self as one_step, Prepared};
 use super::problem::{PlanOptions, PlanWorld, PlanningProblem, StateOptions};
 use super::search::joint_count;
@@ -95,35 +95,20 @@ impl Default for HorizonOptions {
 /// The H-step planner's answer and what it did to get it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct HorizonPlan {
-    /// The first step's displacement per follower, in robot order.
-    pub follower_controls: Vec<(usize, Vector2<f64>)>,
-    /// Per follower (same order), how many of its candidate moves were feasible at the root.
-    pub feasible_actions: Vec<usize>,
-    /// Every possible link of the first step under the chosen first action.
-    pub links: Vec<PlannedLink>,
+    /// The first step as a [`Plan`]: the first joint action, its feasible move counts and
+    /// links, and, in its cost fields, the expected trace of the leaders' covariance after H
+    /// steps (taking that action, then acting optimally: module docs) with its rigorous
+    /// interval. `states_evaluated` counts link states at every step (the last step's as the
+    /// one-step planner counts them), `actions_evaluated` joint actions at every node, skipped
+    /// ones included; `tied_actions`, `unexplored_mass` and `uncertain_links` are the first
+    /// step's.
+    pub plan: Plan,
     /// H, the number of steps looked ahead.
     pub horizon: usize,
-    /// Expected trace of the leaders' covariance after H steps, taking the first action and
-    /// then acting optimally (module docs).
-    pub expected_cost: f64,
-    /// Rigorous lower bound on that expected cost.
-    pub cost_lower: f64,
-    /// Rigorous upper bound on that expected cost.
-    pub cost_upper: f64,
-    /// No link state was pruned and every expectation below the first action was exact.
-    pub cost_exact: bool,
     /// Beliefs whose actions were evaluated (the root included).
     pub nodes_expanded: u64,
-    /// Link states enumerated before the last step, plus the last step's states (or bound-tree
-    /// nodes, or shared-table states).
-    pub link_states_evaluated: u64,
-    /// Joint actions evaluated, at every node (the skipped ones included).
-    pub actions_evaluated: u64,
     /// Joint actions skipped by branch and bound (floor beyond the best upper bound).
     pub actions_pruned: u64,
-    /// The planning-time budget ran out: the answer is the best first action evaluated so
-    /// far, its interval rigorous but wider (module docs).
-    pub budget_exhausted: bool,
 }
 
 /// [`plan_horizon_in`] in the paper's world ([`PlanWorld::default`]).
@@ -213,21 +198,28 @@ pub fn plan_horizon_in(
         out_of_time: false,
     };
     let root = search.node(with_controls(team.clone(), leader_controls, 0), 0)?;
-    let (feasible_actions, links) = root.root.unwrap_or_default();
+    let first = root.root.unwrap_or_default();
+    let chosen = root.chosen;
     Ok(HorizonPlan {
-        follower_controls: root.controls,
-        feasible_actions,
-        links,
+        plan: Plan {
+            follower_controls: root.controls,
+            feasible_actions: first.feasible_actions,
+            expected_cost: chosen.expected,
+            cost_lower: chosen.lower,
+            cost_upper: chosen.upper,
+            cost_exact: chosen.exact,
+            actions_exhaustive: !search.out_of_time,
+            states_evaluated: search.counters.states,
+            actions_evaluated: search.counters.actions,
+            links: first.links,
+            tied_actions: first.tied_actions,
+            unexplored_mass: chosen.unexplored_mass,
+            uncertain_links: chosen.uncertain_links,
+            budget_exhausted: search.out_of_time,
+        },
         horizon,
-        expected_cost: root.chosen.expected,
-        cost_lower: root.chosen.lower,
-        cost_upper: root.chosen.upper,
-        cost_exact: root.chosen.exact,
         nodes_expanded: search.counters.nodes,
-        link_states_evaluated: search.counters.states,
-        actions_evaluated: search.counters.actions,
         actions_pruned: search.counters.pruned,
-        budget_exhausted: search.out_of_time,
     })
 }
 
@@ -238,6 +230,10 @@ struct Value {
     lower: f64,
     upper: f64,
     exact: bool,
+    /// This step's link-state mass not expanded (ε-fixed, pruned or out of time).
+    unexplored_mass: f64,
+    /// This step's links whose state was enumerated.
+    uncertain_links: u32,
 }
 
 impl Value {
@@ -247,6 +243,8 @@ impl Value {
             lower: estimate.lower,
             upper: estimate.upper,
             exact: estimate.exact && !estimate.budget_exhausted,
+            unexplored_mass: estimate.unexplored_mass,
+            uncertain_links: estimate.uncertain_links as u32,
         }
     }
 }
@@ -256,8 +254,16 @@ struct NodeValue {
     value: Value,
     chosen: Value,
     controls: Vec<(usize, Vector2<f64>)>,
-    /// At the root only: the feasible move counts and the chosen action's links.
-    root: Option<(Vec<usize>, Vec<PlannedLink>)>,
+    /// At the root only: what the first step's [`Plan`] reports beyond the value.
+    root: Option<FirstStep>,
+}
+
+/// The root's feasible move counts, the chosen action's links and the actions tied with it.
+#[derive(Default)]
+struct FirstStep {
+    feasible_actions: Vec<usize>,
+    links: Vec<PlannedLink>,
+    tied_actions: u32,
 }
 
 #[derive(Default)]
@@ -429,6 +435,7 @@ impl Search<'_> {
                 && evaluated
                     .iter()
                     .all(|(_, v)| v.exact || v.lower >= chosen.upper),
+            ..chosen
         };
         let controls = followers
             .iter()
@@ -436,11 +443,13 @@ impl Search<'_> {
             .zip(&lists)
             .map(|((&i, &a), list)| (i, list[a]))
             .collect();
-        let root = (step == 0).then(|| {
-            (
-                radix.clone(),
-                one_step::planned_links(&mut predictor, &chosen_joint),
-            )
+        let root = (step == 0).then(|| FirstStep {
+            feasible_actions: radix.clone(),
+            links: one_step::planned_links(&mut predictor, &chosen_joint),
+            tied_actions: evaluated
+                .iter()
+                .filter(|(_, v)| ties(v.expected, min))
+                .count() as u32,
         });
         Ok(NodeValue {
             value: Value {
@@ -552,6 +561,8 @@ impl Search<'_> {
             lower,
             upper,
             exact: sums.exact && sums.dropped == 0.0,
+            unexplored_mass: sums.dropped,
+            uncertain_links: uncertain.len() as u32,
         }))
     }
 

@@ -305,18 +305,22 @@ fn assert_matches_brute_force(problem: &PlanningProblem) {
         &Cancel::never(),
     )
     .unwrap();
-    assert_eq!(p.follower_controls, controls_of(problem, best), "{costs:?}");
-    assert!(
-        close(p.expected_cost, cost, 1e-9),
-        "{} vs brute force {cost}",
-        p.expected_cost
+    assert_eq!(
+        p.plan.follower_controls,
+        controls_of(problem, best),
+        "{costs:?}"
     );
-    assert!(p.cost_exact, "{p:?}");
-    assert!(p.cost_lower <= p.expected_cost && p.expected_cost <= p.cost_upper);
-    assert!(close(p.cost_lower, cost, 1e-9) && close(p.cost_upper, cost, 1e-9));
+    assert!(
+        close(p.plan.expected_cost, cost, 1e-9),
+        "{} vs brute force {cost}",
+        p.plan.expected_cost
+    );
+    assert!(p.plan.cost_exact, "{p:?}");
+    assert!(p.plan.cost_lower <= p.plan.expected_cost && p.plan.expected_cost <= p.plan.cost_upper);
+    assert!(close(p.plan.cost_lower, cost, 1e-9) && close(p.plan.cost_upper, cost, 1e-9));
     // The look-ahead is not the one-step answer in disguise: a different cost.
     let one = plan(problem, &exact_options(), &Cancel::never()).unwrap();
-    assert!(!close(one.expected_cost, p.expected_cost, 1e-6));
+    assert!(!close(one.expected_cost, p.plan.expected_cost, 1e-6));
 }
 
 #[test]
@@ -350,17 +354,19 @@ fn h1_is_the_one_step_plan() {
                 &Cancel::never(),
             )
             .unwrap();
-            assert_eq!(h.follower_controls, one.follower_controls);
-            assert_eq!(h.expected_cost, one.expected_cost);
+            assert_eq!(h.plan.follower_controls, one.follower_controls);
+            assert_eq!(h.plan.expected_cost, one.expected_cost);
             assert_eq!(
-                (h.cost_lower, h.cost_upper),
+                (h.plan.cost_lower, h.plan.cost_upper),
                 (one.cost_lower, one.cost_upper)
             );
-            assert_eq!(h.cost_exact, one.cost_exact);
+            assert_eq!(h.plan.cost_exact, one.cost_exact);
             assert_eq!(h.nodes_expanded, 1);
-            assert_eq!(h.feasible_actions, one.feasible_actions);
-            assert_eq!(h.links, one.links);
-            assert!(!h.budget_exhausted);
+            assert_eq!(h.plan.feasible_actions, one.feasible_actions);
+            assert_eq!(h.plan.links, one.links);
+            assert_eq!(h.plan.tied_actions, one.tied_actions);
+            assert_eq!(h.plan.uncertain_links, one.uncertain_links);
+            assert!(!h.plan.budget_exhausted);
         }
     }
 }
@@ -384,16 +390,20 @@ fn a_pruned_interval_contains_the_brute_force_value() {
             )
             .unwrap();
             // The brute force's value of the action the pruned search chose.
-            let truth = costs[index_of(&problem, &p.follower_controls)];
-            assert!(!p.cost_exact, "{prune_below}: {p:?}");
-            assert!(p.cost_upper > p.cost_lower, "{p:?}");
+            let truth = costs[index_of(&problem, &p.plan.follower_controls)];
+            assert!(!p.plan.cost_exact, "{prune_below}: {p:?}");
+            assert!(p.plan.cost_upper > p.plan.cost_lower, "{p:?}");
             assert!(
-                p.cost_lower <= truth * (1.0 + 1e-12) && truth <= p.cost_upper * (1.0 + 1e-12),
+                p.plan.cost_lower <= truth * (1.0 + 1e-12)
+                    && truth <= p.plan.cost_upper * (1.0 + 1e-12),
                 "{prune_below}: {truth} outside [{}, {}]",
-                p.cost_lower,
-                p.cost_upper
+                p.plan.cost_lower,
+                p.plan.cost_upper
             );
-            assert!(p.cost_lower <= p.expected_cost && p.expected_cost <= p.cost_upper);
+            assert!(
+                p.plan.cost_lower <= p.plan.expected_cost
+                    && p.plan.expected_cost <= p.plan.cost_upper
+            );
         }
     }
 }
@@ -420,17 +430,18 @@ fn h3_pruned_interval_contains_the_exact_h3_value() {
         .unwrap()
     };
     let exact = run(0.0);
-    assert!(exact.cost_exact, "{exact:?}");
+    assert!(exact.plan.cost_exact, "{exact:?}");
     let pruned = run(0.2);
-    assert!(!pruned.cost_exact);
+    assert!(!pruned.plan.cost_exact);
     assert!(pruned.nodes_expanded < exact.nodes_expanded);
-    assert_eq!(pruned.follower_controls, exact.follower_controls);
+    assert_eq!(pruned.plan.follower_controls, exact.plan.follower_controls);
     assert!(
-        pruned.cost_lower <= exact.expected_cost && exact.expected_cost <= pruned.cost_upper,
+        pruned.plan.cost_lower <= exact.plan.expected_cost
+            && exact.plan.expected_cost <= pruned.plan.cost_upper,
         "{} outside [{}, {}]",
-        exact.expected_cost,
-        pruned.cost_lower,
-        pruned.cost_upper
+        exact.plan.expected_cost,
+        pruned.plan.cost_lower,
+        pruned.plan.cost_upper
     );
 }
 
@@ -457,10 +468,10 @@ fn the_same_inputs_give_the_same_plan() {
     let second = run();
     assert_eq!(first, second);
     assert_eq!(
-        first.expected_cost.to_bits(),
-        second.expected_cost.to_bits()
+        first.plan.expected_cost.to_bits(),
+        second.plan.expected_cost.to_bits()
     );
-    assert!(first.nodes_expanded > 1 && first.link_states_evaluated > 0);
+    assert!(first.nodes_expanded > 1 && first.plan.states_evaluated > 0);
 }
 
 #[test]
@@ -532,7 +543,7 @@ fn a_spent_planning_time_answers_a_rigorous_interval() {
         &Cancel::never(),
     )
     .unwrap();
-    assert!(!exact.budget_exhausted);
+    assert!(!exact.plan.budget_exhausted);
     let costs = two_step_costs(&problem, steps[1][0]);
     for budget in [Duration::ZERO, Duration::from_micros(200)] {
         let cut = plan_horizon(
@@ -547,15 +558,16 @@ fn a_spent_planning_time_answers_a_rigorous_interval() {
             &Cancel::never(),
         )
         .unwrap();
-        assert!(cut.budget_exhausted, "{budget:?}: {cut:?}");
-        assert!(!cut.cost_exact);
-        assert!(cut.actions_evaluated < exact.actions_evaluated);
-        let truth = costs[index_of(&problem, &cut.follower_controls)];
+        assert!(cut.plan.budget_exhausted, "{budget:?}: {cut:?}");
+        assert!(!cut.plan.cost_exact);
+        assert!(cut.plan.actions_evaluated < exact.plan.actions_evaluated);
+        let truth = costs[index_of(&problem, &cut.plan.follower_controls)];
         assert!(
-            cut.cost_lower <= truth * (1.0 + 1e-12) && truth <= cut.cost_upper * (1.0 + 1e-12),
+            cut.plan.cost_lower <= truth * (1.0 + 1e-12)
+                && truth <= cut.plan.cost_upper * (1.0 + 1e-12),
             "{budget:?}: {truth} outside [{}, {}]",
-            cut.cost_lower,
-            cut.cost_upper
+            cut.plan.cost_lower,
+            cut.plan.cost_upper
         );
     }
 }
