@@ -72,6 +72,7 @@ fn main() {
             start.elapsed().as_secs_f64() * 1e3 / repeats as f64
         };
         let moves: Vec<String> = p
+            .plan
             .follower_controls
             .iter()
             .map(|(i, u)| format!("r{}: ({:+.0}, {:+.0})", i + 1, u.x, u.y))
