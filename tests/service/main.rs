@@ -6,6 +6,7 @@ mod columnar;
 mod common;
 mod connections;
 mod errors;
+mod horizon;
 mod load_generator;
 mod ops;
 mod planning_time;

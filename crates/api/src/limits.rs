@@ -51,6 +51,10 @@ pub struct Limits {
     /// INVALID_ARGUMENT naming the field).
     #[arg(long, env = "CLAMP_MAX_PLANNING_TIME", default_value = "10s", value_parser = humantime::parse_duration)]
     pub max_planning_time: Duration,
+    /// Largest `horizon` a PlanFollowers request may ask for (steps looked ahead; the work
+    /// grows as (joint actions × link states)^H).
+    #[arg(long, env = "CLAMP_MAX_HORIZON", default_value_t = Limits::DEFAULT.max_horizon)]
+    pub max_horizon: u32,
 }
 
 impl Limits {
@@ -72,6 +76,8 @@ impl Limits {
         max_obstacles: 256,
         max_message_bytes: 16 * 1024 * 1024,
         max_planning_time: Duration::from_secs(10),
+        // H = 4 on the paper team, pruned at 1e-3, is seconds; beyond, minutes.
+        max_horizon: 4,
     };
 }
 

@@ -251,7 +251,9 @@ fn plan_placement(request: &pb::PlanFollowersRequest) -> Placement {
         .and_then(|f| actions.checked_pow(f));
     // Own action lists or a workspace: the plain count above does not describe the plan.
     let plain = request.workspace.is_none() && request.robots.iter().all(|r| r.actions.is_empty());
+    // Looking ahead multiplies the work by (joint actions × link states) per extra step.
     let small = plain
+        && request.horizon <= 1
         && request.robots.len() + request.anchors.len() <= INLINE_MAX_PLAN_NODES
         && joint_actions.is_some_and(|j| j <= INLINE_MAX_JOINT_ACTIONS)
         && cheap_method(request.prediction_method);
@@ -431,6 +433,7 @@ impl pb::planner_service_server::PlannerService for PlannerService {
             rpc = RPC,
             robots = message.robots.len(),
             anchors = message.anchors.len(),
+            horizon = message.horizon,
             code = Empty,
             duration_ms = Empty
         );
@@ -439,9 +442,26 @@ impl pb::planner_service_server::PlannerService for PlannerService {
         let result = self
             .run(RPC, &extensions, placement, move |cancel| {
                 let input = convert::plan_input(&message, &limits)?;
-                let plan =
-                    planner::plan_in(&input.problem, &input.world, &input.options, cancel)
-                        .map_err(|e| errors::from_plan_error(e, Duration::ZERO, Duration::ZERO))?;
+                let failed = |e| errors::from_plan_error(e, Duration::ZERO, Duration::ZERO);
+                if input.horizon > 1 {
+                    let plan = planner::plan_horizon_in(
+                        &input.problem,
+                        &input.world,
+                        &input.leader_controls,
+                        input.horizon,
+                        &input.options,
+                        &input.horizon_options,
+                        cancel,
+                    )
+                    .map_err(failed)?;
+                    metrics::record_planner_work(
+                        plan.plan.states_evaluated,
+                        plan.plan.actions_evaluated,
+                    );
+                    return Ok(convert::horizon_response(&input.problem.team, &plan));
+                }
+                let plan = planner::plan_in(&input.problem, &input.world, &input.options, cancel)
+                    .map_err(failed)?;
                 metrics::record_planner_work(plan.states_evaluated, plan.actions_evaluated);
                 Ok(convert::plan_response(&input.problem.team, &plan))
             })

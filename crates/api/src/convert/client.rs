@@ -8,7 +8,8 @@ use clamp_domain::belief::{Role, TeamBelief};
 use clamp_domain::link::Method;
 use clamp_domain::measurement::MeasurementModel;
 use clamp_domain::planner::{
-    Plan, PlanOptions, PlanWorld, PlannedLink, PlanningProblem, Policy, TieBreak,
+    HorizonOptions, HorizonPlan, Plan, PlanOptions, PlanWorld, PlannedLink, PlanningProblem,
+    Policy, TieBreak,
 };
 use clamp_domain::world::{LinkModel, Polygon, Workspace};
 
@@ -87,6 +88,7 @@ pub fn plan_request_in(
                 mean: Some(vec2(team.position(i))),
                 motion_noise: Some(cov2(&r.motion_noise)),
                 control: Some(vec2(r.control)),
+                controls: Vec::new(),
                 actions: world
                     .robot_actions
                     .get(i)
@@ -168,6 +170,44 @@ pub fn plan_request_in(
         nanos: budget.subsec_nanos() as i32,
     });
     Ok(request)
+}
+
+/// The `PlanFollowers` request that looks `leader_controls.len()` steps ahead: each leader's
+/// move per step (`leader_controls[t][k]`, the k-th leader's at step t) as its `controls`,
+/// and the pruning of `horizon_options`. `branch_and_bound` is not carried: the service
+/// always bounds.
+pub fn plan_request_ahead(
+    problem: &PlanningProblem,
+    world: &PlanWorld,
+    options: &PlanOptions,
+    leader_controls: &[Vec<Vector2<f64>>],
+    horizon_options: &HorizonOptions,
+) -> Result<pb::PlanFollowersRequest, EncodeError> {
+    let mut request = plan_request_in(problem, world, options)?;
+    let horizon = leader_controls.len();
+    request.horizon = u32::try_from(horizon).unwrap_or(u32::MAX);
+    request.horizon_prune_probability = Some(horizon_options.prune_below);
+    let leaders = problem.team.robots.iter().enumerate();
+    for (k, (i, _)) in leaders.filter(|(_, r)| r.role == Role::Leader).enumerate() {
+        request.robots[i].controls = leader_controls
+            .iter()
+            .filter_map(|step| step.get(k).map(|&u| vec2(u)))
+            .collect();
+    }
+    Ok(request)
+}
+
+/// The H-step plan of a `PlanFollowers` response (its first step as [`plan_from_response`]).
+pub fn horizon_plan_from_response(
+    team: &TeamBelief,
+    response: &pb::PlanFollowersResponse,
+) -> Result<HorizonPlan, String> {
+    Ok(HorizonPlan {
+        plan: plan_from_response(team, response)?,
+        horizon: response.horizon as usize,
+        nodes_expanded: response.nodes_expanded,
+        actions_pruned: response.actions_pruned,
+    })
 }
 
 fn node_index(team: &TeamBelief, id: &str) -> Result<usize, String> {
@@ -305,7 +345,7 @@ pub fn columnar_links(links: &[pb::LinkQuery]) -> pb::LinkColumns {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::convert::{plan_input, plan_response};
+    use crate::convert::{horizon_response, plan_input, plan_response};
     use crate::limits::Limits;
     use clamp_domain::table1;
     use nalgebra::Matrix2;
@@ -442,6 +482,64 @@ mod tests {
         assert_eq!(
             plan_from_response(&problem.team, &response).unwrap(),
             wire_view(&plan)
+        );
+    }
+
+    /// A look-ahead request decodes to its leader controls per step and its pruning; its
+    /// response to the counters it encodes.
+    #[test]
+    fn a_horizon_round_trips() {
+        let problem = problem(true);
+        let steps = vec![
+            vec![Vector2::new(0.7, 0.7)],
+            vec![Vector2::new(0.5, -0.2)],
+            vec![Vector2::new(0.0, 1.0)],
+        ];
+        let horizon_options = HorizonOptions {
+            prune_below: 0.01,
+            ..HorizonOptions::default()
+        };
+        let options = PlanOptions::default();
+        let request = plan_request_ahead(
+            &problem,
+            &PlanWorld::default(),
+            &options,
+            &steps,
+            &horizon_options,
+        )
+        .unwrap();
+        let decoded = plan_input(&request, &Limits::default()).unwrap();
+        assert_eq!(decoded.horizon, 3);
+        assert_eq!(decoded.leader_controls, steps);
+        assert_eq!(decoded.horizon_options, horizon_options);
+        assert_eq!(decoded.problem.team.robots[0].control, steps[0][0]);
+        assert_eq!(decoded.options, options);
+
+        let plan = HorizonPlan {
+            plan: Plan {
+                follower_controls: vec![(1, Vector2::new(0.0, 1.0)), (2, Vector2::zeros())],
+                feasible_actions: vec![5, 5],
+                expected_cost: 0.2,
+                cost_lower: 0.19,
+                cost_upper: 0.21,
+                cost_exact: false,
+                actions_exhaustive: true,
+                states_evaluated: 700,
+                actions_evaluated: 2500,
+                links: vec![],
+                tied_actions: 1,
+                budget_exhausted: false,
+                unexplored_mass: 0.0,
+                uncertain_links: 0,
+            },
+            horizon: 3,
+            nodes_expanded: 90,
+            actions_pruned: 12,
+        };
+        let response = horizon_response(&problem.team, &plan);
+        assert_eq!(
+            horizon_plan_from_response(&problem.team, &response).unwrap(),
+            plan
         );
     }
 

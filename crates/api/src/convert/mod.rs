@@ -17,7 +17,8 @@ use clamp_domain::link::{
 };
 use clamp_domain::measurement::MeasurementModel;
 use clamp_domain::planner::{
-    self, Plan, PlanOptions, PlanWorld, PlanningProblem, Policy, TieBreak,
+    self, HorizonOptions, HorizonPlan, Plan, PlanOptions, PlanWorld, PlanningProblem, Policy,
+    TieBreak,
 };
 use clamp_domain::world::{LinkModel, Polygon, PolygonError, Workspace};
 
@@ -86,6 +87,13 @@ pub struct PlanInput {
     pub options: PlanOptions,
     /// The map, link model and per-robot actions and ranges (default: none of them).
     pub world: PlanWorld,
+    /// Steps looked ahead, ≥ 1 (1: the one-step planner).
+    pub horizon: usize,
+    /// Per step of the horizon, each leader's move (robot order); step 0's are also the
+    /// leaders' `control` in `problem`.
+    pub leader_controls: Vec<Vec<Vector2<f64>>>,
+    /// How the look-ahead prunes (used when `horizon` > 1).
+    pub horizon_options: HorizonOptions,
 }
 
 // ---------------------------------------------------------------- field paths
@@ -1046,6 +1054,13 @@ fn planning_time(
 /// Validates a PlanFollowers request.
 pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result<PlanInput> {
     limit(
+        Path::Root("horizon"),
+        "max_horizon",
+        limits.max_horizon as usize,
+        request.horizon as usize,
+    )?;
+    let horizon = (request.horizon as usize).max(1);
+    limit(
         Path::Root("robots"),
         "max_robots",
         limits.max_robots,
@@ -1069,6 +1084,7 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
     let mut mean = DVector::zeros(2 * request.robots.len());
     let mut robot_actions = Vec::with_capacity(request.robots.len());
     let mut robot_ranges = Vec::with_capacity(request.robots.len());
+    let mut leader_steps: Vec<Vec<Vector2<f64>>> = Vec::new();
     for (i, robot) in request.robots.iter().enumerate() {
         let robots_path = Path::Root("robots");
         let path = robots_path.index(i);
@@ -1081,7 +1097,28 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
             path.field("motion_noise"),
             robot.motion_noise.as_ref(),
         )?);
-        let control = optional_vec2(path.field("control"), robot.control.as_ref())?;
+        let mut control = optional_vec2(path.field("control"), robot.control.as_ref())?;
+        let controls_path = path.field("controls");
+        let steps = collect_n(robot.controls.len(), |t| {
+            vec2(controls_path.index(t), &robot.controls[t])
+        })?;
+        if role == Role::Leader {
+            if steps.is_empty() {
+                leader_steps.push(vec![control; horizon]);
+            } else if steps.len() == horizon {
+                control = steps[0];
+                leader_steps.push(steps);
+            } else {
+                return Err(invalid(
+                    controls_path,
+                    format!(
+                        "has {} entries; a leader's controls need one per step of the horizon \
+                         ({horizon}), or none for `control` at every step",
+                        steps.len()
+                    ),
+                ));
+            }
+        }
         let actions_path = path.field("actions");
         limit(
             actions_path,
@@ -1236,6 +1273,19 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
         tie_break,
         planning_time: planning_time(request.planning_time.as_ref(), limits)?,
     };
+    let horizon_options = HorizonOptions {
+        prune_below: unit_interval(
+            Path::Root("horizon_prune_probability"),
+            request.horizon_prune_probability,
+            HorizonOptions::for_horizon(horizon).prune_below,
+            1.0,
+        )?,
+        ..HorizonOptions::for_horizon(horizon)
+    };
+    // Step-major: leader_controls[t][k] is the k-th leader's move at step t.
+    let leader_controls = (0..horizon)
+        .map(|t| leader_steps.iter().map(|steps| steps[t]).collect())
+        .collect();
 
     Ok(PlanInput {
         problem: PlanningProblem {
@@ -1256,6 +1306,9 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
             robot_actions,
             robot_ranges,
         },
+        horizon,
+        leader_controls,
+        horizon_options,
     })
 }
 
@@ -1276,6 +1329,17 @@ fn node_id(team: &TeamBelief, index: usize) -> String {
         team.anchors
             .get(index - n)
             .map_or_else(|| format!("#{index}"), |a| a.id.clone())
+    }
+}
+
+/// Encodes an H-step plan: its first step as [`plan_response`] does, with the look-ahead's
+/// counters.
+pub fn horizon_response(team: &TeamBelief, plan: &HorizonPlan) -> pb::PlanFollowersResponse {
+    pb::PlanFollowersResponse {
+        horizon: u32::try_from(plan.horizon).unwrap_or(u32::MAX),
+        nodes_expanded: plan.nodes_expanded,
+        actions_pruned: plan.actions_pruned,
+        ..plan_response(team, &plan.plan)
     }
 }
 
@@ -1311,6 +1375,9 @@ pub fn plan_response(team: &TeamBelief, plan: &Plan) -> pb::PlanFollowersRespons
             .collect(),
         tied_actions: plan.tied_actions,
         budget_exhausted: plan.budget_exhausted,
+        horizon: 1,
+        nodes_expanded: 1,
+        actions_pruned: 0,
     }
 }
 

@@ -83,6 +83,18 @@ pub struct HorizonOptions {
     pub branch_and_bound: bool,
 }
 
+impl HorizonOptions {
+    /// The service's default for `horizon` steps: exact up to H = 2 (the paper team: 24 ms),
+    /// states below 1e-3 pruned beyond (H = 3: 0.35 s instead of 21 s, an interval 0.6 % wide,
+    /// the same first action; docs/planner.md).
+    pub fn for_horizon(horizon: usize) -> Self {
+        Self {
+            prune_below: if horizon <= 2 { 0.0 } else { 1e-3 },
+            ..Self::default()
+        }
+    }
+}
+
 impl Default for HorizonOptions {
     fn default() -> Self {
         Self {
