@@ -736,6 +736,7 @@ class Robot(_message.Message):
     CONTROL_FIELD_NUMBER: _builtins.int
     ACTIONS_FIELD_NUMBER: _builtins.int
     RANGE_FIELD_NUMBER: _builtins.int
+    CONTROLS_FIELD_NUMBER: _builtins.int
     id: _builtins.str
     """Unique among robots and anchors."""
     role: Global___Role.ValueType
@@ -761,6 +762,13 @@ class Robot(_message.Message):
         `follower_actions`. Ignored for leaders.
         """
 
+    @_builtins.property
+    def controls(self) -> _containers.RepeatedCompositeFieldContainer[Global___Vec2]:
+        """A leader's planned move at each step of the request's horizon (m), one per step; empty
+        means `control` at every step. When set it replaces `control` and must have exactly
+        `horizon` entries (1 for a horizon of 0 or 1). Ignored for followers.
+        """
+
     def __init__(
         self,
         *,
@@ -771,10 +779,11 @@ class Robot(_message.Message):
         control: Global___Vec2 | None = ...,
         actions: _abc.Iterable[Global___Vec2] | None = ...,
         range: _builtins.float | None = ...,
+        controls: _abc.Iterable[Global___Vec2] | None = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["_range", b"_range", "control", b"control", "mean", b"mean", "motion_noise", b"motion_noise", "range", b"range"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_range", b"_range", "actions", b"actions", "control", b"control", "id", b"id", "mean", b"mean", "motion_noise", b"motion_noise", "range", b"range", "role", b"role"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_range", b"_range", "actions", b"actions", "control", b"control", "controls", b"controls", "id", b"id", "mean", b"mean", "motion_noise", b"motion_noise", "range", b"range", "role", b"role"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__range: _TypeAlias = _typing.Literal["range"]  # noqa: Y015
     _WhichOneofArgType__range: _TypeAlias = _typing.Literal["_range", b"_range"]  # noqa: Y015
@@ -833,6 +842,8 @@ class PlanFollowersRequest(_message.Message):
     PLANNING_TIME_FIELD_NUMBER: _builtins.int
     WORKSPACE_FIELD_NUMBER: _builtins.int
     LINK_MODEL_FIELD_NUMBER: _builtins.int
+    HORIZON_FIELD_NUMBER: _builtins.int
+    HORIZON_PRUNE_PROBABILITY_FIELD_NUMBER: _builtins.int
     range: _builtins.float
     """Range rho (m), > 0."""
     measurement_model: Global___MeasurementModel.ValueType
@@ -867,6 +878,18 @@ class PlanFollowersRequest(_message.Message):
     """Ignore the joint covariance's cross terms when predicting links (the paper's assumption)."""
     tie_break: Global___TieBreak.ValueType
     link_model: Global___LinkModel.ValueType
+    horizon: _builtins.int
+    """Steps looked ahead: the followers' first joint action minimising the expected leaders'
+    trace after `horizon` steps, every later joint action chosen optimally for the belief each
+    link state leaves (expectimax; docs/planner.md). 0 or 1: the one-step planner (eq. 20).
+    Above the server's max_horizon is RESOURCE_EXHAUSTED; every step is searched
+    exhaustively, so a team with more joint actions than action_budget is RESOURCE_EXHAUSTED.
+    """
+    horizon_prune_probability: _builtins.float
+    """Link states of a step before the last whose probability is below this are not expanded;
+    their mass is bounded, so the interval stays rigorous but widens. In [0, 1); absent: 0
+    (exact) for a horizon of 2, 1e-3 for 3 and more.
+    """
     @_builtins.property
     def robots(self) -> _containers.RepeatedCompositeFieldContainer[Global___Robot]:
         """Leaders and followers; at least one of each."""
@@ -929,19 +952,25 @@ class PlanFollowersRequest(_message.Message):
         planning_time: _duration_pb2.Duration | None = ...,
         workspace: Global___Workspace | None = ...,
         link_model: Global___LinkModel.ValueType = ...,
+        horizon: _builtins.int = ...,
+        horizon_prune_probability: _builtins.float | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "delta", b"delta", "epsilon", b"epsilon", "planning_time", b"planning_time", "relative_position_noise", b"relative_position_noise", "workspace", b"workspace"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "_horizon_prune_probability", b"_horizon_prune_probability", "delta", b"delta", "epsilon", b"epsilon", "horizon_prune_probability", b"horizon_prune_probability", "planning_time", b"planning_time", "relative_position_noise", b"relative_position_noise", "workspace", b"workspace"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "action_budget", b"action_budget", "anchors", b"anchors", "assume_independent", b"assume_independent", "covariance", b"covariance", "delta", b"delta", "epsilon", b"epsilon", "follower_actions", b"follower_actions", "link_model", b"link_model", "measurement_model", b"measurement_model", "monte_carlo_samples", b"monte_carlo_samples", "planning_time", b"planning_time", "policy", b"policy", "prediction_method", b"prediction_method", "range", b"range", "range_noise_variance", b"range_noise_variance", "relative_position_noise", b"relative_position_noise", "robots", b"robots", "seed", b"seed", "series_degree", b"series_degree", "state_budget", b"state_budget", "tie_break", b"tie_break", "workspace", b"workspace"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "_horizon_prune_probability", b"_horizon_prune_probability", "action_budget", b"action_budget", "anchors", b"anchors", "assume_independent", b"assume_independent", "covariance", b"covariance", "delta", b"delta", "epsilon", b"epsilon", "follower_actions", b"follower_actions", "horizon", b"horizon", "horizon_prune_probability", b"horizon_prune_probability", "link_model", b"link_model", "measurement_model", b"measurement_model", "monte_carlo_samples", b"monte_carlo_samples", "planning_time", b"planning_time", "policy", b"policy", "prediction_method", b"prediction_method", "range", b"range", "range_noise_variance", b"range_noise_variance", "relative_position_noise", b"relative_position_noise", "robots", b"robots", "seed", b"seed", "series_degree", b"series_degree", "state_budget", b"state_budget", "tie_break", b"tie_break", "workspace", b"workspace"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__delta: _TypeAlias = _typing.Literal["delta"]  # noqa: Y015
     _WhichOneofArgType__delta: _TypeAlias = _typing.Literal["_delta", b"_delta"]  # noqa: Y015
     _WhichOneofReturnType__epsilon: _TypeAlias = _typing.Literal["epsilon"]  # noqa: Y015
     _WhichOneofArgType__epsilon: _TypeAlias = _typing.Literal["_epsilon", b"_epsilon"]  # noqa: Y015
+    _WhichOneofReturnType__horizon_prune_probability: _TypeAlias = _typing.Literal["horizon_prune_probability"]  # noqa: Y015
+    _WhichOneofArgType__horizon_prune_probability: _TypeAlias = _typing.Literal["_horizon_prune_probability", b"_horizon_prune_probability"]  # noqa: Y015
     @_typing.overload
     def WhichOneof(self, oneof_group: _WhichOneofArgType__delta) -> _WhichOneofReturnType__delta | None: ...
     @_typing.overload
     def WhichOneof(self, oneof_group: _WhichOneofArgType__epsilon) -> _WhichOneofReturnType__epsilon | None: ...
+    @_typing.overload
+    def WhichOneof(self, oneof_group: _WhichOneofArgType__horizon_prune_probability) -> _WhichOneofReturnType__horizon_prune_probability | None: ...
 
 Global___PlanFollowersRequest: _TypeAlias = PlanFollowersRequest  # noqa: Y015
 
@@ -1019,6 +1048,9 @@ class PlanFollowersResponse(_message.Message):
     LINKS_FIELD_NUMBER: _builtins.int
     TIED_ACTIONS_FIELD_NUMBER: _builtins.int
     BUDGET_EXHAUSTED_FIELD_NUMBER: _builtins.int
+    HORIZON_FIELD_NUMBER: _builtins.int
+    NODES_EXPANDED_FIELD_NUMBER: _builtins.int
+    ACTIONS_PRUNED_FIELD_NUMBER: _builtins.int
     expected_cost: _builtins.float
     """Expected trace of the leaders' posterior covariance (eq. 19-20), m^2."""
     expected_cost_lower: _builtins.float
@@ -1034,6 +1066,17 @@ class PlanFollowersResponse(_message.Message):
     """Number of joint actions whose cost tied with the chosen one."""
     budget_exhausted: _builtins.bool
     """The request's planning_time ran out: the search or the refinement stopped early."""
+    horizon: _builtins.int
+    """Steps looked ahead (1 for the one-step planner). With a horizon above 1 the cost fields
+    are the expected leaders' trace after that many steps, and states_evaluated and
+    actions_evaluated count the work at every step of the look-ahead.
+    """
+    nodes_expanded: _builtins.int
+    """Beliefs whose joint actions were evaluated in the look-ahead (1 for the one-step planner)."""
+    actions_pruned: _builtins.int
+    """Joint actions of the look-ahead skipped because their lower bound exceeded a better
+    action's upper bound.
+    """
     @_builtins.property
     def commands(self) -> _containers.RepeatedCompositeFieldContainer[Global___FollowerCommand]:
         """One per follower, in request order."""
@@ -1056,10 +1099,13 @@ class PlanFollowersResponse(_message.Message):
         links: _abc.Iterable[Global___PlannedLink] | None = ...,
         tied_actions: _builtins.int = ...,
         budget_exhausted: _builtins.bool = ...,
+        horizon: _builtins.int = ...,
+        nodes_expanded: _builtins.int = ...,
+        actions_pruned: _builtins.int = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _Never  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["actions_evaluated", b"actions_evaluated", "actions_exhaustive", b"actions_exhaustive", "budget_exhausted", b"budget_exhausted", "commands", b"commands", "cost_exact", b"cost_exact", "expected_cost", b"expected_cost", "expected_cost_lower", b"expected_cost_lower", "expected_cost_upper", b"expected_cost_upper", "links", b"links", "states_evaluated", b"states_evaluated", "tied_actions", b"tied_actions"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["actions_evaluated", b"actions_evaluated", "actions_exhaustive", b"actions_exhaustive", "actions_pruned", b"actions_pruned", "budget_exhausted", b"budget_exhausted", "commands", b"commands", "cost_exact", b"cost_exact", "expected_cost", b"expected_cost", "expected_cost_lower", b"expected_cost_lower", "expected_cost_upper", b"expected_cost_upper", "horizon", b"horizon", "links", b"links", "nodes_expanded", b"nodes_expanded", "states_evaluated", b"states_evaluated", "tied_actions", b"tied_actions"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     def WhichOneof(self, oneof_group: _Never) -> None: ...
 
