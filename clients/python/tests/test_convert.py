@@ -216,3 +216,57 @@ def test_a_misshapen_vertex_is_named_by_its_path():
     team = _team(workspace=Workspace(obstacles=[Polygon([(0, 0), (1, 2, 3), (1, 1)])]))
     with pytest.raises(ValueError, match=r"workspace\.obstacles\[0\]\.vertices\[1\]"):
         convert.plan_request(team)
+
+
+def test_horizon_defaults_to_one_step_and_leaves_pruning_absent():
+    request = convert.plan_request(_team())
+    assert request.horizon == 1
+    assert not request.HasField("horizon_prune_probability")
+    assert all(len(r.controls) == 0 for r in request.robots)
+
+
+def test_horizon_pruning_and_a_leaders_controls_are_sent():
+    steps = [(0.6, 0.8), (1.0, 0.0), (0.0, -1.0)]
+    team = _team(
+        robots=[
+            Robot("r1", Role.LEADER, (0.0, 3.0), control=(9.0, 9.0), controls=steps),
+            Robot("r2", "follower", (3.0, 5.0), controls=np.zeros((0, 2))),
+        ],
+        horizon=np.int64(3),
+        horizon_prune_probability=0.0,
+    )
+    request = convert.plan_request(team)
+    assert request.horizon == 3
+    # 0 is a real value (exact), distinct from "absent" (the server's default for the horizon).
+    assert request.HasField("horizon_prune_probability") and request.horizon_prune_probability == 0.0
+    assert [(u.x, u.y) for u in request.robots[0].controls] == steps
+    assert (request.robots[0].control.x, request.robots[0].control.y) == (9.0, 9.0)
+    assert len(request.robots[1].controls) == 0
+    # A numpy array of per-step moves works as a sequence too.
+    arrays = _team(robots=[Robot("r1", "leader", (0.0, 3.0), controls=np.array(steps))], horizon=0)
+    request = convert.plan_request(arrays)
+    assert request.horizon == 0 and len(request.robots[0].controls) == 3
+
+
+def test_controls_lengths_are_left_for_the_server_but_shapes_are_checked():
+    # Two steps for a horizon of 3: the proto carries it, the server names the field.
+    team = _team(robots=[Robot("r1", "leader", (0.0, 3.0), controls=[(1.0, 0.0)] * 2)], horizon=3)
+    assert len(convert.plan_request(team).robots[0].controls) == 2
+    bad = _team(robots=[Robot("r1", "leader", (0.0, 3.0), controls=[(1.0, 0.0), (1.0, 0.0, 0.0)])])
+    with pytest.raises(ValueError, match=r"robots\[0\]\.controls\[1\]"):
+        convert.plan_request(bad)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, 2.0, "2", True, None, 2**32])
+def test_horizon_must_be_an_integer_at_least_zero(bad):
+    with pytest.raises(ValueError, match="horizon must be an integer >= 0"):
+        convert.plan_request(_team(horizon=bad))
+
+
+def test_look_ahead_diagnostics_are_read():
+    response = pb.PlanFollowersResponse(expected_cost=0.1, horizon=3, nodes_expanded=57, actions_pruned=12)
+    d = convert.plan_from_proto(response).diagnostics
+    assert (d.horizon, d.nodes_expanded, d.actions_pruned) == (3, 57, 12)
+    # A server that predates the horizon sends none of them.
+    old = convert.plan_from_proto(pb.PlanFollowersResponse()).diagnostics
+    assert (old.horizon, old.nodes_expanded, old.actions_pruned) == (0, 0, 0)

@@ -190,7 +190,8 @@ class PlannerClient:
         return convert.connectivity_from_proto(response)
 
     def plan_followers(self, team: Team, *, timeout: float | None = None) -> Plan:
-        """The followers' next move for `team` (OS-MDP, eq. 20, or the A-optimality baseline)."""
+        """The followers' next move for `team` (OS-MDP, eq. 20, or the A-optimality baseline),
+        looking `team.horizon` steps ahead when it is above 1."""
         request = convert.plan_request(team)
         response = self._call("PlanFollowers", self._stub.PlanFollowers, request, timeout)
         return convert.plan_from_proto(response)

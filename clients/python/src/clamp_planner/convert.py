@@ -8,6 +8,8 @@ as is, so that the server's validation and its message reach the caller.
 from __future__ import annotations
 
 import math
+import operator
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -19,6 +21,7 @@ from clamp_planner.team import Polygon, Robot, Team, Workspace
 
 _ZERO2 = np.zeros(2)
 _ZERO22 = np.zeros((2, 2))
+_UINT32_MAX = 2**32 - 1
 
 
 def vec2(value: ArrayLike, what: str = "vector") -> pb.Vec2:
@@ -202,6 +205,22 @@ def workspace(value: Workspace, what: str = "workspace") -> pb.Workspace:
     return message
 
 
+def _sequence(values: Sequence[ArrayLike] | None) -> Sequence[ArrayLike]:
+    """None as empty; not `values or ()`, which a numpy array of vectors cannot answer."""
+    return () if values is None else values
+
+
+def _horizon(value: int) -> int:
+    """`Team.horizon` as the proto's uint32: an integer (numpy's too, not a bool) >= 0."""
+    try:
+        horizon = operator.index(value)
+    except TypeError:
+        horizon = None
+    if horizon is None or isinstance(value, (bool, np.bool_)) or not 0 <= horizon <= _UINT32_MAX:
+        raise ValueError(f"horizon must be an integer >= 0, got {value!r}")
+    return horizon
+
+
 def _robot(i: int, robot: Robot) -> pb.Robot:
     message = pb.Robot(
         id=robot.id,
@@ -209,7 +228,9 @@ def _robot(i: int, robot: Robot) -> pb.Robot:
         mean=vec2(robot.mean, f"robots[{i}].mean"),
         motion_noise=cov2(robot.motion_noise, f"robots[{i}].motion_noise"),
         control=vec2(robot.control, f"robots[{i}].control"),
-        actions=[vec2(a, f"robots[{i}].actions[{j}]") for j, a in enumerate(robot.actions or ())],
+        actions=[vec2(a, f"robots[{i}].actions[{j}]") for j, a in enumerate(_sequence(robot.actions))],
+        # Sent for any role and any length: the server checks them against the horizon.
+        controls=[vec2(u, f"robots[{i}].controls[{t}]") for t, u in enumerate(_sequence(robot.controls))],
     )
     if robot.range is not None:
         message.range = float(robot.range)
@@ -241,6 +262,7 @@ def plan_request(team: Team) -> pb.PlanFollowersRequest:
         assume_independent=team.assume_independent,
         tie_break=TieBreak(team.tie_break).to_proto(),
         link_model=LinkModel(team.link_model).to_proto(),
+        horizon=_horizon(team.horizon),
     )
     if team.workspace is not None:
         request.workspace.CopyFrom(workspace(team.workspace))
@@ -256,6 +278,9 @@ def plan_request(team: Team) -> pb.PlanFollowersRequest:
         if not (math.isfinite(team.planning_time) and team.planning_time >= 0):
             raise ValueError(f"planning_time must be a finite number of seconds >= 0, got {team.planning_time}")
         request.planning_time.FromNanoseconds(round(team.planning_time * 1e9))
+    if team.horizon_prune_probability is not None:
+        # Range [0, 1) is the server's to check (INVALID_ARGUMENT naming the field).
+        request.horizon_prune_probability = float(team.horizon_prune_probability)
     return request
 
 
@@ -279,6 +304,9 @@ def plan_from_proto(response: pb.PlanFollowersResponse) -> Plan:
             actions_evaluated=response.actions_evaluated,
             tied_actions=response.tied_actions,
             budget_exhausted=response.budget_exhausted,
+            horizon=response.horizon,
+            nodes_expanded=response.nodes_expanded,
+            actions_pruned=response.actions_pruned,
             links=tuple(
                 PlannedLink(node_a=l.node_a, node_b=l.node_b, probability=l.probability, mean_distance=l.mean_distance)
                 for l in response.links

@@ -9,7 +9,9 @@ class PlannerError(Exception):
     """A call failed: carries the gRPC status code and the server's (or gRPC's) message.
 
     `code` is a `grpc.StatusCode` (e.g. `INVALID_ARGUMENT` for a request the server rejected,
-    `DEADLINE_EXCEEDED` when the call's timeout passed, `UNAVAILABLE` after the retries ran out).
+    `RESOURCE_EXHAUSTED` for one above a server limit such as `max_horizon`, `DEADLINE_EXCEEDED`
+    when the call's timeout passed, `UNAVAILABLE` after the retries ran out). `details` is the
+    server's message, which names the field or limit (e.g. `robots[0].controls: ...`).
     """
 
     def __init__(self, method: str, code: grpc.StatusCode, details: str, attempts: int = 1) -> None:

@@ -60,6 +60,15 @@ class PlanDiagnostics:
     links: tuple[PlannedLink, ...]
     # The request's planning_time ran out: the best plan found so far, its interval rigorous.
     budget_exhausted: bool = False
+    # Steps looked ahead: 1 for the one-step planner (0 from a server that predates the
+    # horizon and so ignored it). Above 1 the cost fields are the expected leaders' trace after
+    # that many steps, and states/actions_evaluated count the work of every step.
+    horizon: int = 1
+    # Beliefs whose joint actions were evaluated in the look-ahead (1 for the one-step planner).
+    nodes_expanded: int = 1
+    # Joint actions of the look-ahead skipped because their lower bound exceeded a better one's
+    # upper bound.
+    actions_pruned: int = 0
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,10 @@ class Robot:
     actions: Sequence[ArrayLike] | None = None
     # This robot's range (m); a link's range is the smaller of its two ends'. None: `Team.range`.
     range: float | None = None
+    # A leader's own move at each step of `Team.horizon` (m), one 2-vector per step, replacing
+    # `control`; None or empty: `control` at every step. Its length is checked by the server
+    # (one entry per step; 1 for a horizon of 0 or 1). Ignored for followers.
+    controls: Sequence[ArrayLike] | None = None
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,15 @@ class Team:
     # The map (None: the unbounded plane) and when a link exists.
     workspace: Workspace | None = None
     link_model: LinkModel | str = LinkModel.DISK
+    # Steps looked ahead (receding horizon, expectimax over link states): the followers' first
+    # move minimising the expected leaders' trace after `horizon` steps. 0 or 1: the one-step
+    # planner (eq. 20). An integer >= 0; above the server's max_horizon (default 4) or with
+    # more joint actions than `action_budget` it is the server's RESOURCE_EXHAUSTED.
+    horizon: int = 1
+    # Link states of a step before the last with a probability below this are not expanded
+    # (the interval stays rigorous but widens), in [0, 1). None: the server's default, 0
+    # (exact) for a horizon of 2 and 1e-3 for 3 and more.
+    horizon_prune_probability: float | None = None
 
     def covariance_matrix(self) -> np.ndarray:
         return np.asarray(self.covariance, dtype=float)
