@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import subprocess
@@ -220,6 +221,64 @@ def test_custom_follower_actions_are_used(client):
     plan = client.plan_followers(table_one_team(follower_actions=actions))
     for command in plan.commands:
         assert any(np.allclose(command.control, a) for a in actions)
+
+
+def test_a_two_step_horizon_looks_ahead(client):
+    one = client.plan_followers(table_one_team()).diagnostics
+    plan = client.plan_followers(table_one_team(horizon=2))
+    d = plan.diagnostics
+    assert [c.robot_id for c in plan.commands] == ["r2", "r3"]
+    assert all(any(np.array_equal(c.control, u) for u in ACTIONS) for c in plan.commands)
+    assert d.horizon == 2 and d.nodes_expanded > 1 and d.actions_pruned >= 0
+    assert d.expected_cost_lower <= d.expected_cost <= d.expected_cost_upper
+    # The leaders' expected trace after two steps, not one.
+    assert d.expected_cost != one.expected_cost
+    assert (one.horizon, one.nodes_expanded) == (1, 1)
+    # The leader's `control` at every step is the same as spelling it out per step.
+    leader = table_one_team().robots[0]
+    spelled = dataclasses.replace(leader, control=(0.0, 0.0), controls=[leader.control] * 2)
+    same = client.plan_followers(table_one_team(horizon=2, robots=[spelled, *table_one_team().robots[1:]]))
+    assert same.diagnostics.expected_cost == d.expected_cost
+    assert [c.control.tolist() for c in same.commands] == [c.control.tolist() for c in plan.commands]
+
+
+@pytest.mark.parametrize("horizon", [0, 1])
+def test_horizon_zero_or_one_is_the_one_step_planner(client, horizon):
+    d = client.plan_followers(table_one_team(horizon=horizon)).diagnostics
+    assert d.horizon == 1 and d.nodes_expanded == 1
+    assert d.expected_cost == client.plan_followers(table_one_team()).diagnostics.expected_cost
+
+
+def test_a_horizon_above_max_horizon_is_resource_exhausted(client):
+    with pytest.raises(PlannerError) as caught:
+        client.plan_followers(table_one_team(horizon=5))
+    assert caught.value.code is grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert "max_horizon" in caught.value.details, caught.value.details
+
+
+def test_a_look_ahead_over_the_action_budget_is_resource_exhausted(client):
+    # The paper team has 5 x 5 = 25 joint actions; every step of a look-ahead is exhaustive.
+    with pytest.raises(PlannerError) as caught:
+        client.plan_followers(table_one_team(horizon=2, action_budget=24))
+    assert caught.value.code is grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert caught.value.details.startswith("horizon: 25 exceeds the limit action_budget = 24"), caught.value.details
+
+
+@pytest.mark.parametrize("horizon,steps", [(2, 3), (3, 2), (1, 2)])
+def test_a_leaders_controls_of_the_wrong_length_are_invalid_argument(client, horizon, steps):
+    leader = dataclasses.replace(table_one_team().robots[0], controls=[(0.6, 0.8)] * steps)
+    team = table_one_team(horizon=horizon, robots=[leader, *table_one_team().robots[1:]])
+    with pytest.raises(PlannerError) as caught:
+        client.plan_followers(team)
+    assert caught.value.code is grpc.StatusCode.INVALID_ARGUMENT
+    assert "robots[0].controls" in caught.value.details, caught.value.details
+
+
+def test_a_horizon_prune_probability_outside_the_unit_interval_is_invalid_argument(client):
+    with pytest.raises(PlannerError) as caught:
+        client.plan_followers(table_one_team(horizon=2, horizon_prune_probability=1.0))
+    assert caught.value.code is grpc.StatusCode.INVALID_ARGUMENT
+    assert "horizon_prune_probability" in caught.value.details, caught.value.details
 
 
 def test_a_wall_confines_a_follower_and_blocks_a_link(client):
