@@ -84,6 +84,9 @@ pub(crate) struct LoadArgs {
     /// Planning-time budget of every PlanFollowers request (`planning_time`); absent: none.
     #[arg(long, value_parser = clamp_server::parse_duration)]
     pub planning_time: Option<Duration>,
+    /// Steps every PlanFollowers request looks ahead (`horizon`; 1: the one-step planner).
+    #[arg(long, default_value_t = 1)]
+    pub horizon: u32,
     /// Per-call deadline, sent as grpc-timeout (at most 1h).
     #[arg(long, value_parser = clamp_server::parse_duration, default_value = "20s")]
     pub timeout: Duration,
@@ -123,6 +126,9 @@ impl LoadArgs {
         }
         if let Some(budget) = self.planning_time {
             workload = workload.with_planning_time(budget);
+        }
+        if self.horizon > 1 {
+            workload = workload.with_horizon(self.horizon);
         }
         Ok(LoadConfig {
             target,

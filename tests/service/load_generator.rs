@@ -374,9 +374,19 @@ async fn every_rpc_against_the_real_server() {
         (Rpc::PredictConnectivity, 200, Team::Paper, 12),
         (Rpc::PlanFollowers, 0, Team::Paper, 12),
         (Rpc::PlanFollowers, 0, Team::Generated(4), 3),
+        // --horizon 2: looking ahead, still answered OK.
+        (Rpc::PlanFollowers, 2, Team::Paper, 4),
     ];
-    for (rpc, links, team, requests) in cases {
-        let workload = Workload::build(rpc, links, PredictionMethod::Exact, team, 11);
+    for (rpc, horizon, team, requests) in cases {
+        let links = if rpc == Rpc::PredictConnectivity {
+            horizon
+        } else {
+            0
+        };
+        let mut workload = Workload::build(rpc, links, PredictionMethod::Exact, team, 11);
+        if rpc == Rpc::PlanFollowers && horizon > 1 {
+            workload = workload.with_horizon(horizon as u32);
+        }
         let summary = run(config(
             target.clone(),
             workload,

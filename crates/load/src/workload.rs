@@ -144,6 +144,19 @@ impl Workload {
         }
     }
 
+    /// The same PlanFollowers requests looking `horizon` steps ahead (each leader keeps its
+    /// `control` at every step); other workloads are returned as they are.
+    pub fn with_horizon(self, horizon: u32) -> Self {
+        match self {
+            Workload::PlanFollowers(pool) => Workload::PlanFollowers(
+                pool.into_iter()
+                    .map(|request| PlanFollowersRequest { horizon, ..request })
+                    .collect(),
+            ),
+            other => other,
+        }
+    }
+
     /// The same PredictConnectivity requests with their links sent as `link_columns` (the
     /// compact wire form); other workloads are returned as they are.
     pub fn columnar(self) -> Self {
@@ -345,6 +358,31 @@ mod tests {
         }
         assert_eq!(request.covariance.len(), 36);
         assert_eq!(request.range, 5.0);
+    }
+
+    #[test]
+    fn a_horizon_reaches_every_plan_request_only() {
+        let plans = Workload::build(
+            Rpc::PlanFollowers,
+            0,
+            PredictionMethod::Exact,
+            Team::Generated(4),
+            3,
+        )
+        .with_horizon(3);
+        let Workload::PlanFollowers(pool) = plans else {
+            panic!("not a plan workload")
+        };
+        assert!(!pool.is_empty() && pool.iter().all(|r| r.horizon == 3));
+        let links = Workload::build(
+            Rpc::PredictConnectivity,
+            5,
+            PredictionMethod::Exact,
+            Team::Paper,
+            3,
+        )
+        .with_horizon(3);
+        assert!(matches!(links, Workload::PredictConnectivity(_)));
     }
 
     #[test]
