@@ -28,6 +28,10 @@ pub(crate) struct SimulateArgs {
     /// depend on the machine's speed.
     #[arg(long, value_parser = clamp_server::parse_duration)]
     pub planning_time: Option<Duration>,
+    /// Steps the followers' planner looks ahead (overrides the scenario's `horizon`; 1: the
+    /// OS-MDP).
+    #[arg(long)]
+    pub horizon: Option<usize>,
     /// Write the run as CSV here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -54,6 +58,10 @@ pub(super) fn run(args: SimulateArgs) -> Result<(), Box<dyn std::error::Error>> 
     let mut scenario = Scenario::from_path(&args.scenario)?;
     if let Some(budget) = args.planning_time {
         scenario.planning_time = Some(budget.as_secs_f64());
+    }
+    if let Some(horizon) = args.horizon {
+        scenario.horizon = horizon;
+        scenario.validate()?;
     }
     let mut backend: Box<dyn PlannerBackend> = if args.server.is_empty() {
         Box::new(InProcess)

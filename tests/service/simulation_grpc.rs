@@ -5,12 +5,15 @@
 use std::time::Duration;
 
 use clamp_api::convert::client::wire_view;
-use clamp_domain::planner::{Plan, PlanOptions, PlanningProblem, Policy};
+use clamp_domain::planner::{
+    HorizonOptions, HorizonPlan, Plan, PlanOptions, PlanWorld, PlanningProblem, Policy,
+};
 use clamp_server::{ServeConfig, start};
 use clamp_sim::remote::RemotePlanner;
 use clamp_sim::{
     BackendError, InProcess, MeasurementSpec, MethodSpec, PlannerBackend, Scenario, run,
 };
+use nalgebra::Vector2;
 
 /// A server on 127.0.0.1:0, alive as long as this value.
 struct TestServer {
@@ -60,6 +63,32 @@ impl PlannerBackend for Compared {
         let remote = self.remote.plan(problem, options)?;
         let local = InProcess.plan(problem, options)?;
         assert_eq!(remote, wire_view(&local), "plan {} differs", self.plans);
+        self.plans += 1;
+        Ok(remote)
+    }
+    fn plan_ahead(
+        &mut self,
+        problem: &PlanningProblem,
+        world: &PlanWorld,
+        options: &PlanOptions,
+        leader_controls: &[Vec<Vector2<f64>>],
+        horizon_options: &HorizonOptions,
+    ) -> Result<HorizonPlan, BackendError> {
+        let ahead = |backend: &mut dyn PlannerBackend| {
+            backend.plan_ahead(problem, world, options, leader_controls, horizon_options)
+        };
+        let remote = ahead(&mut self.remote)?;
+        let local = ahead(&mut InProcess)?;
+        assert_eq!(
+            remote.plan,
+            wire_view(&local.plan),
+            "plan {} differs",
+            self.plans
+        );
+        assert_eq!(
+            (remote.horizon, remote.nodes_expanded, remote.actions_pruned),
+            (local.horizon, local.nodes_expanded, local.actions_pruned)
+        );
         self.plans += 1;
         Ok(remote)
     }
@@ -123,6 +152,33 @@ fn grpc_loop_matches_in_process_plans_and_os_mdp_beats_a_optimality() {
         );
     }
     assert_eq!(backend.plans, 2 * 2 * SEEDS.len() * 20);
+}
+
+/// `--horizon 2` through the server: every look-ahead plan equals the in-process one.
+#[test]
+fn a_two_step_look_ahead_loop_matches_in_process_plans() {
+    let server = start_server();
+    let mut backend = Compared {
+        remote: RemotePlanner::connect(&server.url, Duration::from_secs(30)).unwrap(),
+        plans: 0,
+    };
+    for range_model in [false, true] {
+        let s = Scenario {
+            steps: 4,
+            horizon: 2,
+            method: MethodSpec::Exact,
+            ..scenario(range_model, Policy::ExpectedCost, 21)
+        };
+        let record = run(&s, &mut backend, |_| {}).unwrap();
+        assert_eq!(record.steps.len(), s.steps + 1);
+        assert!(
+            record
+                .steps
+                .iter()
+                .all(|step| step.covariance_positive_definite)
+        );
+    }
+    assert_eq!(backend.plans, 2 * 4);
 }
 
 /// A server that sends GOAWAY every 20 ms: the remote back end resends the calls the closing

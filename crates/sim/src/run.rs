@@ -9,7 +9,8 @@ use clamp_domain::belief::{Anchor, Robot, Role, TeamBelief};
 use clamp_domain::cancel::Cancel;
 use clamp_domain::ekf::{self, EkfError};
 use clamp_domain::planner::{
-    Plan, PlanError, PlanOptions, PlanWorld, PlanningProblem, default_follower_actions,
+    HorizonOptions, HorizonPlan, Plan, PlanError, PlanOptions, PlanWorld, PlanningProblem,
+    default_follower_actions,
 };
 
 use super::scenario::{NodeRole, Scenario, vector};
@@ -38,6 +39,23 @@ pub trait PlannerBackend {
                 "this planner back end cannot plan in a map".into(),
             ))
         }
+    }
+
+    /// The followers' first joint action looking `leader_controls.len()` steps ahead
+    /// ([`clamp_domain::planner::plan_horizon_in`]); `leader_controls[t]` are the leaders'
+    /// moves at step t. A back end that cannot look ahead refuses.
+    fn plan_ahead(
+        &mut self,
+        problem: &PlanningProblem,
+        world: &PlanWorld,
+        options: &PlanOptions,
+        leader_controls: &[Vec<Vector2<f64>>],
+        horizon_options: &HorizonOptions,
+    ) -> Result<HorizonPlan, BackendError> {
+        let _ = (problem, world, options, leader_controls, horizon_options);
+        Err(BackendError::Remote(
+            "this planner back end cannot look ahead".into(),
+        ))
     }
 }
 
@@ -78,6 +96,25 @@ impl PlannerBackend for InProcess {
             problem,
             world,
             options,
+            &Cancel::never(),
+        )?)
+    }
+
+    fn plan_ahead(
+        &mut self,
+        problem: &PlanningProblem,
+        world: &PlanWorld,
+        options: &PlanOptions,
+        leader_controls: &[Vec<Vector2<f64>>],
+        horizon_options: &HorizonOptions,
+    ) -> Result<HorizonPlan, BackendError> {
+        Ok(clamp_domain::planner::plan_horizon_in(
+            problem,
+            world,
+            leader_controls,
+            leader_controls.len(),
+            options,
+            horizon_options,
             &Cancel::never(),
         )?)
     }
@@ -140,6 +177,9 @@ pub struct Simulation {
     options: PlanOptions,
     goal: Vector2<f64>,
     leader_speed: f64,
+    /// Steps the followers' planner looks ahead (1: the OS-MDP), and how it prunes.
+    horizon: usize,
+    horizon_options: HorizonOptions,
     steps: usize,
     step: usize,
     node_ids: Vec<String>,
@@ -239,6 +279,13 @@ impl Simulation {
             options,
             goal: vector(scenario.leader_goal),
             leader_speed: scenario.leader_speed,
+            horizon: scenario.horizon.max(1),
+            horizon_options: HorizonOptions {
+                prune_below: scenario
+                    .horizon_prune_probability
+                    .unwrap_or(HorizonOptions::for_horizon(scenario.horizon).prune_below),
+                ..HorizonOptions::for_horizon(scenario.horizon)
+            },
             steps: scenario.steps,
             step: 0,
             node_ids,
@@ -265,13 +312,46 @@ impl Simulation {
     /// A leader's own control: straight toward the goal from where it believes it is,
     /// `leader_speed` long, shorter on arrival.
     fn leader_control(&self, leader: usize) -> Vector2<f64> {
-        let to_goal = self.goal - self.belief.position(leader);
+        self.control_from(self.belief.position(leader))
+    }
+
+    /// The move toward the goal from `position`, `leader_speed` long, shorter on arrival.
+    fn control_from(&self, position: Vector2<f64>) -> Vector2<f64> {
+        let to_goal = self.goal - position;
         let distance = to_goal.norm();
         if distance <= self.leader_speed {
             to_goal
         } else {
             to_goal * (self.leader_speed / distance)
         }
+    }
+
+    /// The leaders' moves over the next `horizon` steps, step-major (`[t][k]`: the k-th
+    /// leader's at step t): each heads for the goal from where its moves so far take its
+    /// current estimate, as it will at each of those steps if nothing surprises it.
+    pub fn leader_plan(&self, horizon: usize) -> Vec<Vec<Vector2<f64>>> {
+        let mut positions: Vec<_> = self
+            .belief
+            .leaders()
+            .map(|i| self.belief.position(i))
+            .collect();
+        (0..horizon)
+            .map(|_| {
+                positions
+                    .iter_mut()
+                    .map(|p| {
+                        let u = self.control_from(*p);
+                        *p += u;
+                        u
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Steps the followers' planner looks ahead.
+    pub fn horizon(&self) -> usize {
+        self.horizon
     }
 
     /// The problem the followers' planner is asked at the current step.
@@ -290,9 +370,20 @@ impl Simulation {
     pub fn step(&mut self, backend: &mut dyn PlannerBackend) -> Result<StepRecord, SimError> {
         let step = self.step + 1;
         let problem = self.planning_problem();
-        let plan = backend
-            .plan_in(&problem, &self.plan_world, &self.options)
-            .map_err(|source| SimError::Backend { step, source })?;
+        let plan = if self.horizon > 1 {
+            backend
+                .plan_ahead(
+                    &problem,
+                    &self.plan_world,
+                    &self.options,
+                    &self.leader_plan(self.horizon),
+                    &self.horizon_options,
+                )
+                .map(|ahead| ahead.plan)
+        } else {
+            backend.plan_in(&problem, &self.plan_world, &self.options)
+        }
+        .map_err(|source| SimError::Backend { step, source })?;
         let mut controls: Vec<_> = self.belief.robots.iter().map(|r| r.control).collect();
         for follower in self.belief.followers().collect::<Vec<_>>() {
             controls[follower] = plan

@@ -223,10 +223,21 @@ pub struct Scenario {
     /// speed, so a run is no longer reproducible bit for bit from its seed.
     #[serde(default)]
     pub planning_time: Option<f64>,
+    /// Steps the followers' planner looks ahead (0 or 1: the OS-MDP; the server allows up
+    /// to its --max-horizon, 4 by default).
+    #[serde(default)]
+    pub horizon: usize,
+    /// Looking ahead, link states of a step before the last lighter than this are bounded
+    /// instead of expanded (`horizon_prune_probability`); absent: the service's default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub horizon_prune_probability: Option<f64>,
     /// The map; absent: the paper's empty plane.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub map: Option<MapSpec>,
 }
+
+/// The largest `horizon` a scenario may ask for: the service's default `--max-horizon`.
+pub(crate) const MAX_HORIZON: usize = 4;
 
 fn default_leader_speed() -> f64 {
     1.0
@@ -353,6 +364,21 @@ impl Scenario {
                 });
             }
         }
+        if let Some(p) = self.horizon_prune_probability
+            && !(p.is_finite() && (0.0..1.0).contains(&p))
+        {
+            return Err(ScenarioError::OutOfRange {
+                what: format!("horizon_prune_probability must be in [0, 1) (got {p})"),
+            });
+        }
+        if self.horizon > MAX_HORIZON {
+            return Err(ScenarioError::OutOfRange {
+                what: format!(
+                    "horizon must be at most {MAX_HORIZON} (got {})",
+                    self.horizon
+                ),
+            });
+        }
         Ok(())
     }
 
@@ -413,6 +439,8 @@ impl Scenario {
             correlated_links: true,
             seed: 1,
             planning_time: None,
+            horizon: 1,
+            horizon_prune_probability: None,
             map: None,
         }
     }

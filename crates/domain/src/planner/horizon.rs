@@ -23,7 +23,10 @@
 //! state table, with its ε-fixing of links and its rigorous interval); the steps before it
 //! enumerate link states here.
 //!
-//! Pruning and bounds. A link state whose probability is below
+//! Pruning and bounds. At a step before the last, a link with p < ε is taken absent and one
+//! with p > 1 − ε present (`PlanOptions::epsilon`, as the one-step planner fixes them), and
+//! the states where one of them is otherwise are bounded as pruned ones are. A link state
+//! whose probability is below
 //! [`HorizonOptions::prune_below`] is not expanded (every state below a prefix of the link
 //! enumeration whose mass is below it: each of them is lighter still); its mass m enters the
 //! interval as [m·V_floor, m·V_ceiling], rigorous because the covariance recursion is monotone
@@ -510,16 +513,24 @@ impl Search<'_> {
     ) -> Result<Option<Value>, PlanError> {
         let remaining = self.horizon - 1 - step;
         let (jacobians, probabilities) = predictor.joint_outcomes(joint, self.cancel)?;
+        // As the one-step planner does (`PlanOptions::epsilon`), a link with p < ε is taken
+        // absent and one with p > 1 − ε present; the states where one of them is otherwise
+        // (mass 1 − `fixed`) are bounded by the floor and the ceiling, not expanded.
+        let epsilon = self.options.epsilon;
         let mut certain = Vec::new();
         let mut uncertain = Vec::new();
         let mut possible = Vec::new();
+        let mut fixed = 1.0;
         for (jac, &p) in jacobians.iter().zip(probabilities) {
             let p = crate::link::clamp_probability(p);
             if jac.rows == 0 || p == 0.0 {
                 continue;
             }
             possible.push(*jac);
-            if p == 1.0 {
+            if p < epsilon {
+                fixed *= 1.0 - p;
+            } else if p == 1.0 || p > 1.0 - epsilon {
+                fixed *= p;
                 certain.push(*jac);
             } else {
                 uncertain.push((*jac, p));
@@ -559,7 +570,8 @@ impl Search<'_> {
             exact: true,
             ..Sums::default()
         };
-        self.states(&branching, 0, start, 1.0, &mut update, &mut sums)?;
+        sums.dropped = 1.0 - fixed;
+        self.states(&branching, 0, start, fixed, &mut update, &mut sums)?;
         let lower = sums.lower + sums.dropped * floor;
         let upper = sums.upper + sums.dropped * ceiling;
         let (lower, upper) = (lower.min(upper), lower.max(upper));

@@ -7,9 +7,14 @@ use std::time::Duration;
 use clamp_api::client_tls::ClientTls;
 use tonic::transport::{Channel, Endpoint};
 
-use clamp_api::convert::client::{plan_from_response, plan_request_in};
-use clamp_api::pb::planner_service_client::PlannerServiceClient;
-use clamp_domain::planner::{Plan, PlanOptions, PlanWorld, PlanningProblem};
+use clamp_api::convert::client::{
+    horizon_plan_from_response, plan_from_response, plan_request_ahead, plan_request_in,
+};
+use clamp_api::pb::{self, planner_service_client::PlannerServiceClient};
+use clamp_domain::planner::{
+    HorizonOptions, HorizonPlan, Plan, PlanOptions, PlanWorld, PlanningProblem,
+};
+use nalgebra::Vector2;
 
 use crate::{BackendError, PlannerBackend};
 
@@ -181,6 +186,31 @@ impl PlannerBackend for RemotePlanner {
     ) -> Result<Plan, BackendError> {
         let message = plan_request_in(problem, world, options)
             .map_err(|error| BackendError::Remote(error.to_string()))?;
+        let response = self.call(message)?;
+        plan_from_response(&problem.team, &response).map_err(BackendError::Remote)
+    }
+
+    fn plan_ahead(
+        &mut self,
+        problem: &PlanningProblem,
+        world: &PlanWorld,
+        options: &PlanOptions,
+        leader_controls: &[Vec<Vector2<f64>>],
+        horizon_options: &HorizonOptions,
+    ) -> Result<HorizonPlan, BackendError> {
+        let message = plan_request_ahead(problem, world, options, leader_controls, horizon_options)
+            .map_err(|error| BackendError::Remote(error.to_string()))?;
+        let response = self.call(message)?;
+        horizon_plan_from_response(&problem.team, &response).map_err(BackendError::Remote)
+    }
+}
+
+impl RemotePlanner {
+    /// One PlanFollowers call within the deadline, sent again when its transport lost it.
+    fn call(
+        &mut self,
+        message: pb::PlanFollowersRequest,
+    ) -> Result<pb::PlanFollowersResponse, BackendError> {
         let started = std::time::Instant::now();
         let mut attempt = 1;
         let response = loop {
@@ -223,7 +253,7 @@ impl PlannerBackend for RemotePlanner {
                 }
             }
         };
-        plan_from_response(&problem.team, response.get_ref()).map_err(BackendError::Remote)
+        Ok(response.into_inner())
     }
 }
 
