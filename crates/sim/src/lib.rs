@@ -13,8 +13,8 @@ pub use run::{
     BackendError, InProcess, PlannerBackend, RunRecord, SimError, Simulation, StepRecord, run,
 };
 pub use scenario::{
-    LinkModelSpec, MapSpec, MeasurementSpec, MethodSpec, NodeRole, NodeSpec, Scenario,
-    ScenarioError,
+    HorizonObjectiveSpec, LinkModelSpec, MapSpec, MeasurementSpec, MethodSpec, NodeRole, NodeSpec,
+    Scenario, ScenarioError,
 };
 pub use world::World;
 pub mod remote;

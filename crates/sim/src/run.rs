@@ -281,6 +281,7 @@ impl Simulation {
             leader_speed: scenario.leader_speed,
             horizon: scenario.horizon.max(1),
             horizon_options: HorizonOptions {
+                objective: scenario.horizon_objective.objective(),
                 prune_below: scenario
                     .horizon_prune_probability
                     .unwrap_or(HorizonOptions::for_horizon(scenario.horizon).prune_below),

@@ -11,7 +11,7 @@ use nalgebra::{Matrix2, Vector2};
 use clamp_domain::belief::Role;
 use clamp_domain::link::{CovarianceError, DEFAULT_SERIES_DEGREE, Method, check_covariance};
 use clamp_domain::measurement::MeasurementModel;
-use clamp_domain::planner::{Policy, TieBreak};
+use clamp_domain::planner::{HorizonObjective, Policy, TieBreak};
 use clamp_domain::table1;
 use clamp_domain::world::{LinkModel, Polygon, Workspace};
 
@@ -231,9 +231,30 @@ pub struct Scenario {
     /// instead of expanded (`horizon_prune_probability`); absent: the service's default.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub horizon_prune_probability: Option<f64>,
+    /// Looking ahead, what is minimised: `final_trace` (default) or `sum_of_traces`.
+    #[serde(default)]
+    pub horizon_objective: HorizonObjectiveSpec,
     /// The map; absent: the paper's empty plane.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub map: Option<MapSpec>,
+}
+
+/// What a look-ahead minimises ([`HorizonObjective`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HorizonObjectiveSpec {
+    #[default]
+    FinalTrace,
+    SumOfTraces,
+}
+
+impl HorizonObjectiveSpec {
+    pub fn objective(self) -> HorizonObjective {
+        match self {
+            Self::FinalTrace => HorizonObjective::FinalTrace,
+            Self::SumOfTraces => HorizonObjective::SumOfTraces,
+        }
+    }
 }
 
 /// The largest `horizon` a scenario may ask for: the service's default `--max-horizon`.
@@ -441,6 +462,7 @@ impl Scenario {
             planning_time: None,
             horizon: 1,
             horizon_prune_probability: None,
+            horizon_objective: HorizonObjectiveSpec::FinalTrace,
             map: None,
         }
     }

@@ -8,8 +8,8 @@ use clamp_domain::belief::{Role, TeamBelief};
 use clamp_domain::link::Method;
 use clamp_domain::measurement::MeasurementModel;
 use clamp_domain::planner::{
-    HorizonOptions, HorizonPlan, Plan, PlanOptions, PlanWorld, PlannedLink, PlanningProblem,
-    Policy, TieBreak,
+    HorizonObjective, HorizonOptions, HorizonPlan, Plan, PlanOptions, PlanWorld, PlannedLink,
+    PlanningProblem, Policy, TieBreak,
 };
 use clamp_domain::world::{LinkModel, Polygon, Workspace};
 
@@ -187,6 +187,10 @@ pub fn plan_request_ahead(
     let horizon = leader_controls.len();
     request.horizon = u32::try_from(horizon).unwrap_or(u32::MAX);
     request.horizon_prune_probability = Some(horizon_options.prune_below);
+    request.horizon_objective = match horizon_options.objective {
+        HorizonObjective::FinalTrace => pb::HorizonObjective::FinalTrace,
+        HorizonObjective::SumOfTraces => pb::HorizonObjective::SumOfTraces,
+    } as i32;
     let leaders = problem.team.robots.iter().enumerate();
     for (k, (i, _)) in leaders.filter(|(_, r)| r.role == Role::Leader).enumerate() {
         request.robots[i].controls = leader_controls
@@ -496,6 +500,7 @@ mod tests {
             vec![Vector2::new(0.0, 1.0)],
         ];
         let horizon_options = HorizonOptions {
+            objective: HorizonObjective::SumOfTraces,
             prune_below: 0.01,
             ..HorizonOptions::default()
         };

@@ -17,8 +17,8 @@ use clamp_domain::link::{
 };
 use clamp_domain::measurement::MeasurementModel;
 use clamp_domain::planner::{
-    self, HorizonOptions, HorizonPlan, Plan, PlanOptions, PlanWorld, PlanningProblem, Policy,
-    TieBreak,
+    self, HorizonObjective, HorizonOptions, HorizonPlan, Plan, PlanOptions, PlanWorld,
+    PlanningProblem, Policy, TieBreak,
 };
 use clamp_domain::world::{LinkModel, Polygon, PolygonError, Workspace};
 
@@ -1273,7 +1273,17 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
         tie_break,
         planning_time: planning_time(request.planning_time.as_ref(), limits)?,
     };
+    let objective = match enumeration::<pb::HorizonObjective>(
+        Path::Root("horizon_objective"),
+        request.horizon_objective,
+    )? {
+        pb::HorizonObjective::Unspecified | pb::HorizonObjective::FinalTrace => {
+            HorizonObjective::FinalTrace
+        }
+        pb::HorizonObjective::SumOfTraces => HorizonObjective::SumOfTraces,
+    };
     let horizon_options = HorizonOptions {
+        objective,
         prune_below: unit_interval(
             Path::Root("horizon_prune_probability"),
             request.horizon_prune_probability,

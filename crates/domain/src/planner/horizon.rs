@@ -75,10 +75,24 @@ use crate::cancel::Cancel;
 use crate::ekf;
 use crate::measurement::{LinkJacobian, MeasurementModel};
 
+/// What the H-step planner minimises.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum HorizonObjective {
+    /// The expected leaders' trace after the H-th step (issue 26's objective).
+    #[default]
+    FinalTrace,
+    /// The expected sum of the leaders' traces after each of the H steps: a receding-horizon
+    /// planner re-plans every step, and a final-step cost alone lets it put off the gain
+    /// (docs/planner.md, "Looking ahead").
+    SumOfTraces,
+}
+
 /// Options of the H-step planner beyond [`PlanOptions`]; [`Default`]: exact (no pruning),
-/// branch and bound on.
+/// branch and bound on, the final trace minimised.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HorizonOptions {
+    /// What is minimised.
+    pub objective: HorizonObjective,
     /// Link states of a step before the last whose probability is below this are not expanded;
     /// their mass is bounded (module docs). 0: every state of non-zero probability.
     pub prune_below: f64,
@@ -101,6 +115,7 @@ impl HorizonOptions {
 impl Default for HorizonOptions {
     fn default() -> Self {
         Self {
+            objective: HorizonObjective::FinalTrace,
             prune_below: 0.0,
             branch_and_bound: true,
         }
@@ -309,6 +324,13 @@ struct Search<'a> {
     out_of_time: bool,
 }
 
+/// A bound on the leaders' traces from a step to the last: the last one and their sum.
+#[derive(Debug, Clone, Copy)]
+struct Bound {
+    last: f64,
+    sum: f64,
+}
+
 /// The link states of one joint action at a step before the last (what the enumeration needs).
 struct Branching<'b> {
     /// The uncertain links (0 < p < 1), with their probabilities.
@@ -316,6 +338,14 @@ struct Branching<'b> {
     /// The belief after the move, whose covariance each state replaces.
     moved: &'b TeamBelief,
     step: usize,
+    /// The leaders' coordinates in the covariance.
+    leader_coords: &'b [usize],
+}
+
+impl Branching<'_> {
+    fn leader_trace(&self, covariance: &DMatrix<f64>) -> f64 {
+        self.leader_coords.iter().map(|&c| covariance[(c, c)]).sum()
+    }
 }
 
 /// Sums over the expanded link states.
@@ -492,12 +522,20 @@ impl Search<'_> {
     /// its predicted prior updated with every link at its dominating information at this
     /// step and each later one.
     fn node_floor(&self, prior: &PredictedPrior, remaining: usize) -> f64 {
-        self.floor(
+        self.objective_of(self.floor(
             &prior.covariance,
             &self.dominating,
             remaining,
             &prior.leader_coords,
-        )
+        ))
+    }
+
+    /// The part of a trace sequence's bound the objective counts.
+    fn objective_of(&self, bound: Bound) -> f64 {
+        match self.horizon_options.objective {
+            HorizonObjective::FinalTrace => bound.last,
+            HorizonObjective::SumOfTraces => bound.sum,
+        }
     }
 
     /// Σ_s p(s | b, a) V_{t+1}(update(b, a, s)) for the joint action `joint` at a step
@@ -542,12 +580,20 @@ impl Search<'_> {
             remaining,
             &prior.leader_coords,
         );
+        let floor = self.objective_of(floor);
         if let Some(bar) = bar
             && beyond(floor, bar)
         {
             return Ok(None);
         }
-        let ceiling = prior.leader_trace(&prior.covariance) + remaining as f64 * self.leader_noise;
+        // No link measured again: the trace grows by the leaders' noise at every step.
+        let unmeasured = prior.leader_trace(&prior.covariance);
+        let ceiling = self.objective_of(Bound {
+            last: unmeasured + remaining as f64 * self.leader_noise,
+            sum: (0..=remaining)
+                .map(|j| unmeasured + j as f64 * self.leader_noise)
+                .sum(),
+        });
         let mut moved = with_controls(team.clone(), self.leader_controls, step + 1);
         for i in 0..team.robot_count() {
             let u = predictor.control(i, joint);
@@ -565,6 +611,7 @@ impl Search<'_> {
             uncertain: &uncertain,
             moved: &moved,
             step,
+            leader_coords: &prior.leader_coords,
         };
         let mut sums = Sums {
             exact: true,
@@ -609,12 +656,17 @@ impl Search<'_> {
         let Some(&(jac, p)) = branching.uncertain.get(depth) else {
             self.cancel.check()?;
             self.counters.states += 1;
+            // The trace after this step's update counts too when the traces are summed.
+            let stage = match self.horizon_options.objective {
+                HorizonObjective::FinalTrace => 0.0,
+                HorizonObjective::SumOfTraces => branching.leader_trace(&covariance),
+            };
             let mut next = branching.moved.clone();
             next.covariance = covariance;
             let child = self.node(next, branching.step + 1)?.value;
-            sums.weighted += mass * child.expected;
-            sums.lower += mass * child.lower;
-            sums.upper += mass * child.upper;
+            sums.weighted += mass * (stage + child.expected);
+            sums.lower += mass * (stage + child.lower);
+            sums.upper += mass * (stage + child.upper);
             sums.explored += mass;
             sums.exact &= child.exact;
             return Ok(());
@@ -645,26 +697,41 @@ impl Search<'_> {
         possible: &[LinkJacobian],
         remaining: usize,
         leader_coords: &[usize],
-    ) -> f64 {
+    ) -> Bound {
+        let zero = Bound {
+            last: 0.0,
+            sum: 0.0,
+        };
         let mut p = prior.clone();
         let mut update = CovarianceUpdate::new(p.nrows());
         let mut all = |p: &mut DMatrix<f64>, links: &[LinkJacobian]| {
             links.iter().all(|jac| update.apply(p, jac, 1.0).is_some())
         };
+        let trace = |p: &DMatrix<f64>| -> f64 {
+            leader_coords
+                .iter()
+                .map(|&c| p[(c, c)])
+                .sum::<f64>()
+                .max(0.0)
+        };
         if !all(&mut p, possible) {
-            return 0.0;
+            return zero;
         }
+        let mut sum = trace(&p);
         for _ in 0..remaining {
             for (i, robot) in self.problem.team.robots.iter().enumerate() {
                 let mut view = p.fixed_view_mut::<2, 2>(2 * i, 2 * i);
                 view += robot.motion_noise;
             }
             if !all(&mut p, &self.dominating) {
-                return 0.0;
+                return zero;
             }
+            sum += trace(&p);
         }
-        let trace: f64 = leader_coords.iter().map(|&c| p[(c, c)]).sum();
-        trace.max(0.0)
+        Bound {
+            last: trace(&p),
+            sum,
+        }
     }
 }
 

@@ -34,7 +34,7 @@ mod state_walk;
 mod states;
 
 pub use cost::PredictedPrior;
-pub use horizon::{HorizonOptions, HorizonPlan, plan_horizon, plan_horizon_in};
+pub use horizon::{HorizonObjective, HorizonOptions, HorizonPlan, plan_horizon, plan_horizon_in};
 pub use links::{LinkOutcome, LinkPredictor, LinkSpec, possible_links};
 pub use outcome::{CostEstimate, Plan, PlanError, PlannedLink};
 pub use plan::{evaluate_joint, evaluate_joint_below, plan, plan_in};

@@ -11,7 +11,7 @@ use clamp_domain::cancel::{Cancel, Interrupted};
 use clamp_domain::link::Method;
 use clamp_domain::measurement::MeasurementModel;
 use clamp_domain::planner::{
-    HorizonOptions, LinkPredictor, PlanError, PlanOptions, PlanningProblem,
+    HorizonObjective, HorizonOptions, LinkPredictor, PlanError, PlanOptions, PlanningProblem,
     default_follower_actions, plan, plan_horizon, possible_links,
 };
 use clamp_domain::table1;
@@ -207,6 +207,16 @@ fn one_step_costs(problem: &PlanningProblem, t: &TeamBelief) -> Vec<f64> {
 /// Every first joint action's two-step expected cost Q(a₁) = Σ_s p(s) min_{a₂} E[cost], the
 /// means kept at their predicted values; the leader moves `second` at step 2.
 fn two_step_costs(problem: &PlanningProblem, second: Vector2<f64>) -> Vec<f64> {
+    two_step_costs_of(problem, second, HorizonObjective::FinalTrace)
+}
+
+/// [`two_step_costs`] of `objective`: with [`HorizonObjective::SumOfTraces`] each state's
+/// trace after the first step is added to the second step's least expected trace.
+fn two_step_costs_of(
+    problem: &PlanningProblem,
+    second: Vector2<f64>,
+    objective: HorizonObjective,
+) -> Vec<f64> {
     let t = &problem.team;
     let actions = &problem.follower_actions;
     let mut predictor = LinkPredictor::new(
@@ -245,10 +255,14 @@ fn two_step_costs(problem: &PlanningProblem, second: Vector2<f64>) -> Vec<f64> {
                     }
                 }
                 next.covariance = posterior(&prior, &links, s);
+                let stage = match objective {
+                    HorizonObjective::FinalTrace => 0.0,
+                    HorizonObjective::SumOfTraces => leader_trace(t, &next.covariance),
+                };
                 let best = one_step_costs(problem, &next)
                     .into_iter()
                     .fold(f64::INFINITY, f64::min);
-                total += m * best;
+                total += m * (stage + best);
             }
             total
         })
@@ -293,15 +307,23 @@ fn close(a: f64, b: f64, relative: f64) -> bool {
 }
 
 fn assert_matches_brute_force(problem: &PlanningProblem) {
+    assert_matches_brute_force_of(problem, HorizonObjective::FinalTrace);
+    assert_matches_brute_force_of(problem, HorizonObjective::SumOfTraces);
+}
+
+fn assert_matches_brute_force_of(problem: &PlanningProblem, objective: HorizonObjective) {
     let steps = leader_steps(problem, 2);
-    let costs = two_step_costs(problem, steps[1][0]);
+    let costs = two_step_costs_of(problem, steps[1][0], objective);
     let (best, cost) = argmin(&costs);
     let p = plan_horizon(
         problem,
         &steps,
         2,
         &exact_options(),
-        &HorizonOptions::default(),
+        &HorizonOptions {
+            objective,
+            ..HorizonOptions::default()
+        },
         &Cancel::never(),
     )
     .unwrap();
@@ -375,14 +397,20 @@ fn h1_is_the_one_step_plan() {
 fn a_pruned_interval_contains_the_brute_force_value() {
     for problem in [paper_problem(linear()), small_problem(range_model())] {
         let steps = leader_steps(&problem, 2);
-        let costs = two_step_costs(&problem, steps[1][0]);
-        for prune_below in [0.02, 0.1, 0.3] {
+        for (objective, prune_below) in [
+            (HorizonObjective::FinalTrace, 0.02),
+            (HorizonObjective::FinalTrace, 0.1),
+            (HorizonObjective::FinalTrace, 0.3),
+            (HorizonObjective::SumOfTraces, 0.1),
+        ] {
+            let costs = two_step_costs_of(&problem, steps[1][0], objective);
             let p = plan_horizon(
                 &problem,
                 &steps,
                 2,
                 &exact_options(),
                 &HorizonOptions {
+                    objective,
                     prune_below,
                     ..HorizonOptions::default()
                 },
