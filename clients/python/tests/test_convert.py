@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from clamp_planner import Anchor, Method, Model, Policy, Robot, Role, Team, TieBreak
+from clamp_planner import Anchor, HorizonObjective, Method, Model, Policy, Robot, Role, Team, TieBreak
 from clamp_planner import convert
 from clamp_planner._proto.clamp.v1 import planner_pb2 as pb
 
@@ -222,6 +222,7 @@ def test_horizon_defaults_to_one_step_and_leaves_pruning_absent():
     request = convert.plan_request(_team())
     assert request.horizon == 1
     assert not request.HasField("horizon_prune_probability")
+    assert request.horizon_objective == pb.HORIZON_OBJECTIVE_FINAL_TRACE
     assert all(len(r.controls) == 0 for r in request.robots)
 
 
@@ -255,6 +256,23 @@ def test_controls_lengths_are_left_for_the_server_but_shapes_are_checked():
     bad = _team(robots=[Robot("r1", "leader", (0.0, 3.0), controls=[(1.0, 0.0), (1.0, 0.0, 0.0)])])
     with pytest.raises(ValueError, match=r"robots\[0\]\.controls\[1\]"):
         convert.plan_request(bad)
+
+
+@pytest.mark.parametrize(
+    "objective,expected",
+    [
+        (HorizonObjective.FINAL_TRACE, pb.HORIZON_OBJECTIVE_FINAL_TRACE),
+        (HorizonObjective.SUM_OF_TRACES, pb.HORIZON_OBJECTIVE_SUM_OF_TRACES),
+        ("sum-of-traces", pb.HORIZON_OBJECTIVE_SUM_OF_TRACES),
+    ],
+)
+def test_horizon_objective_is_sent(objective, expected):
+    assert convert.plan_request(_team(horizon=2, horizon_objective=objective)).horizon_objective == expected
+
+
+def test_an_unknown_horizon_objective_is_a_value_error():
+    with pytest.raises(ValueError):
+        convert.plan_request(_team(horizon=2, horizon_objective="sum_of_traces"))
 
 
 @pytest.mark.parametrize("bad", [-1, 1.5, 2.0, "2", True, None, 2**32])

@@ -8,7 +8,7 @@ each step; `python -m clamp_planner.demo` runs it.
 
 from clamp_planner.client import SERVICE_NAME, PlannerClient, tls_credentials
 from clamp_planner.errors import PlannerError
-from clamp_planner.options import LinkModel, Method, Model, Policy, Regulation, Role, TieBreak
+from clamp_planner.options import HorizonObjective, LinkModel, Method, Model, Policy, Regulation, Role, TieBreak
 from clamp_planner.results import Connectivity, FollowerCommand, Plan, PlanDiagnostics, PlannedLink
 from clamp_planner.team import Anchor, Polygon, Robot, Team, Workspace
 
@@ -17,6 +17,7 @@ __all__ = [
     "Anchor",
     "Connectivity",
     "FollowerCommand",
+    "HorizonObjective",
     "LinkModel",
     "Method",
     "Model",

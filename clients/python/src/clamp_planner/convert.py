@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from clamp_planner._proto.clamp.v1 import planner_pb2 as pb
-from clamp_planner.options import LinkModel, Method, Model, Policy, Regulation, Role, TieBreak
+from clamp_planner.options import HorizonObjective, LinkModel, Method, Model, Policy, Regulation, Role, TieBreak
 from clamp_planner.results import Connectivity, FollowerCommand, Plan, PlanDiagnostics, PlannedLink
 from clamp_planner.team import Polygon, Robot, Team, Workspace
 
@@ -263,6 +263,7 @@ def plan_request(team: Team) -> pb.PlanFollowersRequest:
         tie_break=TieBreak(team.tie_break).to_proto(),
         link_model=LinkModel(team.link_model).to_proto(),
         horizon=_horizon(team.horizon),
+        horizon_objective=HorizonObjective(team.horizon_objective).to_proto(),
     )
     if team.workspace is not None:
         request.workspace.CopyFrom(workspace(team.workspace))

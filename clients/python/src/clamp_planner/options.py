@@ -58,6 +58,17 @@ class LinkModel(str, enum.Enum):
         return _LINK_MODEL[self]
 
 
+class HorizonObjective(str, enum.Enum):
+    """What a look-ahead (`Team.horizon` > 1) minimises (`HorizonObjective`): the expected
+    leaders' trace after the last step, or the expected sum of the traces after each step."""
+
+    FINAL_TRACE = "final-trace"
+    SUM_OF_TRACES = "sum-of-traces"
+
+    def to_proto(self) -> pb.HorizonObjective.ValueType:
+        return _HORIZON_OBJECTIVE[self]
+
+
 class Role(str, enum.Enum):
     LEADER = "leader"
     FOLLOWER = "follower"
@@ -99,6 +110,10 @@ _TIE_BREAK = {TieBreak.FIRST: pb.TIE_BREAK_FIRST, TieBreak.RANDOM: pb.TIE_BREAK_
 _LINK_MODEL = {
     LinkModel.DISK: pb.LINK_MODEL_DISK,
     LinkModel.LINE_OF_SIGHT: pb.LINK_MODEL_LINE_OF_SIGHT,
+}
+_HORIZON_OBJECTIVE = {
+    HorizonObjective.FINAL_TRACE: pb.HORIZON_OBJECTIVE_FINAL_TRACE,
+    HorizonObjective.SUM_OF_TRACES: pb.HORIZON_OBJECTIVE_SUM_OF_TRACES,
 }
 _ROLE = {Role.LEADER: pb.ROLE_LEADER, Role.FOLLOWER: pb.ROLE_FOLLOWER}
 _REGULATION_FROM_PROTO = {

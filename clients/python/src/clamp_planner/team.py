@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from clamp_planner.options import LinkModel, Method, Model, Policy, Role, TieBreak
+from clamp_planner.options import HorizonObjective, LinkModel, Method, Model, Policy, Role, TieBreak
 
 
 @dataclass(frozen=True)
@@ -101,6 +101,10 @@ class Team:
     # (the interval stays rigorous but widens), in [0, 1). None: the server's default, 0
     # (exact) for a horizon of 2 and 1e-3 for 3 and more.
     horizon_prune_probability: float | None = None
+    # What the look-ahead minimises: the expected leaders' trace after the last step (the
+    # default), or the expected sum of the traces after each step (re-planning every step, a
+    # final-step cost alone lets the planner put off its gains). Ignored for a horizon of 0 or 1.
+    horizon_objective: HorizonObjective | str = HorizonObjective.FINAL_TRACE
 
     def covariance_matrix(self) -> np.ndarray:
         return np.asarray(self.covariance, dtype=float)

@@ -150,6 +150,34 @@ ROLE_FOLLOWER: Role.ValueType  # 2
 """Moves as planned to help the leaders localize."""
 Global___Role: _TypeAlias = Role  # noqa: Y015
 
+class _HorizonObjective:
+    ValueType = _typing.NewType("ValueType", _builtins.int)
+    V: _TypeAlias = ValueType  # noqa: Y015
+
+class _HorizonObjectiveEnumTypeWrapper(_enum_type_wrapper._EnumTypeWrapper[_HorizonObjective.ValueType], _builtins.type):
+    DESCRIPTOR: _descriptor.EnumDescriptor
+    HORIZON_OBJECTIVE_UNSPECIFIED: _HorizonObjective.ValueType  # 0
+    """Same as HORIZON_OBJECTIVE_FINAL_TRACE."""
+    HORIZON_OBJECTIVE_FINAL_TRACE: _HorizonObjective.ValueType  # 1
+    """The expected leaders' trace after the last step of the horizon."""
+    HORIZON_OBJECTIVE_SUM_OF_TRACES: _HorizonObjective.ValueType  # 2
+    """The expected sum of the leaders' traces after each step of the horizon: re-planning every
+    step, a final-step cost alone lets the planner put off its gains (docs/planner.md).
+    """
+
+class HorizonObjective(_HorizonObjective, metaclass=_HorizonObjectiveEnumTypeWrapper):
+    """What a look-ahead (horizon > 1) minimises."""
+
+HORIZON_OBJECTIVE_UNSPECIFIED: HorizonObjective.ValueType  # 0
+"""Same as HORIZON_OBJECTIVE_FINAL_TRACE."""
+HORIZON_OBJECTIVE_FINAL_TRACE: HorizonObjective.ValueType  # 1
+"""The expected leaders' trace after the last step of the horizon."""
+HORIZON_OBJECTIVE_SUM_OF_TRACES: HorizonObjective.ValueType  # 2
+"""The expected sum of the leaders' traces after each step of the horizon: re-planning every
+step, a final-step cost alone lets the planner put off its gains (docs/planner.md).
+"""
+Global___HorizonObjective: _TypeAlias = HorizonObjective  # noqa: Y015
+
 class _MeasurementModel:
     ValueType = _typing.NewType("ValueType", _builtins.int)
     V: _TypeAlias = ValueType  # noqa: Y015
@@ -844,6 +872,7 @@ class PlanFollowersRequest(_message.Message):
     LINK_MODEL_FIELD_NUMBER: _builtins.int
     HORIZON_FIELD_NUMBER: _builtins.int
     HORIZON_PRUNE_PROBABILITY_FIELD_NUMBER: _builtins.int
+    HORIZON_OBJECTIVE_FIELD_NUMBER: _builtins.int
     range: _builtins.float
     """Range rho (m), > 0."""
     measurement_model: Global___MeasurementModel.ValueType
@@ -890,6 +919,8 @@ class PlanFollowersRequest(_message.Message):
     their mass is bounded, so the interval stays rigorous but widens. In [0, 1); absent: 0
     (exact) for a horizon of 2, 1e-3 for 3 and more.
     """
+    horizon_objective: Global___HorizonObjective.ValueType
+    """What the look-ahead minimises (ignored for a horizon of 0 or 1)."""
     @_builtins.property
     def robots(self) -> _containers.RepeatedCompositeFieldContainer[Global___Robot]:
         """Leaders and followers; at least one of each."""
@@ -954,10 +985,11 @@ class PlanFollowersRequest(_message.Message):
         link_model: Global___LinkModel.ValueType = ...,
         horizon: _builtins.int = ...,
         horizon_prune_probability: _builtins.float | None = ...,
+        horizon_objective: Global___HorizonObjective.ValueType = ...,
     ) -> None: ...
     _HasFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "_horizon_prune_probability", b"_horizon_prune_probability", "delta", b"delta", "epsilon", b"epsilon", "horizon_prune_probability", b"horizon_prune_probability", "planning_time", b"planning_time", "relative_position_noise", b"relative_position_noise", "workspace", b"workspace"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "_horizon_prune_probability", b"_horizon_prune_probability", "action_budget", b"action_budget", "anchors", b"anchors", "assume_independent", b"assume_independent", "covariance", b"covariance", "delta", b"delta", "epsilon", b"epsilon", "follower_actions", b"follower_actions", "horizon", b"horizon", "horizon_prune_probability", b"horizon_prune_probability", "link_model", b"link_model", "measurement_model", b"measurement_model", "monte_carlo_samples", b"monte_carlo_samples", "planning_time", b"planning_time", "policy", b"policy", "prediction_method", b"prediction_method", "range", b"range", "range_noise_variance", b"range_noise_variance", "relative_position_noise", b"relative_position_noise", "robots", b"robots", "seed", b"seed", "series_degree", b"series_degree", "state_budget", b"state_budget", "tie_break", b"tie_break", "workspace", b"workspace"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "_horizon_prune_probability", b"_horizon_prune_probability", "action_budget", b"action_budget", "anchors", b"anchors", "assume_independent", b"assume_independent", "covariance", b"covariance", "delta", b"delta", "epsilon", b"epsilon", "follower_actions", b"follower_actions", "horizon", b"horizon", "horizon_objective", b"horizon_objective", "horizon_prune_probability", b"horizon_prune_probability", "link_model", b"link_model", "measurement_model", b"measurement_model", "monte_carlo_samples", b"monte_carlo_samples", "planning_time", b"planning_time", "policy", b"policy", "prediction_method", b"prediction_method", "range", b"range", "range_noise_variance", b"range_noise_variance", "relative_position_noise", b"relative_position_noise", "robots", b"robots", "seed", b"seed", "series_degree", b"series_degree", "state_budget", b"state_budget", "tie_break", b"tie_break", "workspace", b"workspace"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__delta: _TypeAlias = _typing.Literal["delta"]  # noqa: Y015
     _WhichOneofArgType__delta: _TypeAlias = _typing.Literal["_delta", b"_delta"]  # noqa: Y015
