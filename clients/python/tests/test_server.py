@@ -242,6 +242,18 @@ def test_a_two_step_horizon_looks_ahead(client):
     assert [c.control.tolist() for c in same.commands] == [c.control.tolist() for c in plan.commands]
 
 
+def test_a_two_step_horizon_can_minimise_the_sum_of_the_traces(client):
+    final = client.plan_followers(table_one_team(horizon=2)).diagnostics
+    total = client.plan_followers(table_one_team(horizon=2, horizon_objective="sum-of-traces")).diagnostics
+    assert total.horizon == 2 and total.nodes_expanded > 1
+    assert total.expected_cost_lower <= total.expected_cost <= total.expected_cost_upper
+    # The expected traces after steps 1 and 2, summed, exceed the one after step 2 alone.
+    assert total.expected_cost != final.expected_cost
+    assert total.expected_cost > final.expected_cost
+    explicit = client.plan_followers(table_one_team(horizon=2, horizon_objective="final-trace")).diagnostics
+    assert explicit.expected_cost == final.expected_cost
+
+
 @pytest.mark.parametrize("horizon", [0, 1])
 def test_horizon_zero_or_one_is_the_one_step_planner(client, horizon):
     d = client.plan_followers(table_one_team(horizon=horizon)).diagnostics
