@@ -76,7 +76,8 @@ impl Limits {
         max_obstacles: 256,
         max_message_bytes: 16 * 1024 * 1024,
         max_planning_time: Duration::from_secs(10),
-        // H = 4 on the paper team, pruned at 1e-3, is seconds; beyond, minutes.
+        // The paper team at H = 4, states below 1e-2 bounded, takes ~19 s; each step more
+        // multiplies the tree by ~100 (docs/planner.md).
         max_horizon: 4,
     };
 }

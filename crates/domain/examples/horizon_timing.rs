@@ -4,7 +4,7 @@
 //! The team is `fixtures::paper_team`'s (variance 0.1 m², relative-position noise 0.05·I, the
 //! leader moving (0.7, 0.7) at every step), with the exact link probabilities. H = 1 and 2 are
 //! exact (no pruning); H = 3 is shown exact when `HORIZON_EXACT3=1`, and with link states of
-//! probability below 1e-2 and 1e-3 pruned (their mass bounded).
+//! probability below 1e-2 and 1e-3 pruned (their mass bounded); H = 4 pruned below 1e-2.
 
 use std::time::Instant;
 
@@ -33,7 +33,7 @@ fn main() {
         "plan (one step): {:?}, expected {:.9}",
         one_step.follower_controls, one_step.expected_cost
     );
-    let mut runs: Vec<(usize, f64)> = vec![(1, 0.0), (2, 0.0), (3, 1e-2), (3, 1e-3)];
+    let mut runs: Vec<(usize, f64)> = vec![(1, 0.0), (2, 0.0), (3, 1e-2), (3, 1e-3), (4, 1e-2)];
     if std::env::var("HORIZON_EXACT3").is_ok_and(|v| v == "1") {
         runs.push((3, 0.0));
     }

@@ -99,7 +99,7 @@ class Team:
     horizon: int = 1
     # Link states of a step before the last with a probability below this are not expanded
     # (the interval stays rigorous but widens), in [0, 1). None: the server's default, 0
-    # (exact) for a horizon of 2 and 1e-3 for 3 and more.
+    # (exact) for a horizon of 2, 1e-3 for 3 and 1e-2 for 4 and more.
     horizon_prune_probability: float | None = None
     # What the look-ahead minimises: the expected leaders' trace after the last step (the
     # default), or the expected sum of the traces after each step (re-planning every step, a

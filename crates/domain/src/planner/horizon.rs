@@ -101,12 +101,16 @@ pub struct HorizonOptions {
 }
 
 impl HorizonOptions {
-    /// The service's default for `horizon` steps: exact up to H = 2 (the paper team: 24 ms),
-    /// states below 1e-3 pruned beyond (H = 3: 0.35 s instead of 21 s, an interval 0.6 % wide,
-    /// the same first action; docs/planner.md).
+    /// The service's default for `horizon` steps (paper team, docs/planner.md): exact up to
+    /// H = 2 (22 ms); states below 1e-3 bounded at H = 3 (0.45 s instead of 16 s exact, the
+    /// same first action on 8 of 8 varied teams) and below 1e-2 from H = 4 (19 s).
     pub fn for_horizon(horizon: usize) -> Self {
         Self {
-            prune_below: if horizon <= 2 { 0.0 } else { 1e-3 },
+            prune_below: match horizon {
+                0..=2 => 0.0,
+                3 => 1e-3,
+                _ => 1e-2,
+            },
             ..Self::default()
         }
     }

@@ -917,7 +917,7 @@ class PlanFollowersRequest(_message.Message):
     horizon_prune_probability: _builtins.float
     """Link states of a step before the last whose probability is below this are not expanded;
     their mass is bounded, so the interval stays rigorous but widens. In [0, 1); absent: 0
-    (exact) for a horizon of 2, 1e-3 for 3 and more.
+    (exact) for a horizon of 2, 1e-3 for 3, 1e-2 for 4 and more.
     """
     horizon_objective: Global___HorizonObjective.ValueType
     """What the look-ahead minimises (ignored for a horizon of 0 or 1)."""
