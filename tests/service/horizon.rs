@@ -1,6 +1,7 @@
 //! PlanFollowers looking ahead (`horizon`): the service answers what the domain's H-step
 //! planner answers, and refuses horizons past `--max-horizon`, teams past the action budget,
-//! leader controls of the wrong length and pruning outside [0, 1), naming the field.
+//! leader controls of the wrong length, pruning outside [0, 1) and unknown objectives, naming
+//! the field.
 
 use crate::common::*;
 use clamp_api::convert::{self, client};
@@ -130,6 +131,8 @@ async fn bad_leader_controls_and_pruning_are_invalid_naming_the_field() {
     not_finite.robots[0].controls[1].y = f64::NAN;
     let mut pruned_whole = ahead(2);
     pruned_whole.horizon_prune_probability = Some(1.0);
+    let mut no_objective = ahead(2);
+    no_objective.horizon_objective = 7;
     for (request, field) in [
         (short, "robots[0].controls: has 2 entries"),
         (not_finite, "robots[0].controls[1].y"),
@@ -137,6 +140,7 @@ async fn bad_leader_controls_and_pruning_are_invalid_naming_the_field() {
             pruned_whole,
             "horizon_prune_probability: must be finite and in [0, 1)",
         ),
+        (no_objective, "horizon_objective: unknown enum value 7"),
     ] {
         let status = client.plan_followers(request).await.unwrap_err();
         assert_eq!(status.code(), Code::InvalidArgument, "{status:?}");
