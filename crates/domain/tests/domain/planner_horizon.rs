@@ -2,6 +2,7 @@
 //! pruned intervals, determinism, validation and cancellation.
 
 use std::sync::Arc;
+use std::sync::OnceLock;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
@@ -135,16 +136,26 @@ fn links_at(
         .collect()
 }
 
-/// (P⁻¹ + Σ_{present} Hᵀ R⁻¹ H)⁻¹ and its leaders' trace.
-fn posterior(
+/// The prior's information P⁻¹ and each link's Hᵀ R⁻¹ H (computed once per joint action).
+fn informations(
     prior: &DMatrix<f64>,
     links: &[(DMatrix<f64>, DMatrix<f64>)],
-    state: usize,
-) -> DMatrix<f64> {
-    let mut y = prior.clone().try_inverse().expect("prior invertible");
-    for (l, (h, r)) in links.iter().enumerate() {
+) -> (DMatrix<f64>, Vec<DMatrix<f64>>) {
+    let y = prior.clone().try_inverse().expect("prior invertible");
+    let per_link = links
+        .iter()
+        .map(|(h, r)| h.transpose() * r.clone().try_inverse().unwrap() * h)
+        .collect();
+    (y, per_link)
+}
+
+/// (P⁻¹ + Σ_{present} Hᵀ R⁻¹ H)⁻¹ from [`informations`].
+fn posterior(information: &(DMatrix<f64>, Vec<DMatrix<f64>>), state: usize) -> DMatrix<f64> {
+    let (prior, per_link) = information;
+    let mut y = prior.clone();
+    for (l, info) in per_link.iter().enumerate() {
         if state >> l & 1 == 1 {
-            y += h.transpose() * r.clone().try_inverse().unwrap() * h;
+            y += info;
         }
     }
     y.try_inverse().expect("posterior invertible")
@@ -185,6 +196,7 @@ fn one_step_costs(problem: &PlanningProblem, t: &TeamBelief) -> Vec<f64> {
             let mean: Vec<Vector2<f64>> =
                 (0..t.robot_count()).map(|i| t.position(i) + u[i]).collect();
             let links = links_at(t, &problem.model, &mean);
+            let information = informations(&prior, &links);
             let probabilities = predictor
                 .joint_outcomes(joint, &Cancel::never())
                 .unwrap()
@@ -196,7 +208,7 @@ fn one_step_costs(problem: &PlanningProblem, t: &TeamBelief) -> Vec<f64> {
                     if m == 0.0 {
                         0.0
                     } else {
-                        m * leader_trace(t, &posterior(&prior, &links, s))
+                        m * leader_trace(t, &posterior(&information, s))
                     }
                 })
                 .sum()
@@ -217,6 +229,24 @@ fn two_step_costs_of(
     second: Vector2<f64>,
     objective: HorizonObjective,
 ) -> Vec<f64> {
+    // The paper team's costs are shared by several tests: computed once (a debug build
+    // takes tens of seconds for them).
+    static PAPER: OnceLock<(Vec<f64>, Vec<f64>)> = OnceLock::new();
+    let both = if *problem == paper_problem(linear()) && second == leader_steps(problem, 2)[1][0] {
+        PAPER
+            .get_or_init(|| two_step_costs_both(problem, second))
+            .clone()
+    } else {
+        two_step_costs_both(problem, second)
+    };
+    match objective {
+        HorizonObjective::FinalTrace => both.0,
+        HorizonObjective::SumOfTraces => both.1,
+    }
+}
+
+/// Every first joint action's two-step cost under both objectives: (final trace, sum).
+fn two_step_costs_both(problem: &PlanningProblem, second: Vector2<f64>) -> (Vec<f64>, Vec<f64>) {
     let t = &problem.team;
     let actions = &problem.follower_actions;
     let mut predictor = LinkPredictor::new(
@@ -235,12 +265,13 @@ fn two_step_costs_of(
             let mean: Vec<Vector2<f64>> =
                 (0..t.robot_count()).map(|i| t.position(i) + u[i]).collect();
             let links = links_at(t, &problem.model, &mean);
+            let information = informations(&prior, &links);
             let probabilities = predictor
                 .joint_outcomes(joint, &Cancel::never())
                 .unwrap()
                 .1
                 .to_vec();
-            let mut total = 0.0;
+            let (mut last, mut sum) = (0.0, 0.0);
             for s in 0..1usize << links.len() {
                 let m = mass(&probabilities, s);
                 if m == 0.0 {
@@ -254,19 +285,17 @@ fn two_step_costs_of(
                         next.robots[i].control = second;
                     }
                 }
-                next.covariance = posterior(&prior, &links, s);
-                let stage = match objective {
-                    HorizonObjective::FinalTrace => 0.0,
-                    HorizonObjective::SumOfTraces => leader_trace(t, &next.covariance),
-                };
+                next.covariance = posterior(&information, s);
+                let stage = leader_trace(t, &next.covariance);
                 let best = one_step_costs(problem, &next)
                     .into_iter()
                     .fold(f64::INFINITY, f64::min);
-                total += m * (stage + best);
+                last += m * best;
+                sum += m * (stage + best);
             }
-            total
+            (last, sum)
         })
-        .collect()
+        .unzip()
 }
 
 /// The least cost and the first joint action within 1e-12 relative of it.
