@@ -17,13 +17,8 @@ use clamp_sim::{
 };
 use plotters::prelude::*;
 
-/// Mean and the half-width of its 95 % confidence interval (normal, 1.96 s/√n).
-fn mean_ci(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, 1.96 * (var / n).sqrt())
-}
+mod support;
+use support::{draw_band, mean_band, mean_ci};
 
 /// A planner compared: its horizon, H = 3's pruning, its objective.
 type Planner = (usize, Option<f64>, HorizonObjectiveSpec);
@@ -164,20 +159,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "| {name} | {label} | {f:.4} ± {fc:.4} | {m:.4} ± {mc:.4} | {paired} | {tm:.1}, {tmax:.1} |"
             );
         }
-        curves.push(
-            per_h
-                .iter()
-                .map(|ts| {
-                    (0..ts[0].traces.len())
-                        .map(|step| {
-                            let at: Vec<f64> = ts.iter().map(|t| t.traces[step]).collect();
-                            let (m, c) = mean_ci(&at);
-                            (m, m - c, m + c)
-                        })
-                        .collect()
-                })
-                .collect(),
-        );
+        let runs: Vec<Vec<Vec<f64>>> = per_h
+            .iter()
+            .map(|ts| ts.iter().map(|t| t.traces.clone()).collect())
+            .collect();
+        curves.push(runs.iter().map(|r| mean_band(r)).collect());
     }
     println!("\n{n} trials per set-up and H, seeds 1..={n}, ± the 95 % confidence half-width.");
 
@@ -209,35 +195,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .y_desc("leader trace(P) (m²)")
             .draw()?;
         for ((points, color), (h, _, objective)) in series.iter().zip(colors).zip(horizons) {
-            let band: Vec<(f64, f64)> = points
-                .iter()
-                .enumerate()
-                .map(|(k, p)| (k as f64, p.2))
-                .chain(
-                    points
-                        .iter()
-                        .enumerate()
-                        .rev()
-                        .map(|(k, p)| (k as f64, p.1)),
-                )
-                .collect();
-            chart.draw_series(std::iter::once(Polygon::new(
-                band,
-                color.mix(0.15).filled(),
-            )))?;
-            chart
-                .draw_series(LineSeries::new(
-                    points.iter().enumerate().map(|(k, p)| (k as f64, p.0)),
-                    color.stroke_width(2),
-                ))?
-                .label(match (h, objective) {
-                    (1, _) => "H = 1".to_string(),
-                    (_, FinalTrace) => format!("H = {h}, final"),
-                    (_, SumOfTraces) => format!("H = {h}, sum"),
-                })
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-                });
+            let label = match (h, objective) {
+                (1, _) => "H = 1".to_string(),
+                (_, FinalTrace) => format!("H = {h}, final"),
+                (_, SumOfTraces) => format!("H = {h}, sum"),
+            };
+            draw_band(&mut chart, points, color, 0.15, label)?;
         }
         chart
             .configure_series_labels()

@@ -10,13 +10,8 @@ use std::path::PathBuf;
 use clamp_sim::{InProcess, LinkModelSpec, Scenario, run};
 use plotters::prelude::*;
 
-/// Mean and the half-width of its 95 % confidence interval (normal, 1.96 s/√n).
-fn mean_ci(values: &[f64]) -> (f64, f64) {
-    let n = values.len() as f64;
-    let mean = values.iter().sum::<f64>() / n;
-    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
-    (mean, 1.96 * (var / n).sqrt())
-}
+mod support;
+use support::{draw_band, mean_band, mean_ci};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
@@ -82,18 +77,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         std::fs::create_dir_all(dir)?;
     }
     let steps = traces[0][0].len();
-    let series: Vec<Vec<(f64, f64, f64)>> = traces
-        .iter()
-        .map(|runs| {
-            (0..steps)
-                .map(|k| {
-                    let at: Vec<f64> = runs.iter().map(|t| t[k]).collect();
-                    let (m, c) = mean_ci(&at);
-                    (m, m - c, m + c)
-                })
-                .collect()
-        })
-        .collect();
+    let series: Vec<Vec<(f64, f64, f64)>> = traces.iter().map(|runs| mean_band(runs)).collect();
     let top = series.iter().flatten().map(|p| p.2).fold(0.0f64, f64::max) * 1.1;
     let area = SVGBackend::new(&plot, (900, 560)).into_drawing_area();
     area.fill(&WHITE)?;
@@ -116,28 +100,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .iter()
             .zip([RGBColor(31, 119, 180), RGBColor(214, 39, 40)]),
     ) {
-        let band: Vec<(f64, f64)> = points
-            .iter()
-            .enumerate()
-            .map(|(k, p)| (k as f64, p.2))
-            .chain(
-                points
-                    .iter()
-                    .enumerate()
-                    .rev()
-                    .map(|(k, p)| (k as f64, p.1)),
-            )
-            .collect();
-        chart.draw_series(std::iter::once(Polygon::new(band, color.mix(0.2).filled())))?;
-        chart
-            .draw_series(LineSeries::new(
-                points.iter().enumerate().map(|(k, p)| (k as f64, p.0)),
-                color.stroke_width(2),
-            ))?
-            .label(format!("planner assumes {name}"))
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
-            });
+        draw_band(
+            &mut chart,
+            points,
+            color,
+            0.2,
+            format!("planner assumes {name}"),
+        )?;
     }
     chart
         .configure_series_labels()
