@@ -330,7 +330,7 @@ impl Simulation {
     /// The leaders' moves over the next `horizon` steps, step-major (`[t][k]`: the k-th
     /// leader's at step t): each heads for the goal from where its moves so far take its
     /// current estimate, as it will at each of those steps if nothing surprises it.
-    pub fn leader_plan(&self, horizon: usize) -> Vec<Vec<Vector2<f64>>> {
+    fn leader_plan(&self, horizon: usize) -> Vec<Vec<Vector2<f64>>> {
         let mut positions: Vec<_> = self
             .belief
             .leaders()
@@ -348,11 +348,6 @@ impl Simulation {
                     .collect()
             })
             .collect()
-    }
-
-    /// Steps the followers' planner looks ahead.
-    pub fn horizon(&self) -> usize {
-        self.horizon
     }
 
     /// The problem the followers' planner is asked at the current step.

@@ -175,11 +175,17 @@ fn mass(probabilities: &[f64], state: usize) -> f64 {
         .product()
 }
 
-/// Every joint action's one-step expected cost from `t` (its leader's control set), in
-/// lexicographic order.
-fn one_step_costs(problem: &PlanningProblem, t: &TeamBelief) -> Vec<f64> {
+/// One joint action's step from `t`: every robot's predicted mean, the information of the
+/// prior and of each possible link there, and the links' probabilities.
+struct Step {
+    mean: Vec<Vector2<f64>>,
+    information: (DMatrix<f64>, Vec<DMatrix<f64>>),
+    probabilities: Vec<f64>,
+}
+
+/// [`Step`] of every joint action from `t` (its leader's control set), in lexicographic order.
+fn steps_from(problem: &PlanningProblem, t: &TeamBelief) -> Vec<Step> {
     let actions = &problem.follower_actions;
-    let followers = t.followers().count();
     let mut predictor = LinkPredictor::new(
         t,
         problem.model,
@@ -189,30 +195,41 @@ fn one_step_costs(problem: &PlanningProblem, t: &TeamBelief) -> Vec<f64> {
         actions,
     );
     let prior = predict_covariance(t);
-    joints(followers, actions.len())
+    joints(t.followers().count(), actions.len())
         .iter()
         .map(|joint| {
             let u = moves(t, actions, joint);
             let mean: Vec<Vector2<f64>> =
                 (0..t.robot_count()).map(|i| t.position(i) + u[i]).collect();
             let links = links_at(t, &problem.model, &mean);
-            let information = informations(&prior, &links);
             let probabilities = predictor
                 .joint_outcomes(joint, &Cancel::never())
                 .unwrap()
                 .1
                 .to_vec();
-            (0..1usize << links.len())
-                .map(|s| {
-                    let m = mass(&probabilities, s);
-                    if m == 0.0 {
-                        0.0
-                    } else {
-                        m * leader_trace(t, &posterior(&information, s))
-                    }
-                })
-                .sum()
+            Step {
+                information: informations(&prior, &links),
+                mean,
+                probabilities,
+            }
         })
+        .collect()
+}
+
+/// Every link state of `step` with non-zero mass: (its mass, its posterior covariance).
+fn states_of(step: &Step) -> impl Iterator<Item = (f64, DMatrix<f64>)> + '_ {
+    (0..1usize << step.probabilities.len())
+        .map(|s| (mass(&step.probabilities, s), s))
+        .filter(|&(m, _)| m != 0.0)
+        .map(|(m, s)| (m, posterior(&step.information, s)))
+}
+
+/// Every joint action's one-step expected cost from `t` (its leader's control set), in
+/// lexicographic order.
+fn one_step_costs(problem: &PlanningProblem, t: &TeamBelief) -> Vec<f64> {
+    steps_from(problem, t)
+        .iter()
+        .map(|step| states_of(step).map(|(m, p)| m * leader_trace(t, &p)).sum())
         .collect()
 }
 
@@ -248,44 +265,20 @@ fn two_step_costs_of(
 /// Every first joint action's two-step cost under both objectives: (final trace, sum).
 fn two_step_costs_both(problem: &PlanningProblem, second: Vector2<f64>) -> (Vec<f64>, Vec<f64>) {
     let t = &problem.team;
-    let actions = &problem.follower_actions;
-    let mut predictor = LinkPredictor::new(
-        t,
-        problem.model,
-        problem.range,
-        Method::Exact,
-        false,
-        actions,
-    );
-    let prior = predict_covariance(t);
-    joints(t.followers().count(), actions.len())
+    steps_from(problem, t)
         .iter()
-        .map(|joint| {
-            let u = moves(t, actions, joint);
-            let mean: Vec<Vector2<f64>> =
-                (0..t.robot_count()).map(|i| t.position(i) + u[i]).collect();
-            let links = links_at(t, &problem.model, &mean);
-            let information = informations(&prior, &links);
-            let probabilities = predictor
-                .joint_outcomes(joint, &Cancel::never())
-                .unwrap()
-                .1
-                .to_vec();
+        .map(|step| {
             let (mut last, mut sum) = (0.0, 0.0);
-            for s in 0..1usize << links.len() {
-                let m = mass(&probabilities, s);
-                if m == 0.0 {
-                    continue;
-                }
+            for (m, covariance) in states_of(step) {
                 let mut next = t.clone();
-                for (i, m) in mean.iter().enumerate() {
-                    next.mean[2 * i] = m.x;
-                    next.mean[2 * i + 1] = m.y;
+                for (i, mean) in step.mean.iter().enumerate() {
+                    next.mean[2 * i] = mean.x;
+                    next.mean[2 * i + 1] = mean.y;
                     if next.robots[i].role == Role::Leader {
                         next.robots[i].control = second;
                     }
                 }
-                next.covariance = posterior(&information, s);
+                next.covariance = covariance;
                 let stage = leader_trace(t, &next.covariance);
                 let best = one_step_costs(problem, &next)
                     .into_iter()
