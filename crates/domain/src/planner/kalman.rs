@@ -180,6 +180,9 @@ fn update_rows(
     g0: &mut [f64],
     g1: &mut [f64],
 ) {
+    if j.rows == 1 {
+        return update_one_row(data, d, j, m[(0, 0)], h0, g0);
+    }
     // Ē is symmetric: row a of Ē is column a, contiguous in memory.
     let column = |c: usize| &data[c * d..(c + 1) * d];
     let (ax, ay) = (column(2 * j.a), column(2 * j.a + 1));
@@ -220,6 +223,47 @@ fn update_rows(
     for ((column, x), y) in data.chunks_exact_mut(d).zip(g0.iter()).zip(g1.iter()) {
         for ((value, a), b) in column.iter_mut().zip(h0.iter()).zip(h1.iter()) {
             *value -= a * x + b * y;
+        }
+    }
+}
+
+/// [`update_rows`] for a one-row H (a range link): E ← E − m·(hE)ᵀ(hE), half the work of
+/// the two-row form, whose second row is zero here (measured: the sequential bound's
+/// updates were 69 % of a 48-node range-model plan). The same sums in the same order as
+/// the two-row form with its zero row dropped, so the results are identical.
+#[inline(always)]
+fn update_one_row(
+    data: &mut [f64],
+    d: usize,
+    j: &LinkJacobian,
+    m: f64,
+    h: &mut [f64],
+    g: &mut [f64],
+) {
+    let column = |c: usize| &data[c * d..(c + 1) * d];
+    let (ax, ay) = (column(2 * j.a), column(2 * j.a + 1));
+    let (c0, c1) = (j.coeff[(0, 0)], j.coeff[(0, 1)]);
+    match j.b {
+        Some(b) => {
+            let (bx, by) = (column(2 * b), column(2 * b + 1));
+            for ((hk, (ak, ayk)), (bk, byk)) in
+                h.iter_mut().zip(ax.iter().zip(ay)).zip(bx.iter().zip(by))
+            {
+                *hk = c0 * (ak - bk) + c1 * (ayk - byk);
+            }
+        }
+        None => {
+            for (hk, (ak, ayk)) in h.iter_mut().zip(ax.iter().zip(ay)) {
+                *hk = c0 * ak + c1 * ayk;
+            }
+        }
+    }
+    for (gk, hk) in g.iter_mut().zip(h.iter()) {
+        *gk = m * hk;
+    }
+    for (column, x) in data.chunks_exact_mut(d).zip(g.iter()) {
+        for (value, a) in column.iter_mut().zip(h.iter()) {
+            *value -= a * x;
         }
     }
 }
