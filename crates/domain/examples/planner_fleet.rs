@@ -3,9 +3,10 @@
 //! expected cost, over `LAYOUTS` seeded layouts (default 10).
 //!
 //! cargo run --release -p clamp-domain --features fixtures --example planner_fleet
-//!   [-- --layouts N] [--planning-time-ms T] [--sizes 20,32,48]
+//!   [-- --layouts N] [--planning-time-ms T] [--sizes 20,32,48] [--threads N]
 //!
-//! One thread, nothing else should be running: the figures are wall-clock times.
+//! One thread per plan unless `--threads` says more; nothing else should be running: the
+//! figures are wall-clock times.
 
 use std::time::{Duration, Instant};
 
@@ -33,14 +34,16 @@ fn main() {
             .map(|s| s.parse().expect("--sizes 20,32"))
             .collect()
     });
+    let threads: usize = flag("--threads").map_or(1, |v| v.parse().expect("--threads N"));
     let options = PlanOptions {
         planning_time,
+        threads,
         ..PlanOptions::default()
     };
     println!(
-        "| nodes (L/F/A) | model | layouts | p50 ms | p95 ms | max ms | widest interval | exhausted | budget |"
+        "| nodes (L/F/A) | model | layouts | p50 ms | p95 ms | max ms | widest interval | exhausted | budget | threads |"
     );
-    println!("|---|---|---:|---:|---:|---:|---:|---:|---|");
+    println!("|---|---|---:|---:|---:|---:|---:|---:|---|---:|");
     for (leaders, followers, anchors) in FLEET_SIZES {
         let nodes = leaders + followers + anchors;
         if !sizes.contains(&nodes) {
@@ -60,7 +63,7 @@ fn main() {
             }
             times.sort_by(f64::total_cmp);
             println!(
-                "| {nodes} ({leaders}/{followers}/{anchors}) | {name} | {layouts} | {:.1} | {:.1} | {:.1} | {:.2} % | {exhausted} | {} |",
+                "| {nodes} ({leaders}/{followers}/{anchors}) | {name} | {layouts} | {:.1} | {:.1} | {:.1} | {:.2} % | {exhausted} | {} | {threads} |",
                 percentile(&times, 0.5),
                 percentile(&times, 0.95),
                 times[times.len() - 1],

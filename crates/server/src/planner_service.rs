@@ -53,8 +53,8 @@ pub struct PlannerService {
     /// the layer's `Overloaded` error into `UNKNOWN`-ish statuses; only PlannerService is
     /// limited (health stays responsive).
     permits: Permits,
-    /// Threads one PredictConnectivity batch is split over (the machine's cores).
-    batch_threads: usize,
+    /// The machine's cores: what one PredictConnectivity batch or one plan is split over.
+    cores: usize,
 }
 
 impl PlannerService {
@@ -63,7 +63,7 @@ impl PlannerService {
             limits: config.limits,
             default_timeout: config.default_timeout,
             permits: Permits::new(config),
-            batch_threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+            cores: std::thread::available_parallelism().map_or(1, |n| n.get()),
         }
     }
 
@@ -397,7 +397,7 @@ impl pb::planner_service_server::PlannerService for PlannerService {
             duration_ms = Empty
         );
         let limits = self.limits;
-        let cores = self.batch_threads;
+        let cores = self.cores;
         let permits = self.permits.clone();
         let placement = predict_placement(&message);
         let result = self
@@ -438,10 +438,14 @@ impl pb::planner_service_server::PlannerService for PlannerService {
             duration_ms = Empty
         );
         let limits = self.limits;
+        let cores = self.cores;
+        let permits = self.permits.clone();
         let placement = plan_placement(&message);
         let result = self
             .run(RPC, &extensions, placement, move |cancel| {
-                let input = convert::plan_input(&message, &limits)?;
+                let mut input = convert::plan_input(&message, &limits)?;
+                // The plan is the same on any number of threads; only its latency differs.
+                input.options.threads = spare_threads(cores, permits.in_use());
                 let failed = |e| errors::from_plan_error(e, Duration::ZERO, Duration::ZERO);
                 if input.horizon > 1 {
                     let plan = planner::plan_horizon_in(

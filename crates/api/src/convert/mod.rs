@@ -1272,6 +1272,8 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
         action_budget: budget(request.action_budget, defaults.action_budget),
         tie_break,
         planning_time: planning_time(request.planning_time.as_ref(), limits)?,
+        // The server's to decide (the cores other requests leave free), not the caller's.
+        threads: defaults.threads,
     };
     let objective = match enumeration::<pb::HorizonObjective>(
         Path::Root("horizon_objective"),

@@ -34,6 +34,7 @@
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
+use std::sync::mpsc::{Receiver, Sender, channel};
 use std::time::Instant;
 
 use nalgebra::{DMatrix, Matrix2, Vector2};
@@ -59,7 +60,7 @@ pub(super) struct TreeProblem<'a> {
     base: DMatrix<f64>,
     leader_coords: &'a [usize],
     links: Vec<TreeLink>,
-    /// The sequential upper bound's order: links with p ≥ 1e-12 by p descending (ties by
+    /// The sequential upper bound's order: links with p ≥ [`SEQUENTIAL_MIN_PROBABILITY`] by p descending (ties by
     /// index), the same for every node.
     sequence: Vec<usize>,
     /// base⁻¹: a node's Λ_F⁻¹ follows from it by one Kalman update per fixed-present link.
@@ -89,6 +90,63 @@ pub(super) struct Refinement {
     pub bar: Option<f64>,
     /// The planning-time budget's end: refinement stops there with the bounds it has.
     pub stop_at: Option<Instant>,
+    /// Threads: with two or more, each split's two children are priced at once.
+    pub threads: usize,
+}
+
+/// Links less likely than this are left out of the sequential upper bound. Still rigorous
+/// (an estimator may ignore a measurement), and such a link moves the bound by about p times
+/// its information's worth. On the fleet layouts, these links are a third of the bound's
+/// sequence, and each costs a d² update: leaving them out made a 48-node plan 20–30 % faster,
+/// and every interval was the same to four digits (`examples/planner_fleet.rs`).
+pub(super) const SEQUENTIAL_MIN_PROBABILITY: f64 = 1e-6;
+
+/// Smallest state dimension (2 × robots) at which a refinement splits its work over two
+/// threads: there a node costs ≥ ~30 µs (d³ factorisations, d² per sequential update),
+/// against a few µs to hand a node to the helper and back (and one thread start per
+/// refinement); below it, the paper-size teams stay on one thread.
+const PARALLEL_MIN_DIM: usize = 16;
+
+/// The (link, present) pairs a node fixes.
+type Fixed = Vec<(usize, bool)>;
+
+/// Prices a split's two children: on the caller's thread alone, or the second one on a
+/// helper thread started at the first split (a refinement that never splits starts none).
+struct ChildPricer<'scope, 'env, 'a> {
+    problem: &'env TreeProblem<'a>,
+    scope: Option<&'scope std::thread::Scope<'scope, 'env>>,
+    helper: Option<(Sender<Fixed>, Receiver<Option<Bounds>>)>,
+}
+
+impl<'scope, 'env, 'a> ChildPricer<'scope, 'env, 'a>
+where
+    'a: 'env,
+{
+    fn price(&mut self, on: &[(usize, bool)], off: &[(usize, bool)]) -> [Option<Bounds>; 2] {
+        let Some(scope) = self.scope else {
+            return [self.problem.evaluate(on), self.problem.evaluate(off)];
+        };
+        let problem = self.problem;
+        let (jobs, answers) = self.helper.get_or_insert_with(|| {
+            let (jobs, inbox) = channel::<Fixed>();
+            let (outbox, answers) = channel();
+            scope.spawn(move || {
+                for fixed in inbox {
+                    if outbox.send(problem.evaluate(&fixed)).is_err() {
+                        break;
+                    }
+                }
+            });
+            (jobs, answers)
+        });
+        if jobs.send(off.to_vec()).is_err() {
+            return [problem.evaluate(on), problem.evaluate(off)];
+        }
+        let on_bounds = problem.evaluate(on);
+        // The same function of the same inputs on either thread: identical bounds.
+        let off_bounds = answers.recv().unwrap_or_else(|_| problem.evaluate(off));
+        [on_bounds, off_bounds]
+    }
 }
 
 /// One node's bounds and the link it would be split on (`None`: nothing left to branch).
@@ -138,7 +196,7 @@ impl<'a> TreeProblem<'a> {
         links: Vec<TreeLink>,
     ) -> Option<Self> {
         let mut sequence: Vec<usize> = (0..links.len())
-            .filter(|&l| links[l].probability >= 1e-12)
+            .filter(|&l| links[l].probability >= SEQUENTIAL_MIN_PROBABILITY)
             .collect();
         sequence.sort_by(|x, y| {
             links[*y]
@@ -267,7 +325,8 @@ impl<'a> TreeProblem<'a> {
     /// the link is present. The gains do not depend on the states, and each link's state is
     /// independent of the error before it, so the expected error covariance follows exactly
     /// Ē ← Ē − p_l Ē H_lᵀ(H_l Ē H_lᵀ + R_l)⁻¹ H_l Ē; every state's posterior is below it.
-    /// Links with p < 1e-12 are left out (an estimator may ignore a measurement).
+    /// Links with p < [`SEQUENTIAL_MIN_PROBABILITY`] are left out (an estimator may ignore a
+    /// measurement).
     fn sequential_upper(&self, mut e: DMatrix<f64>, free: &[bool]) -> Option<f64> {
         let mut update = CovarianceUpdate::new(e.nrows());
         for l in self.sequence.iter().copied().filter(|&l| free[l]) {
@@ -279,10 +338,37 @@ impl<'a> TreeProblem<'a> {
     }
 
     /// Refines the tree from its root; `None` on a numerical failure (caller falls back).
+    /// The same nodes in the same order whatever `rules.threads`: only where the two
+    /// children of a split are priced differs.
     pub(super) fn refine(
         &self,
         rules: &Refinement,
         cancel: &Cancel,
+    ) -> Result<Option<TreeResult>, PlanError> {
+        if rules.threads < 2 || self.base.nrows() < PARALLEL_MIN_DIM {
+            let mut pricer = ChildPricer {
+                problem: self,
+                scope: None,
+                helper: None,
+            };
+            return self.refine_with(rules, cancel, &mut pricer);
+        }
+        std::thread::scope(|scope| {
+            let mut pricer = ChildPricer {
+                problem: self,
+                scope: Some(scope),
+                helper: None,
+            };
+            // Dropping the pricer closes the helper's queue, which ends it.
+            self.refine_with(rules, cancel, &mut pricer)
+        })
+    }
+
+    fn refine_with(
+        &self,
+        rules: &Refinement,
+        cancel: &Cancel,
+        pricer: &mut ChildPricer<'_, '_, 'a>,
     ) -> Result<Option<TreeResult>, PlanError> {
         let Some(root) = self.evaluate(&[]) else {
             return Ok(None);
@@ -341,10 +427,14 @@ impl<'a> TreeProblem<'a> {
             sum_lower -= parent.mass * parent.bounds.lower;
             sum_upper -= parent.mass * parent.bounds.upper;
             let p = self.links[link].probability;
-            for on in [true, false] {
+            let children = [true, false].map(|on| {
                 let mut fixed = parent.fixed.clone();
                 fixed.push((link, on));
-                let Some(bounds) = self.evaluate(&fixed) else {
+                fixed
+            });
+            let priced = pricer.price(&children[0], &children[1]);
+            for ((on, fixed), bounds) in [true, false].into_iter().zip(children).zip(priced) {
+                let Some(bounds) = bounds else {
                     return Ok(None);
                 };
                 let mass = parent.mass * if on { p } else { 1.0 - p };

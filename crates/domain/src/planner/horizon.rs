@@ -223,6 +223,7 @@ pub fn plan_horizon_in(
             state_budget: options.state_budget,
             screen: false,
             stop_at: None,
+            threads: options.threads,
         },
         cancel,
         dominating: dominating_links(team.robot_count(), team.anchors.len(), &problem.model),

@@ -64,6 +64,7 @@ pub fn plan_in(
         state_budget: options.state_budget,
         screen: false,
         stop_at,
+        threads: options.threads,
     };
     // Candidates are compared on screened estimates; only the chosen one is refined.
     let screen_options = StateOptions {
@@ -352,6 +353,7 @@ fn baseline_descent(
         state_budget: 1,
         screen: false,
         stop_at: None,
+        threads: 1,
     };
     let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
         cancel.check()?;

@@ -148,6 +148,10 @@ pub struct PlanOptions {
     /// with its rigorous interval (`Plan::budget_exhausted`). `None`: no budget (the
     /// caller's deadline, through [`crate::cancel::Cancel`], stays the hard limit).
     pub planning_time: Option<Duration>,
+    /// Threads one plan may use (≥ 1; the service gives a plan the cores other requests
+    /// leave free). The plan is identical whatever the count: only the chosen action's
+    /// refinement is split (two sibling bound-tree nodes priced at once).
+    pub threads: usize,
 }
 
 impl Default for PlanOptions {
@@ -162,6 +166,7 @@ impl Default for PlanOptions {
             action_budget: 625,
             tie_break: TieBreak::First,
             planning_time: None,
+            threads: 1,
         }
     }
 }
@@ -183,6 +188,9 @@ pub struct StateOptions {
     /// Refinement stops at this instant (the plan's time budget) with the bounds it has,
     /// which stay rigorous; `None`: no time limit.
     pub stop_at: Option<Instant>,
+    /// Threads the bound tree may use (≥ 1): its refinement prices two sibling nodes at
+    /// once on two. The tree, its bounds and the answer do not depend on it.
+    pub threads: usize,
 }
 
 impl StateOptions {

@@ -299,6 +299,7 @@ fn tree_estimate(
         },
         bar,
         stop_at: options.stop_at,
+        threads: if options.screen { 1 } else { options.threads },
     };
     let Some(result) = problem.refine(&rules, cancel)? else {
         return Ok(None);
@@ -725,6 +726,7 @@ mod tests {
                     state_budget: usize::MAX,
                     screen: false,
                     stop_at: None,
+                    threads: 1,
                 };
                 let cancel = Cancel::never();
                 let walk =

@@ -81,6 +81,7 @@ fn root_bounds_bracket_the_exact_expectation() {
                     state_budget: 1,
                     screen: false,
                     stop_at: None,
+                    threads: 1,
                 },
             );
             assert_eq!(est.states_evaluated, 1);
@@ -114,6 +115,7 @@ fn cut_trees_contain_the_exact_expectation() {
                 state_budget: rng.random_range(3..60),
                 screen: false,
                 stop_at: None,
+                threads: 1,
             };
             let est = estimate(&t, &model, &probs, &options);
             let slack = 1e-12 * brute;
@@ -148,6 +150,7 @@ fn fully_expanded_tree_equals_brute_force() {
                     state_budget: usize::MAX,
                     screen: false,
                     stop_at: None,
+                    threads: 1,
                 },
             );
             assert!(est.exact, "{model:?}");
@@ -176,6 +179,7 @@ fn a_pruned_estimate_is_beyond_its_bar_and_still_rigorous() {
         state_budget: 4096,
         screen: false,
         stop_at: None,
+        threads: 1,
     };
     let jac = link_jacobians(&t, &model);
     let bar = 0.5 * brute;
@@ -249,6 +253,7 @@ fn root_bounds_bracket_brute_force_on_varied_teams_and_beat_jensen() {
                 state_budget: 1,
                 screen: false,
                 stop_at: None,
+                threads: 1,
             },
         );
         let slack = 1e-11 * brute;
@@ -281,5 +286,43 @@ fn root_bounds_bracket_brute_force_on_varied_teams_and_beat_jensen() {
             "case {case}: upper {} above the no-link cost {no_link}",
             est.upper
         );
+    }
+}
+
+/// Two threads price each split's two children at once; the tree, its nodes and its
+/// answer are the same as on one (8 robots: d = 16, where the refinement splits).
+#[test]
+fn a_refinement_on_two_threads_equals_one_on_one() {
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    let robots: Vec<(f64, f64, Role)> = (0..8)
+        .map(|i| {
+            let role = if i % 3 == 0 {
+                Role::Leader
+            } else {
+                Role::Follower
+            };
+            (
+                2.5 * (i % 4) as f64 + rng.random_range(-0.5..0.5),
+                2.5 * (i / 4) as f64 + rng.random_range(-0.5..0.5),
+                role,
+            )
+        })
+        .collect();
+    let mut t = team(&robots, &[(-2.0, 0.0), (10.0, 3.0)], 0.3, 0.04);
+    correlate(&mut t, 0.02);
+    let links = link_jacobians(&t, &models()[0]).len();
+    for model in models() {
+        let probs = random_probabilities(&mut rng, links);
+        let options = |threads| StateOptions {
+            epsilon: 1e-9,
+            delta: 1e-6,
+            state_budget: 301,
+            screen: false,
+            stop_at: None,
+            threads,
+        };
+        let one = estimate(&t, &model, &probs, &options(1));
+        assert!(one.states_evaluated > 100, "{model:?}: the tree split");
+        assert_eq!(estimate(&t, &model, &probs, &options(2)), one, "{model:?}");
     }
 }

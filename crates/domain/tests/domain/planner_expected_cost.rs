@@ -14,6 +14,7 @@ const NO_CUT: StateOptions = StateOptions {
     state_budget: usize::MAX,
     screen: false,
     stop_at: None,
+    threads: 1,
 };
 
 /// 1 leader (robot 0), 1 follower (robot 1), 1 anchor, linear model, independent isotropic
@@ -171,6 +172,7 @@ fn interval_contains_brute_force_when_states_are_cut() {
                 state_budget: budget,
                 screen: false,
                 stop_at: None,
+                threads: 1,
             };
             let est = expected_cost(
                 &prior,
@@ -210,6 +212,7 @@ fn epsilon_fixing_keeps_the_neglected_mass_inside_the_interval() {
         state_budget: usize::MAX,
         screen: false,
         stop_at: None,
+        threads: 1,
     };
     let est = expected_cost(
         &prior,

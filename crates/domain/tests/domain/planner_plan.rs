@@ -415,3 +415,52 @@ fn an_ample_planning_time_budget_gives_the_unbudgeted_plan() {
     };
     assert_eq!(plan(&problem, &ample, &Cancel::never()).unwrap(), full);
 }
+
+/// A plan on two threads is the plan on one, field by field: eight robots (d = 16), whose
+/// chosen action's interval is refined by a bound tree that splits.
+#[test]
+fn a_plan_on_two_threads_equals_the_plan_on_one() {
+    let robots: Vec<(f64, f64, Role)> = (0..8)
+        .map(|i| {
+            let role = if i % 3 == 0 {
+                Role::Leader
+            } else {
+                Role::Follower
+            };
+            let wobble = 0.4 * ((i * 7 % 5) as f64 - 2.0) / 2.0;
+            (
+                3.0 * (i % 4) as f64 + wobble,
+                3.0 * (i / 4) as f64 - wobble,
+                role,
+            )
+        })
+        .collect();
+    let mut t = team(&robots, &[(-2.0, 0.0), (11.0, 4.0)], 0.3, 0.04);
+    correlate(&mut t, 0.02);
+    for model in [
+        linear(),
+        MeasurementModel::Range {
+            noise_variance: 0.01,
+        },
+    ] {
+        let problem = PlanningProblem {
+            team: t.clone(),
+            range: 5.0,
+            model,
+            follower_actions: default_follower_actions(),
+        };
+        let options = |threads| PlanOptions {
+            delta: 1e-6,
+            state_budget: 301,
+            threads,
+            ..PlanOptions::default()
+        };
+        let one = plan(&problem, &options(1), &Cancel::never()).unwrap();
+        assert!(
+            one.uncertain_links > 6,
+            "{model:?}: the tree refines the plan"
+        );
+        let two = plan(&problem, &options(2), &Cancel::never()).unwrap();
+        assert_eq!(two, one, "{model:?}");
+    }
+}

@@ -36,6 +36,7 @@ const NO_EPSILON: StateOptions = StateOptions {
     state_budget: usize::MAX,
     screen: false,
     stop_at: None,
+    threads: 1,
 };
 
 /// Two leaders, one follower, one anchor, correlated prior: 6 links, 64 states. Against

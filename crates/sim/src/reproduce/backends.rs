@@ -62,6 +62,7 @@ impl PlannerBackend for TieBrokenBaseline {
             state_budget: options.state_budget,
             screen: false,
             stop_at: None,
+            threads: 1,
         };
         let cancel = Cancel::never();
         let costs = |method: Method, candidates: &[usize]| -> Result<Vec<f64>, BackendError> {
