@@ -31,6 +31,15 @@
 //! The tree is refined best-first: the leaf with the largest mass × (upper − lower) is split
 //! until Σ mass·(upper − lower) ≤ the target, the node budget is reached, no leaf can be
 //! split, or (pruning) the lower bound already exceeds a caller's bar.
+//!
+//! **One tree per leader.** The cost is a sum over leaders, E[Σ_i f_i] = Σ_i E[f_i], so
+//! each leader's trace f_i can have a tree of its own, and the bounds add up. A leader's
+//! width comes mostly from the few uncertain links near it, while a tree over the whole trace
+//! has to branch on every leader's links at once. So a refinement (not a screened root)
+//! grows one tree per leader when there are several, with one best-first heap over all
+//! their leaves and one node budget. On the 48-node fleet layouts (8 leaders, ~200
+//! uncertain links), 512 nodes gave a range-model interval of 0.96 % instead of 5.1 %
+//! (docs/planner.md).
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
@@ -92,7 +101,13 @@ pub(super) struct Refinement {
     pub stop_at: Option<Instant>,
     /// Threads: with two or more, each split's two children are priced at once.
     pub threads: usize,
+    /// One tree per leader (module docs) when the budget allows.
+    pub per_leader: bool,
 }
+
+/// Nodes per leader a budget needs before the refinement grows one tree per leader: their
+/// roots alone cost one node each.
+const PER_LEADER_MIN_NODES: u64 = 4;
 
 /// Links less likely than this are left out of the sequential upper bound. Still rigorous
 /// (an estimator may ignore a measurement), and such a link moves the bound by about p times
@@ -110,41 +125,54 @@ const PARALLEL_MIN_DIM: usize = 16;
 /// The (link, present) pairs a node fixes.
 type Fixed = Vec<(usize, bool)>;
 
+/// What a node's bounds are of: the leaders' trace over these coordinates of
+/// `TreeProblem::leader_coords` (all of them, or one leader's two).
+type Objective = std::ops::Range<usize>;
+
+/// A node to price on the helper thread.
+type Job = (Objective, Fixed);
+
 /// Prices a split's two children: on the caller's thread alone, or the second one on a
 /// helper thread started at the first split (a refinement that never splits starts none).
 struct ChildPricer<'scope, 'env, 'a> {
     problem: &'env TreeProblem<'a>,
     scope: Option<&'scope std::thread::Scope<'scope, 'env>>,
-    helper: Option<(Sender<Fixed>, Receiver<Option<Bounds>>)>,
+    helper: Option<(Sender<Job>, Receiver<Option<Bounds>>)>,
 }
 
 impl<'scope, 'env, 'a> ChildPricer<'scope, 'env, 'a>
 where
     'a: 'env,
 {
-    fn price(&mut self, on: &[(usize, bool)], off: &[(usize, bool)]) -> [Option<Bounds>; 2] {
-        let Some(scope) = self.scope else {
-            return [self.problem.evaluate(on), self.problem.evaluate(off)];
-        };
+    fn price(
+        &mut self,
+        objective: &Objective,
+        on: &[(usize, bool)],
+        off: &[(usize, bool)],
+    ) -> [Option<Bounds>; 2] {
         let problem = self.problem;
+        let evaluate = |fixed: &[(usize, bool)]| problem.evaluate(fixed, objective.clone());
+        let Some(scope) = self.scope else {
+            return [evaluate(on), evaluate(off)];
+        };
         let (jobs, answers) = self.helper.get_or_insert_with(|| {
-            let (jobs, inbox) = channel::<Fixed>();
+            let (jobs, inbox) = channel::<Job>();
             let (outbox, answers) = channel();
             scope.spawn(move || {
-                for fixed in inbox {
-                    if outbox.send(problem.evaluate(&fixed)).is_err() {
+                for (objective, fixed) in inbox {
+                    if outbox.send(problem.evaluate(&fixed, objective)).is_err() {
                         break;
                     }
                 }
             });
             (jobs, answers)
         });
-        if jobs.send(off.to_vec()).is_err() {
-            return [problem.evaluate(on), problem.evaluate(off)];
+        if jobs.send((objective.clone(), off.to_vec())).is_err() {
+            return [evaluate(on), evaluate(off)];
         }
-        let on_bounds = problem.evaluate(on);
+        let on_bounds = evaluate(on);
         // The same function of the same inputs on either thread: identical bounds.
-        let off_bounds = answers.recv().unwrap_or_else(|_| problem.evaluate(off));
+        let off_bounds = answers.recv().unwrap_or_else(|_| evaluate(off));
         [on_bounds, off_bounds]
     }
 }
@@ -159,6 +187,8 @@ struct Bounds {
 }
 
 struct Node {
+    /// Index into the refinement's objectives: whose cost this node bounds.
+    objective: usize,
     /// (link, present) for every link this node fixes.
     fixed: Vec<(usize, bool)>,
     mass: f64,
@@ -228,7 +258,8 @@ impl<'a> TreeProblem<'a> {
     }
 
     /// A node's bounds (module docs), or `None` on a numerical failure.
-    fn evaluate(&self, fixed: &[(usize, bool)]) -> Option<Bounds> {
+    fn evaluate(&self, fixed: &[(usize, bool)], objective: Objective) -> Option<Bounds> {
+        let leader_coords = &self.leader_coords[objective];
         let mut free = vec![true; self.links.len()];
         let mut lambda_fixed = self.base.clone();
         for &(l, on) in fixed {
@@ -239,7 +270,7 @@ impl<'a> TreeProblem<'a> {
         }
         let remaining: Vec<usize> = (0..self.links.len()).filter(|&l| free[l]).collect();
         if remaining.is_empty() {
-            let exact = leader_cost(lambda_fixed, self.leader_coords)?;
+            let exact = leader_cost(lambda_fixed, leader_coords)?;
             return Some(Bounds {
                 lower: exact,
                 upper: exact,
@@ -260,7 +291,7 @@ impl<'a> TreeProblem<'a> {
             }
         }
         let p_mean = spd_inverse(mean_information.clone())?;
-        let jensen: f64 = self.leader_coords.iter().map(|&c| p_mean[(c, c)]).sum();
+        let jensen: f64 = leader_coords.iter().map(|&c| p_mean[(c, c)]).sum();
         let (mut low, mut mid) = (0.0, 0.0);
         let mut variational = mean_information.clone();
         let mut split: Option<(f64, usize)> = None;
@@ -274,7 +305,7 @@ impl<'a> TreeProblem<'a> {
             // relative coordinate of the leader column c of Λ̄⁻¹.
             let j = &t.jacobian;
             let mut w = Matrix2::zeros();
-            for &c in self.leader_coords {
+            for &c in leader_coords {
                 let mut y = Vector2::new(p_mean[(2 * j.a, c)], p_mean[(2 * j.a + 1, c)]);
                 if let Some(b) = j.b {
                     y -= Vector2::new(p_mean[(2 * b, c)], p_mean[(2 * b + 1, c)]);
@@ -308,9 +339,11 @@ impl<'a> TreeProblem<'a> {
             }
         }
         let decoupled = jensen + low;
-        let joint = leader_cost(variational, self.leader_coords).unwrap_or(decoupled);
+        let joint = leader_cost(variational, leader_coords).unwrap_or(decoupled);
         let lower = decoupled.max(joint);
-        let upper = self.sequential_upper(p_fixed, &free)?.max(lower);
+        let upper = self
+            .sequential_upper(p_fixed, &free, leader_coords)?
+            .max(lower);
         let estimate = within(jensen + mid, lower, upper);
         (lower.is_finite() && upper.is_finite()).then_some(Bounds {
             lower,
@@ -327,13 +360,18 @@ impl<'a> TreeProblem<'a> {
     /// Ē ← Ē − p_l Ē H_lᵀ(H_l Ē H_lᵀ + R_l)⁻¹ H_l Ē; every state's posterior is below it.
     /// Links with p < [`SEQUENTIAL_MIN_PROBABILITY`] are left out (an estimator may ignore a
     /// measurement).
-    fn sequential_upper(&self, mut e: DMatrix<f64>, free: &[bool]) -> Option<f64> {
+    fn sequential_upper(
+        &self,
+        mut e: DMatrix<f64>,
+        free: &[bool],
+        leader_coords: &[usize],
+    ) -> Option<f64> {
         let mut update = CovarianceUpdate::new(e.nrows());
         for l in self.sequence.iter().copied().filter(|&l| free[l]) {
             let t = &self.links[l];
             update.apply(&mut e, &t.jacobian, t.probability)?;
         }
-        let cost: f64 = self.leader_coords.iter().map(|&c| e[(c, c)]).sum();
+        let cost: f64 = leader_coords.iter().map(|&c| e[(c, c)]).sum();
         cost.is_finite().then_some(cost)
     }
 
@@ -370,24 +408,31 @@ impl<'a> TreeProblem<'a> {
         cancel: &Cancel,
         pricer: &mut ChildPricer<'_, '_, 'a>,
     ) -> Result<Option<TreeResult>, PlanError> {
-        let Some(root) = self.evaluate(&[]) else {
-            return Ok(None);
-        };
-        let mut nodes = vec![Node {
-            fixed: Vec::new(),
-            mass: 1.0,
-            bounds: root,
-        }];
-        let mut evaluated = 1u64;
+        let objectives = self.objectives(rules);
+        let mut nodes = Vec::new();
         let mut heap = BinaryHeap::new();
-        if root.split.is_some() {
-            heap.push(Key(root.upper - root.lower, 0));
+        let (mut sum_lower, mut sum_upper) = (0.0, 0.0);
+        for (objective, coords) in objectives.iter().enumerate() {
+            let Some(root) = self.evaluate(&[], coords.clone()) else {
+                return Ok(None);
+            };
+            if root.split.is_some() {
+                heap.push(Key(root.upper - root.lower, nodes.len()));
+            }
+            sum_lower += root.lower;
+            sum_upper += root.upper;
+            nodes.push(Node {
+                objective,
+                fixed: Vec::new(),
+                mass: 1.0,
+                bounds: root,
+            });
         }
-        let (mut sum_lower, mut sum_upper) = (root.lower, root.upper);
+        let mut evaluated = nodes.len() as u64;
         let mut pruned = false;
         let mut out_of_time = false;
         // A target below the running sums' rounding means "expand completely".
-        let exhaust = rules.target_width <= 1e-14 * root.upper.abs();
+        let exhaust = rules.target_width <= 1e-14 * sum_upper.abs();
         loop {
             // Beyond the bar first: the caller learns the action cannot win.
             if let Some(bar) = rules.bar
@@ -413,37 +458,35 @@ impl<'a> TreeProblem<'a> {
             let Some(Key(_, index)) = heap.pop() else {
                 break;
             };
-            let parent = std::mem::replace(
-                &mut nodes[index],
-                Node {
-                    fixed: Vec::new(),
-                    mass: 0.0,
-                    bounds: root,
-                },
-            );
-            let Some(link) = parent.bounds.split else {
+            // The parent leaves the leaves: mass 0, its fixed links moved to its children.
+            let parent = &mut nodes[index];
+            let (objective, mass, bounds) = (parent.objective, parent.mass, parent.bounds);
+            let parent_fixed = std::mem::take(&mut parent.fixed);
+            parent.mass = 0.0;
+            let Some(link) = bounds.split else {
                 continue;
             };
-            sum_lower -= parent.mass * parent.bounds.lower;
-            sum_upper -= parent.mass * parent.bounds.upper;
+            sum_lower -= mass * bounds.lower;
+            sum_upper -= mass * bounds.upper;
             let p = self.links[link].probability;
             let children = [true, false].map(|on| {
-                let mut fixed = parent.fixed.clone();
+                let mut fixed = parent_fixed.clone();
                 fixed.push((link, on));
                 fixed
             });
-            let priced = pricer.price(&children[0], &children[1]);
+            let priced = pricer.price(&objectives[objective], &children[0], &children[1]);
             for ((on, fixed), bounds) in [true, false].into_iter().zip(children).zip(priced) {
                 let Some(bounds) = bounds else {
                     return Ok(None);
                 };
-                let mass = parent.mass * if on { p } else { 1.0 - p };
+                let mass = mass * if on { p } else { 1.0 - p };
                 sum_lower += mass * bounds.lower;
                 sum_upper += mass * bounds.upper;
                 if bounds.split.is_some() {
                     heap.push(Key(mass * (bounds.upper - bounds.lower), nodes.len()));
                 }
                 nodes.push(Node {
+                    objective,
                     fixed,
                     mass,
                     bounds,
@@ -458,7 +501,10 @@ impl<'a> TreeProblem<'a> {
             .filter(|t| !t.branchable)
             .map(|t| t.probability.max(1.0 - t.probability))
             .product();
-        let (mut lower, mut upper, mut estimate, mut unexplored) = (0.0, 0.0, 0.0, 0.0);
+        let (mut lower, mut upper, mut estimate) = (0.0, 0.0, 0.0);
+        // Each tree covers every link state once: its unexplored mass is its own; the
+        // refinement reports the largest.
+        let mut unexplored = vec![0.0; objectives.len()];
         let mut complete = true;
         for n in nodes.iter().filter(|n| n.mass > 0.0) {
             lower += n.mass * n.bounds.lower;
@@ -466,12 +512,13 @@ impl<'a> TreeProblem<'a> {
             estimate += n.mass * n.bounds.estimate;
             if n.bounds.split.is_some() {
                 complete = false;
-                unexplored += n.mass;
+                unexplored[n.objective] += n.mass;
             } else {
-                unexplored += n.mass * (1.0 - eps_keep);
+                unexplored[n.objective] += n.mass * (1.0 - eps_keep);
             }
         }
         let upper = upper.max(lower);
+        let unexplored = unexplored.into_iter().fold(0.0, f64::max);
         Ok(Some(TreeResult {
             lower,
             upper,
@@ -482,5 +529,20 @@ impl<'a> TreeProblem<'a> {
             pruned,
             out_of_time,
         }))
+    }
+
+    /// The costs the refinement bounds, whose sum is the leaders' trace: every leader's own
+    /// (one tree each) when `rules.per_leader`, there are several and the budget allows,
+    /// else all leaders at once.
+    fn objectives(&self, rules: &Refinement) -> Vec<Objective> {
+        let leaders = (self.leader_coords.len() / 2) as u64;
+        if rules.per_leader && leaders > 1 && rules.node_budget >= PER_LEADER_MIN_NODES * leaders {
+            (0..self.leader_coords.len())
+                .step_by(2)
+                .map(|c| c..(c + 2).min(self.leader_coords.len()))
+                .collect()
+        } else {
+            std::iter::once(0..self.leader_coords.len()).collect()
+        }
     }
 }

@@ -300,6 +300,7 @@ fn tree_estimate(
         bar,
         stop_at: options.stop_at,
         threads: if options.screen { 1 } else { options.threads },
+        per_leader: !options.screen,
     };
     let Some(result) = problem.refine(&rules, cancel)? else {
         return Ok(None);

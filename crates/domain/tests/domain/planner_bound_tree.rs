@@ -326,3 +326,47 @@ fn a_refinement_on_two_threads_equals_one_on_one() {
         assert_eq!(estimate(&t, &model, &probs, &options(2)), one, "{model:?}");
     }
 }
+
+/// With several leaders the refinement grows one tree per leader, each bounding its own
+/// trace, the trees sharing one budget: at every budget the summed interval contains the
+/// brute-force expectation (varied teams with one to three leaders, both models).
+#[test]
+fn per_leader_trees_contain_the_exact_expectation_at_every_budget() {
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    for case in 0..6 {
+        let t = varied_team(&mut rng);
+        let model = models()[case % 2];
+        let probs = random_probabilities(&mut rng, 14);
+        let brute = brute_force_team(&t, &model, &probs);
+        let mut widths = Vec::new();
+        for budget in [8, 64, 1024] {
+            let est = estimate(
+                &t,
+                &model,
+                &probs,
+                &StateOptions {
+                    epsilon: 0.0,
+                    delta: 1e-9,
+                    state_budget: budget,
+                    screen: false,
+                    stop_at: None,
+                    threads: 1,
+                },
+            );
+            let slack = 1e-11 * brute;
+            assert!(
+                est.lower <= brute + slack && brute <= est.upper + slack,
+                "case {case}, budget {budget}: {brute} ∉ [{}, {}]",
+                est.lower,
+                est.upper
+            );
+            assert!(est.lower <= est.expected && est.expected <= est.upper);
+            widths.push(est.upper - est.lower);
+        }
+        // The trees refine: 1024 nodes close most of the width (2^14 states each).
+        assert!(
+            widths[2] <= 1e-2 * widths[0].max(1e-12 * brute),
+            "case {case}: {widths:?} at {brute}"
+        );
+    }
+}
