@@ -1272,6 +1272,12 @@ pub fn plan_input(request: &pb::PlanFollowersRequest, limits: &Limits) -> Result
         action_budget: budget(request.action_budget, defaults.action_budget),
         tie_break,
         planning_time: planning_time(request.planning_time.as_ref(), limits)?,
+        interval_tolerance: unit_interval(
+            Path::Root("interval_tolerance"),
+            request.interval_tolerance,
+            defaults.interval_tolerance,
+            1.0,
+        )?,
         // The server's to decide (the cores other requests leave free), not the caller's.
         threads: defaults.threads,
     };

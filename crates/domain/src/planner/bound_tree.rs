@@ -54,6 +54,7 @@ use crate::cancel::Cancel;
 use crate::measurement::LinkJacobian;
 
 /// One link that carries information and has a probability strictly inside (0, 1).
+#[derive(Clone)]
 pub(super) struct TreeLink {
     pub jacobian: LinkJacobian,
     /// Cᵀ R⁻¹ C, added at the (a,a), (b,b), −(a,b), −(b,a) blocks.
@@ -64,16 +65,24 @@ pub(super) struct TreeLink {
 }
 
 /// What the tree needs besides its links.
-pub(super) struct TreeProblem<'a> {
-    /// Prior information plus the links certainly present (p = 1).
+pub(super) struct TreeProblem {
+    /// Prior information plus the links certainly present (p = 1); of a leader's local
+    /// problem, its neighbourhood's information with every outside link at its mean.
     base: DMatrix<f64>,
-    leader_coords: &'a [usize],
+    /// The coordinates whose trace is the cost.
+    leader_coords: Vec<usize>,
     links: Vec<TreeLink>,
     /// The sequential upper bound's order: links with p ≥ [`SEQUENTIAL_MIN_PROBABILITY`] by p descending (ties by
     /// index), the same for every node.
     sequence: Vec<usize>,
     /// base⁻¹: a node's Λ_F⁻¹ follows from it by one Kalman update per fixed-present link.
+    /// Of a local problem, the sequential bound's covariance after the outside links: where
+    /// the upper bound starts (no longer base⁻¹).
     base_inverse: DMatrix<f64>,
+    /// Π max(p, 1 − p) over the links a local problem leaves outside (1: none).
+    outside_keep: f64,
+    /// A leader's local problem: its leaves bound the outside links instead of being exact.
+    local: bool,
 }
 
 /// Where refinement stopped.
@@ -103,7 +112,14 @@ pub(super) struct Refinement {
     pub threads: usize,
     /// One tree per leader (module docs) when the budget allows.
     pub per_leader: bool,
+    /// Refinement also stops once the width is at most this fraction of the lower bound.
+    pub interval_tolerance: f64,
 }
+
+/// A leader's local problem holds the robots within this many branchable links of it. One
+/// hop lost too much (48-node range layout: 5.5 % at 4096 nodes, against 0.31 % with every
+/// robot); two kept most of it (0.70 %) in 22–44 of the 64 dimensions.
+const NEIGHBOURHOOD_HOPS: usize = 2;
 
 /// Nodes per leader a budget needs before the refinement grows one tree per leader: their
 /// roots alone cost one node each.
@@ -116,42 +132,35 @@ const PER_LEADER_MIN_NODES: u64 = 4;
 /// and every interval was the same to four digits (`examples/planner_fleet.rs`).
 pub(super) const SEQUENTIAL_MIN_PROBABILITY: f64 = 1e-6;
 
-/// Smallest state dimension (2 × robots) at which a refinement splits its work over two
-/// threads: there a node costs ≥ ~30 µs (d³ factorisations, d² per sequential update),
-/// against a few µs to hand a node to the helper and back (and one thread start per
-/// refinement); below it, the paper-size teams stay on one thread.
-const PARALLEL_MIN_DIM: usize = 16;
+/// Smallest state dimension (2 × robots, of the largest tree) at which a refinement splits
+/// its work over two threads: there a node costs ≥ ~100 µs (d³ factorisations, d² per
+/// sequential update), against tens of µs on this VM to hand a node to the helper and back.
+/// At 16 the 20-node fleet layouts' local trees (d ≈ 16–24) ran slower on two threads.
+const PARALLEL_MIN_DIM: usize = 32;
 
 /// The (link, present) pairs a node fixes.
 type Fixed = Vec<(usize, bool)>;
 
-/// What a node's bounds are of: the leaders' trace over these coordinates of
-/// `TreeProblem::leader_coords` (all of them, or one leader's two).
-type Objective = std::ops::Range<usize>;
-
-/// A node to price on the helper thread.
-type Job = (Objective, Fixed);
+/// A node to price on the helper thread: its tree and its fixed links.
+type Job = (usize, Fixed);
 
 /// Prices a split's two children: on the caller's thread alone, or the second one on a
 /// helper thread started at the first split (a refinement that never splits starts none).
-struct ChildPricer<'scope, 'env, 'a> {
-    problem: &'env TreeProblem<'a>,
+struct ChildPricer<'scope, 'env> {
+    forest: &'env [TreeProblem],
     scope: Option<&'scope std::thread::Scope<'scope, 'env>>,
     helper: Option<(Sender<Job>, Receiver<Option<Bounds>>)>,
 }
 
-impl<'scope, 'env, 'a> ChildPricer<'scope, 'env, 'a>
-where
-    'a: 'env,
-{
+impl<'scope, 'env> ChildPricer<'scope, 'env> {
     fn price(
         &mut self,
-        objective: &Objective,
+        tree: usize,
         on: &[(usize, bool)],
         off: &[(usize, bool)],
     ) -> [Option<Bounds>; 2] {
-        let problem = self.problem;
-        let evaluate = |fixed: &[(usize, bool)]| problem.evaluate(fixed, objective.clone());
+        let forest = self.forest;
+        let evaluate = |fixed: &[(usize, bool)]| forest[tree].evaluate(fixed);
         let Some(scope) = self.scope else {
             return [evaluate(on), evaluate(off)];
         };
@@ -159,15 +168,15 @@ where
             let (jobs, inbox) = channel::<Job>();
             let (outbox, answers) = channel();
             scope.spawn(move || {
-                for (objective, fixed) in inbox {
-                    if outbox.send(problem.evaluate(&fixed, objective)).is_err() {
+                for (tree, fixed) in inbox {
+                    if outbox.send(forest[tree].evaluate(&fixed)).is_err() {
                         break;
                     }
                 }
             });
             (jobs, answers)
         });
-        if jobs.send((objective.clone(), off.to_vec())).is_err() {
+        if jobs.send((tree, off.to_vec())).is_err() {
             return [evaluate(on), evaluate(off)];
         }
         let on_bounds = evaluate(on);
@@ -187,8 +196,8 @@ struct Bounds {
 }
 
 struct Node {
-    /// Index into the refinement's objectives: whose cost this node bounds.
-    objective: usize,
+    /// Index into the refinement's forest: the tree this node is in.
+    tree: usize,
     /// (link, present) for every link this node fixes.
     fixed: Vec<(usize, bool)>,
     mass: f64,
@@ -216,13 +225,13 @@ impl Ord for Key {
     }
 }
 
-impl<'a> TreeProblem<'a> {
+impl TreeProblem {
     /// `None` if the base information is not positive definite. `base_inverse`, when the
     /// caller already has it (the prior covariance), saves the factorisation.
     pub(super) fn new(
         base: DMatrix<f64>,
         base_inverse: Option<DMatrix<f64>>,
-        leader_coords: &'a [usize],
+        leader_coords: &[usize],
         links: Vec<TreeLink>,
     ) -> Option<Self> {
         let mut sequence: Vec<usize> = (0..links.len())
@@ -240,10 +249,12 @@ impl<'a> TreeProblem<'a> {
         };
         Some(Self {
             base,
-            leader_coords,
+            leader_coords: leader_coords.to_vec(),
             links,
             sequence,
             base_inverse,
+            outside_keep: 1.0,
+            local: false,
         })
     }
 
@@ -258,8 +269,8 @@ impl<'a> TreeProblem<'a> {
     }
 
     /// A node's bounds (module docs), or `None` on a numerical failure.
-    fn evaluate(&self, fixed: &[(usize, bool)], objective: Objective) -> Option<Bounds> {
-        let leader_coords = &self.leader_coords[objective];
+    fn evaluate(&self, fixed: &[(usize, bool)]) -> Option<Bounds> {
+        let leader_coords = &self.leader_coords[..];
         let mut free = vec![true; self.links.len()];
         let mut lambda_fixed = self.base.clone();
         for &(l, on) in fixed {
@@ -269,6 +280,29 @@ impl<'a> TreeProblem<'a> {
             }
         }
         let remaining: Vec<usize> = (0..self.links.len()).filter(|&l| free[l]).collect();
+        if remaining.is_empty() && self.local {
+            // Every local link fixed: Jensen over the outside links below, the sequential
+            // bound's covariance after them (and the present local links) above.
+            let lower = leader_cost(lambda_fixed, leader_coords)?;
+            let mut p_fixed = self.base_inverse.clone();
+            let mut update = CovarianceUpdate::new(p_fixed.nrows());
+            for &(l, on) in fixed {
+                if on {
+                    update.apply(&mut p_fixed, &self.links[l].jacobian, 1.0)?;
+                }
+            }
+            let upper = leader_coords
+                .iter()
+                .map(|&c| p_fixed[(c, c)])
+                .sum::<f64>()
+                .max(lower);
+            return upper.is_finite().then_some(Bounds {
+                lower,
+                upper,
+                estimate: lower,
+                split: None,
+            });
+        }
         if remaining.is_empty() {
             let exact = leader_cost(lambda_fixed, leader_coords)?;
             return Some(Bounds {
@@ -376,173 +410,274 @@ impl<'a> TreeProblem<'a> {
     }
 
     /// Refines the tree from its root; `None` on a numerical failure (caller falls back).
-    /// The same nodes in the same order whatever `rules.threads`: only where the two
-    /// children of a split are priced differs.
+    /// With several leaders and `rules.per_leader`, one local tree per leader instead
+    /// ([`Self::per_leader`]). The same nodes in the same order whatever `rules.threads`:
+    /// only where the two children of a split are priced differs.
     pub(super) fn refine(
         &self,
         rules: &Refinement,
         cancel: &Cancel,
     ) -> Result<Option<TreeResult>, PlanError> {
-        if rules.threads < 2 || self.base.nrows() < PARALLEL_MIN_DIM {
+        let leaders = (self.leader_coords.len() / 2) as u64;
+        let forest = if rules.per_leader
+            && leaders > 1
+            && rules.node_budget >= PER_LEADER_MIN_NODES * leaders
+        {
+            match self.per_leader() {
+                Some(forest) => forest,
+                None => return Ok(None),
+            }
+        } else {
+            Vec::new()
+        };
+        let forest = if forest.is_empty() {
+            std::slice::from_ref(self)
+        } else {
+            &forest[..]
+        };
+        let dim = forest.iter().map(|t| t.base.nrows()).max().unwrap_or(0);
+        if rules.threads < 2 || dim < PARALLEL_MIN_DIM {
             let mut pricer = ChildPricer {
-                problem: self,
+                forest,
                 scope: None,
                 helper: None,
             };
-            return self.refine_with(rules, cancel, &mut pricer);
+            return refine_forest(forest, rules, cancel, &mut pricer);
         }
         std::thread::scope(|scope| {
             let mut pricer = ChildPricer {
-                problem: self,
+                forest,
                 scope: Some(scope),
                 helper: None,
             };
             // Dropping the pricer closes the helper's queue, which ends it.
-            self.refine_with(rules, cancel, &mut pricer)
+            refine_forest(forest, rules, cancel, &mut pricer)
         })
     }
 
-    fn refine_with(
-        &self,
-        rules: &Refinement,
-        cancel: &Cancel,
-        pricer: &mut ChildPricer<'_, '_, 'a>,
-    ) -> Result<Option<TreeResult>, PlanError> {
-        let objectives = self.objectives(rules);
-        let mut nodes = Vec::new();
-        let mut heap = BinaryHeap::new();
-        let (mut sum_lower, mut sum_upper) = (0.0, 0.0);
-        for (objective, coords) in objectives.iter().enumerate() {
-            let Some(root) = self.evaluate(&[], coords.clone()) else {
+    /// One local problem per leader (module docs): the leader and the robots its
+    /// branchable links reach, with every link among them (and their anchors); the links
+    /// outside enter the lower bound's base at their mean (Jensen) and the upper bound's
+    /// start through the sequential bound, both once. `None` on a numerical failure.
+    fn per_leader(&self) -> Option<Vec<TreeProblem>> {
+        let dim = self.base.nrows();
+        self.leader_coords
+            .chunks(2)
+            .map(|coords| {
+                let leader = coords[0] / 2;
+                let mut robots = vec![leader];
+                for _ in 0..NEIGHBOURHOOD_HOPS {
+                    let mut next = robots.clone();
+                    for t in self.links.iter().filter(|t| t.branchable) {
+                        let j = &t.jacobian;
+                        if let Some(b) = j.b {
+                            if robots.contains(&j.a) {
+                                next.push(b);
+                            }
+                            if robots.contains(&b) {
+                                next.push(j.a);
+                            }
+                        }
+                    }
+                    next.sort_unstable();
+                    next.dedup();
+                    robots = next;
+                }
+                if robots.len() * 3 > 2 * dim / 2 {
+                    // Most of the team anyway: the whole team, nothing left outside (exact).
+                    robots = (0..dim / 2).collect();
+                }
+                let local_index = |robot: usize| robots.binary_search(&robot).ok();
+                let inside = |t: &TreeLink| {
+                    local_index(t.jacobian.a).is_some()
+                        && t.jacobian.b.is_none_or(|b| local_index(b).is_some())
+                };
+                // The lower bound's base: the outside links at their mean, then the Schur
+                // complement onto the neighbourhood's coordinates (the block of the inverse,
+                // inverted).
+                let mut mean = self.base.clone();
+                let mut outside_keep = 1.0;
+                for t in self.links.iter().filter(|t| !inside(t)) {
+                    t.jacobian
+                        .add_block(&mut mean, t.information * t.probability);
+                    outside_keep *= t.probability.max(1.0 - t.probability);
+                }
+                let coords_of = |robots: &[usize]| -> Vec<usize> {
+                    robots.iter().flat_map(|&r| [2 * r, 2 * r + 1]).collect()
+                };
+                let local_coords = coords_of(&robots);
+                let n = local_coords.len();
+                let block = |m: &DMatrix<f64>| {
+                    DMatrix::from_fn(n, n, |i, k| m[(local_coords[i], local_coords[k])])
+                };
+                let base = spd_inverse(block(&spd_inverse(mean)?))?;
+                // The upper bound's start: the sequential bound over the outside links.
+                let mut start = self.base_inverse.clone();
+                let mut update = CovarianceUpdate::new(dim);
+                for &l in &self.sequence {
+                    let t = &self.links[l];
+                    if !inside(t) {
+                        update.apply(&mut start, &t.jacobian, t.probability)?;
+                    }
+                }
+                let links: Vec<TreeLink> = self
+                    .links
+                    .iter()
+                    .filter(|t| inside(t))
+                    .map(|t| {
+                        let mut local = t.clone();
+                        local.jacobian.a = local_index(t.jacobian.a).expect("inside");
+                        local.jacobian.b = t.jacobian.b.and_then(local_index);
+                        local
+                    })
+                    .collect();
+                let at = 2 * local_index(leader).expect("the leader is local");
+                let mut problem =
+                    TreeProblem::new(base, Some(block(&start)), &[at, at + 1], links)?;
+                problem.outside_keep = outside_keep;
+                problem.local = true;
+                Some(problem)
+            })
+            .collect()
+    }
+}
+
+/// Refines the trees of `forest` together from their roots: one best-first heap over all
+/// their leaves and one node budget; their costs add up.
+fn refine_forest(
+    forest: &[TreeProblem],
+    rules: &Refinement,
+    cancel: &Cancel,
+    pricer: &mut ChildPricer<'_, '_>,
+) -> Result<Option<TreeResult>, PlanError> {
+    let mut nodes = Vec::new();
+    let mut heap = BinaryHeap::new();
+    let (mut sum_lower, mut sum_upper) = (0.0, 0.0);
+    for (tree, problem) in forest.iter().enumerate() {
+        let Some(root) = problem.evaluate(&[]) else {
+            return Ok(None);
+        };
+        if root.split.is_some() {
+            heap.push(Key(root.upper - root.lower, nodes.len()));
+        }
+        sum_lower += root.lower;
+        sum_upper += root.upper;
+        nodes.push(Node {
+            tree,
+            fixed: Vec::new(),
+            mass: 1.0,
+            bounds: root,
+        });
+    }
+    let mut evaluated = nodes.len() as u64;
+    let mut pruned = false;
+    let mut out_of_time = false;
+    // A target below the running sums' rounding means "expand completely".
+    let exhaust = rules.target_width <= 1e-14 * sum_upper.abs();
+    loop {
+        // Beyond the bar first: the caller learns the action cannot win.
+        if let Some(bar) = rules.bar
+            && beyond(sum_lower, bar)
+        {
+            pruned = true;
+            break;
+        }
+        let width = sum_upper - sum_lower;
+        if !exhaust
+            && (width <= rules.target_width || width <= rules.interval_tolerance * sum_lower)
+        {
+            break;
+        }
+        if evaluated + 2 > rules.node_budget.max(1) {
+            break;
+        }
+        if evaluated % 64 == 1 {
+            cancel.check()?;
+        }
+        // Every node: a node costs microseconds, reading the clock tens of nanoseconds.
+        if rules.stop_at.is_some_and(|at| Instant::now() >= at) {
+            out_of_time = !heap.is_empty();
+            break;
+        }
+        let Some(Key(_, index)) = heap.pop() else {
+            break;
+        };
+        // The parent leaves the leaves: mass 0, its fixed links moved to its children.
+        let parent = &mut nodes[index];
+        let (tree, mass, bounds) = (parent.tree, parent.mass, parent.bounds);
+        let parent_fixed = std::mem::take(&mut parent.fixed);
+        parent.mass = 0.0;
+        let Some(link) = bounds.split else {
+            continue;
+        };
+        sum_lower -= mass * bounds.lower;
+        sum_upper -= mass * bounds.upper;
+        let p = forest[tree].links[link].probability;
+        let children = [true, false].map(|on| {
+            let mut fixed = parent_fixed.clone();
+            fixed.push((link, on));
+            fixed
+        });
+        let priced = pricer.price(tree, &children[0], &children[1]);
+        for ((on, fixed), bounds) in [true, false].into_iter().zip(children).zip(priced) {
+            let Some(bounds) = bounds else {
                 return Ok(None);
             };
-            if root.split.is_some() {
-                heap.push(Key(root.upper - root.lower, nodes.len()));
+            let mass = mass * if on { p } else { 1.0 - p };
+            sum_lower += mass * bounds.lower;
+            sum_upper += mass * bounds.upper;
+            if bounds.split.is_some() {
+                heap.push(Key(mass * (bounds.upper - bounds.lower), nodes.len()));
             }
-            sum_lower += root.lower;
-            sum_upper += root.upper;
             nodes.push(Node {
-                objective,
-                fixed: Vec::new(),
-                mass: 1.0,
-                bounds: root,
+                tree,
+                fixed,
+                mass,
+                bounds,
             });
         }
-        let mut evaluated = nodes.len() as u64;
-        let mut pruned = false;
-        let mut out_of_time = false;
-        // A target below the running sums' rounding means "expand completely".
-        let exhaust = rules.target_width <= 1e-14 * sum_upper.abs();
-        loop {
-            // Beyond the bar first: the caller learns the action cannot win.
-            if let Some(bar) = rules.bar
-                && beyond(sum_lower, bar)
-            {
-                pruned = true;
-                break;
-            }
-            if !exhaust && sum_upper - sum_lower <= rules.target_width {
-                break;
-            }
-            if evaluated + 2 > rules.node_budget.max(1) {
-                break;
-            }
-            if evaluated % 64 == 1 {
-                cancel.check()?;
-            }
-            // Every node: a node costs microseconds, reading the clock tens of nanoseconds.
-            if rules.stop_at.is_some_and(|at| Instant::now() >= at) {
-                out_of_time = !heap.is_empty();
-                break;
-            }
-            let Some(Key(_, index)) = heap.pop() else {
-                break;
-            };
-            // The parent leaves the leaves: mass 0, its fixed links moved to its children.
-            let parent = &mut nodes[index];
-            let (objective, mass, bounds) = (parent.objective, parent.mass, parent.bounds);
-            let parent_fixed = std::mem::take(&mut parent.fixed);
-            parent.mass = 0.0;
-            let Some(link) = bounds.split else {
-                continue;
-            };
-            sum_lower -= mass * bounds.lower;
-            sum_upper -= mass * bounds.upper;
-            let p = self.links[link].probability;
-            let children = [true, false].map(|on| {
-                let mut fixed = parent_fixed.clone();
-                fixed.push((link, on));
-                fixed
-            });
-            let priced = pricer.price(&objectives[objective], &children[0], &children[1]);
-            for ((on, fixed), bounds) in [true, false].into_iter().zip(children).zip(priced) {
-                let Some(bounds) = bounds else {
-                    return Ok(None);
-                };
-                let mass = mass * if on { p } else { 1.0 - p };
-                sum_lower += mass * bounds.lower;
-                sum_upper += mass * bounds.upper;
-                if bounds.split.is_some() {
-                    heap.push(Key(mass * (bounds.upper - bounds.lower), nodes.len()));
-                }
-                nodes.push(Node {
-                    objective,
-                    fixed,
-                    mass,
-                    bounds,
-                });
-            }
-            evaluated += 2;
-        }
-        // Final sums over the leaves (the running sums drift by rounding).
-        let eps_keep: f64 = self
-            .links
-            .iter()
-            .filter(|t| !t.branchable)
-            .map(|t| t.probability.max(1.0 - t.probability))
-            .product();
-        let (mut lower, mut upper, mut estimate) = (0.0, 0.0, 0.0);
-        // Each tree covers every link state once: its unexplored mass is its own; the
-        // refinement reports the largest.
-        let mut unexplored = vec![0.0; objectives.len()];
-        let mut complete = true;
-        for n in nodes.iter().filter(|n| n.mass > 0.0) {
-            lower += n.mass * n.bounds.lower;
-            upper += n.mass * n.bounds.upper;
-            estimate += n.mass * n.bounds.estimate;
-            if n.bounds.split.is_some() {
-                complete = false;
-                unexplored[n.objective] += n.mass;
-            } else {
-                unexplored[n.objective] += n.mass * (1.0 - eps_keep);
-            }
-        }
-        let upper = upper.max(lower);
-        let unexplored = unexplored.into_iter().fold(0.0, f64::max);
-        Ok(Some(TreeResult {
-            lower,
-            upper,
-            estimate: within(estimate, lower, upper),
-            nodes: evaluated,
-            complete,
-            unexplored_mass: unexplored.clamp(0.0, 1.0),
-            pruned,
-            out_of_time,
-        }))
+        evaluated += 2;
     }
-
-    /// The costs the refinement bounds, whose sum is the leaders' trace: every leader's own
-    /// (one tree each) when `rules.per_leader`, there are several and the budget allows,
-    /// else all leaders at once.
-    fn objectives(&self, rules: &Refinement) -> Vec<Objective> {
-        let leaders = (self.leader_coords.len() / 2) as u64;
-        if rules.per_leader && leaders > 1 && rules.node_budget >= PER_LEADER_MIN_NODES * leaders {
-            (0..self.leader_coords.len())
-                .step_by(2)
-                .map(|c| c..(c + 2).min(self.leader_coords.len()))
-                .collect()
+    // Final sums over the leaves (the running sums drift by rounding). A leaf's links left
+    // unbranched: its ε-links, and a local tree's outside links.
+    let keep: Vec<f64> = forest
+        .iter()
+        .map(|problem| {
+            problem.outside_keep
+                * problem
+                    .links
+                    .iter()
+                    .filter(|t| !t.branchable)
+                    .map(|t| t.probability.max(1.0 - t.probability))
+                    .product::<f64>()
+        })
+        .collect();
+    let (mut lower, mut upper, mut estimate) = (0.0, 0.0, 0.0);
+    // Each tree covers every link state once: its unexplored mass is its own; the
+    // refinement reports the largest.
+    let mut unexplored = vec![0.0; forest.len()];
+    let mut complete = true;
+    for n in nodes.iter().filter(|n| n.mass > 0.0) {
+        lower += n.mass * n.bounds.lower;
+        upper += n.mass * n.bounds.upper;
+        estimate += n.mass * n.bounds.estimate;
+        if n.bounds.split.is_some() {
+            complete = false;
+            unexplored[n.tree] += n.mass;
         } else {
-            std::iter::once(0..self.leader_coords.len()).collect()
+            unexplored[n.tree] += n.mass * (1.0 - keep[n.tree]);
         }
     }
+    let upper = upper.max(lower);
+    let unexplored = unexplored.into_iter().fold(0.0, f64::max);
+    Ok(Some(TreeResult {
+        lower,
+        upper,
+        estimate: within(estimate, lower, upper),
+        nodes: evaluated,
+        complete,
+        unexplored_mass: unexplored.clamp(0.0, 1.0),
+        pruned,
+        out_of_time,
+    }))
 }

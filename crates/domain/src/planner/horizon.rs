@@ -224,6 +224,7 @@ pub fn plan_horizon_in(
             screen: false,
             stop_at: None,
             threads: options.threads,
+            interval_tolerance: options.interval_tolerance,
         },
         cancel,
         dominating: dominating_links(team.robot_count(), team.anchors.len(), &problem.model),

@@ -65,6 +65,7 @@ pub fn plan_in(
         screen: false,
         stop_at,
         threads: options.threads,
+        interval_tolerance: options.interval_tolerance,
     };
     // Candidates are compared on screened estimates; only the chosen one is refined.
     let screen_options = StateOptions {
@@ -354,6 +355,7 @@ fn baseline_descent(
         screen: false,
         stop_at: None,
         threads: 1,
+        interval_tolerance: 0.0,
     };
     let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
         cancel.check()?;

@@ -148,6 +148,11 @@ pub struct PlanOptions {
     /// with its rigorous interval (`Plan::budget_exhausted`). `None`: no budget (the
     /// caller's deadline, through [`crate::cancel::Cancel`], stays the hard limit).
     pub planning_time: Option<Duration>,
+    /// The chosen action's refinement also stops once its interval is at most this fraction
+    /// of its lower bound (0: δ alone decides). Measured on the fleet layouts: refining from
+    /// 0.5 % to δ's width (often < 0.1 %) was most of a 20- or 32-node plan's time, for no
+    /// change of action.
+    pub interval_tolerance: f64,
     /// Threads one plan may use (≥ 1; the service gives a plan the cores other requests
     /// leave free). The plan is identical whatever the count: only the chosen action's
     /// refinement is split (two sibling bound-tree nodes priced at once).
@@ -166,6 +171,7 @@ impl Default for PlanOptions {
             action_budget: 625,
             tie_break: TieBreak::First,
             planning_time: None,
+            interval_tolerance: 5e-3,
             threads: 1,
         }
     }
@@ -188,6 +194,8 @@ pub struct StateOptions {
     /// Refinement stops at this instant (the plan's time budget) with the bounds it has,
     /// which stay rigorous; `None`: no time limit.
     pub stop_at: Option<Instant>,
+    /// The bound tree also stops once its width is at most this fraction of its lower bound.
+    pub interval_tolerance: f64,
     /// Threads the bound tree may use (≥ 1): its refinement prices two sibling nodes at
     /// once on two. The tree, its bounds and the answer do not depend on it.
     pub threads: usize,

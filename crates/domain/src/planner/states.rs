@@ -301,6 +301,11 @@ fn tree_estimate(
         stop_at: options.stop_at,
         threads: if options.screen { 1 } else { options.threads },
         per_leader: !options.screen,
+        interval_tolerance: if options.screen {
+            0.0
+        } else {
+            options.interval_tolerance.max(0.0)
+        },
     };
     let Some(result) = problem.refine(&rules, cancel)? else {
         return Ok(None);
@@ -728,6 +733,7 @@ mod tests {
                     screen: false,
                     stop_at: None,
                     threads: 1,
+                    interval_tolerance: 0.0,
                 };
                 let cancel = Cancel::never();
                 let walk =

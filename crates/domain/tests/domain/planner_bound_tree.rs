@@ -3,13 +3,15 @@
 //! bound, the sequential fixed-gain upper bound) bracket it and are no looser than Jensen and
 //! the no-link cost, and fully expanded it is exact.
 
-use crate::support::{brute_force_team, correlate, dense_links, link_jacobians, models, team};
+use crate::support::{
+    brute_force, brute_force_team, correlate, dense_links, link_jacobians, models, team,
+};
 use clamp_domain::belief::{Role, TeamBelief};
 use clamp_domain::cancel::Cancel;
 use clamp_domain::ekf::predicted_covariance;
 use clamp_domain::measurement::MeasurementModel;
 use clamp_domain::planner::{
-    CostEstimate, PredictedPrior, StateOptions, expected_cost, expected_cost_below,
+    CostEstimate, PredictedPrior, StateOptions, expected_cost, expected_cost_below, possible_links,
 };
 use nalgebra::Matrix2;
 use rand::{Rng, SeedableRng};
@@ -82,6 +84,7 @@ fn root_bounds_bracket_the_exact_expectation() {
                     screen: false,
                     stop_at: None,
                     threads: 1,
+                    interval_tolerance: 0.0,
                 },
             );
             assert_eq!(est.states_evaluated, 1);
@@ -116,6 +119,7 @@ fn cut_trees_contain_the_exact_expectation() {
                 screen: false,
                 stop_at: None,
                 threads: 1,
+                interval_tolerance: 0.0,
             };
             let est = estimate(&t, &model, &probs, &options);
             let slack = 1e-12 * brute;
@@ -151,6 +155,7 @@ fn fully_expanded_tree_equals_brute_force() {
                     screen: false,
                     stop_at: None,
                     threads: 1,
+                    interval_tolerance: 0.0,
                 },
             );
             assert!(est.exact, "{model:?}");
@@ -180,6 +185,7 @@ fn a_pruned_estimate_is_beyond_its_bar_and_still_rigorous() {
         screen: false,
         stop_at: None,
         threads: 1,
+        interval_tolerance: 0.0,
     };
     let jac = link_jacobians(&t, &model);
     let bar = 0.5 * brute;
@@ -254,6 +260,7 @@ fn root_bounds_bracket_brute_force_on_varied_teams_and_beat_jensen() {
                 screen: false,
                 stop_at: None,
                 threads: 1,
+                interval_tolerance: 0.0,
             },
         );
         let slack = 1e-11 * brute;
@@ -290,13 +297,13 @@ fn root_bounds_bracket_brute_force_on_varied_teams_and_beat_jensen() {
 }
 
 /// Two threads price each split's two children at once; the tree, its nodes and its
-/// answer are the same as on one (8 robots: d = 16, where the refinement splits).
+/// answer are the same as on one (16 robots: d = 32, where the refinement splits).
 #[test]
 fn a_refinement_on_two_threads_equals_one_on_one() {
     let mut rng = ChaCha8Rng::seed_from_u64(23);
-    let robots: Vec<(f64, f64, Role)> = (0..8)
+    let robots: Vec<(f64, f64, Role)> = (0..16)
         .map(|i| {
-            let role = if i % 3 == 0 {
+            let role = if i % 5 == 0 {
                 Role::Leader
             } else {
                 Role::Follower
@@ -316,13 +323,14 @@ fn a_refinement_on_two_threads_equals_one_on_one() {
         let options = |threads| StateOptions {
             epsilon: 1e-9,
             delta: 1e-6,
-            state_budget: 301,
+            state_budget: 121,
             screen: false,
             stop_at: None,
             threads,
+            interval_tolerance: 0.0,
         };
         let one = estimate(&t, &model, &probs, &options(1));
-        assert!(one.states_evaluated > 100, "{model:?}: the tree split");
+        assert!(one.states_evaluated > 60, "{model:?}: the tree split");
         assert_eq!(estimate(&t, &model, &probs, &options(2)), one, "{model:?}");
     }
 }
@@ -351,6 +359,7 @@ fn per_leader_trees_contain_the_exact_expectation_at_every_budget() {
                     screen: false,
                     stop_at: None,
                     threads: 1,
+                    interval_tolerance: 0.0,
                 },
             );
             let slack = 1e-11 * brute;
@@ -368,5 +377,80 @@ fn per_leader_trees_contain_the_exact_expectation_at_every_budget() {
             widths[2] <= 1e-2 * widths[0].max(1e-12 * brute),
             "case {case}: {widths:?} at {brute}"
         );
+    }
+}
+
+/// A chain of eight robots (leaders at both ends) with links only between neighbours: each
+/// leader's local tree holds the three robots within two links of it, and the links beyond
+/// enter its bounds in closed form (Jensen below, the sequential bound above). The summed
+/// interval contains the brute-force expectation at every budget, and, with links outside
+/// every local tree, is never claimed exact.
+#[test]
+fn local_trees_bound_the_links_outside_their_neighbourhood() {
+    let mut rng = ChaCha8Rng::seed_from_u64(41);
+    let robots: Vec<(f64, f64, Role)> = (0..8)
+        .map(|i| {
+            let role = if i == 0 || i == 7 {
+                Role::Leader
+            } else {
+                Role::Follower
+            };
+            (4.0 * i as f64, rng.random_range(-0.5..0.5), role)
+        })
+        .collect();
+    let anchors = [(-3.0, 0.0), (31.0, 0.0)];
+    for model in models() {
+        let mut t = team(&robots, &anchors, 0.2, 0.04);
+        correlate(&mut t, 0.05);
+        let specs = possible_links(8, 2);
+        // Neighbours and each end robot's anchor uncertain, every other link absent.
+        let probs: Vec<f64> = specs
+            .iter()
+            .map(|s| {
+                let neighbours = s.b == s.a + 1 && s.b < 8;
+                let anchor = (s.a == 0 && s.b == 8) || (s.a == 7 && s.b == 9);
+                if neighbours || anchor {
+                    rng.random_range(0.1..0.9)
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let uncertain: Vec<usize> = (0..probs.len()).filter(|&l| probs[l] > 0.0).collect();
+        let dense = dense_links(&t, &model);
+        let brute = brute_force(
+            &predicted_covariance(&t),
+            &[0, 7],
+            &uncertain
+                .iter()
+                .map(|&l| dense[l].clone())
+                .collect::<Vec<_>>(),
+            &uncertain.iter().map(|&l| probs[l]).collect::<Vec<_>>(),
+        );
+        // 4096 nodes would expand two whole trees of the nine links (2 × 1023 nodes) exactly.
+        for budget in [8, 64, 4096] {
+            let est = estimate(
+                &t,
+                &model,
+                &probs,
+                &StateOptions {
+                    epsilon: 0.0,
+                    delta: 1e-12,
+                    state_budget: budget,
+                    screen: false,
+                    stop_at: None,
+                    threads: 1,
+                    interval_tolerance: 0.0,
+                },
+            );
+            let slack = 1e-11 * brute;
+            assert!(
+                est.lower <= brute + slack && brute <= est.upper + slack,
+                "{model:?}, budget {budget}: {brute} ∉ [{}, {}]",
+                est.lower,
+                est.upper
+            );
+            assert!(!est.exact, "{model:?}: local trees bound the outside links");
+        }
     }
 }

@@ -15,6 +15,7 @@ const NO_CUT: StateOptions = StateOptions {
     screen: false,
     stop_at: None,
     threads: 1,
+    interval_tolerance: 0.0,
 };
 
 /// 1 leader (robot 0), 1 follower (robot 1), 1 anchor, linear model, independent isotropic
@@ -173,6 +174,7 @@ fn interval_contains_brute_force_when_states_are_cut() {
                 screen: false,
                 stop_at: None,
                 threads: 1,
+                interval_tolerance: 0.0,
             };
             let est = expected_cost(
                 &prior,
@@ -213,6 +215,7 @@ fn epsilon_fixing_keeps_the_neglected_mass_inside_the_interval() {
         screen: false,
         stop_at: None,
         threads: 1,
+        interval_tolerance: 0.0,
     };
     let est = expected_cost(
         &prior,

@@ -416,16 +416,16 @@ fn an_ample_planning_time_budget_gives_the_unbudgeted_plan() {
     assert_eq!(plan(&problem, &ample, &Cancel::never()).unwrap(), full);
 }
 
-/// A plan on two threads is the plan on one, field by field: eight robots (d = 16), whose
-/// chosen action's interval is refined by a bound tree that splits.
+/// A plan on two threads is the plan on one, field by field: sixteen robots (d = 32, 14
+/// leaders), whose chosen action's interval is refined by a bound tree that splits.
 #[test]
 fn a_plan_on_two_threads_equals_the_plan_on_one() {
-    let robots: Vec<(f64, f64, Role)> = (0..8)
+    let robots: Vec<(f64, f64, Role)> = (0..16)
         .map(|i| {
-            let role = if i % 3 == 0 {
-                Role::Leader
-            } else {
+            let role = if i % 8 == 0 {
                 Role::Follower
+            } else {
+                Role::Leader
             };
             let wobble = 0.4 * ((i * 7 % 5) as f64 - 2.0) / 2.0;
             (
@@ -447,13 +447,15 @@ fn a_plan_on_two_threads_equals_the_plan_on_one() {
             team: t.clone(),
             range: 5.0,
             model,
+            // Two followers: 25 joint actions, searched exhaustively.
             follower_actions: default_follower_actions(),
         };
+        // Monte Carlo links: cheap to predict in a debug build, and uncertain.
         let options = |threads| PlanOptions {
             delta: 1e-6,
-            state_budget: 301,
+            state_budget: 101,
             threads,
-            ..PlanOptions::default()
+            ..monte_carlo()
         };
         let one = plan(&problem, &options(1), &Cancel::never()).unwrap();
         assert!(

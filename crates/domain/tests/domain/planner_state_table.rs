@@ -37,6 +37,7 @@ const NO_EPSILON: StateOptions = StateOptions {
     screen: false,
     stop_at: None,
     threads: 1,
+    interval_tolerance: 0.0,
 };
 
 /// Two leaders, one follower, one anchor, correlated prior: 6 links, 64 states. Against

@@ -63,6 +63,7 @@ impl PlannerBackend for TieBrokenBaseline {
             screen: false,
             stop_at: None,
             threads: 1,
+            interval_tolerance: 0.0,
         };
         let cancel = Cancel::never();
         let costs = |method: Method, candidates: &[usize]| -> Result<Vec<f64>, BackendError> {
