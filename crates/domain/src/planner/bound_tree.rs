@@ -12,15 +12,15 @@
 //!   state has Λ ≤ Λ_hi = Λ_F + Σ_R J_l, so Λ⁻¹ ≥ Λ_hi⁻¹ and, with independent links
 //!   (eq. 18), E[f | node] ≥ f(Λ̄) + Σ_R v_l tr(E_Lᵀ Λ̄⁻¹ J_l Λ_hi⁻¹ J_l Λ̄⁻¹ E_L). This is
 //!   the Jensen bound f(Λ̄) (convexity) plus a non-negative second-order term.
-//! - **Upper (optimal fixed gains).** The posterior of every state is the best linear
-//!   estimate, so its covariance is below that of any estimator x̂ = x̂_F + Σ b_l K_l r_l
-//!   with gains fixed in advance. The expected error covariance over independent b is
-//!   quadratic in the gains and is minimised by K_l = X H_lᵀ R̃_l⁻¹ with the *inflated*
-//!   noise R̃_l = R_l + (1 − p_l) H_l Λ_F⁻¹ H_lᵀ, where it equals
-//!   X = (Λ_F + Σ_R p_l H_lᵀ R̃_l⁻¹ H_l)⁻¹. So E[f | node] ≤ tr_L(X): one Cholesky, exact
-//!   when every remaining link is certain. (Taking the second-order identity with
-//!   Λ⁻¹ ≤ Λ_F⁻¹ instead gives the sub-optimal gains K_l = Λ̄⁻¹H_lᵀR_l⁻¹; both bounds are
-//!   computed and the smaller is used.)
+//! - **Upper (sequential fixed gains).** The posterior of every state is the best linear
+//!   estimate, so its covariance is below that of any estimator whose gains are fixed in
+//!   advance. The remaining links in order of p descending, each applied if present with
+//!   the Kalman gain of the expected covariance so far, give an expected error covariance
+//!   in closed form ([`TreeProblem::sequential_upper`]): E[f | node] ≤ its leaders' trace,
+//!   exact when every remaining link is certain. (Gains fixed once for all links, with the
+//!   noise inflated by Λ_F⁻¹, and the second-order identity with Λ⁻¹ ≤ Λ_F⁻¹ are valid too
+//!   and cost no d² update per link, but at the root of a 48-node fleet layout they were
+//!   1.5–1.7× and 3.5–4× the lower bound, where this one was 4–12 % above it.)
 //! - **Estimate.** The second-order Taylor value, f(Λ̄) + Σ_R v_l tr(E_Lᵀ Λ̄⁻¹ J_l Λ̄⁻¹
 //!   J_l Λ̄⁻¹ E_L), clamped into [lower, upper].
 //!
@@ -37,8 +37,14 @@
 //! width comes mostly from the few uncertain links near it, while a tree over the whole trace
 //! has to branch on every leader's links at once. So a refinement (not a screened root)
 //! grows one tree per leader when there are several, with one best-first heap over all
-//! their leaves and one node budget. On the 48-node fleet layouts (8 leaders, ~200
-//! uncertain links), 512 nodes gave a range-model interval of 0.96 % instead of 5.1 %
+//! their leaves and one node budget. Each tree is *local*: the robots within
+//! [`NEIGHBOURHOOD_HOPS`] branchable links of its leader, in their own coordinates. The
+//! links outside enter once, in closed form: at their mean in the lower bound's base
+//! (Jensen over them, then the Schur complement onto the neighbourhood), and through the
+//! sequential bound in the upper bound's start (a fixed-gain estimator may take its links
+//! in any order). A local leaf therefore bounds rather than being exact. On the 48-node
+//! fleet layouts (8 leaders, ~200 uncertain links), 512 nodes gave a range-model interval
+//! of 1.25 % (0.96 % with every tree over the whole team) instead of 5.1 % for one tree
 //! (docs/planner.md).
 
 use std::cmp::Ordering;
