@@ -32,7 +32,7 @@
 //! until Σ mass·(upper − lower) ≤ the target, the node budget is reached, no leaf can be
 //! split, or (pruning) the lower bound already exceeds a caller's bar.
 //!
-//! **One tree per leader.** The cost is a sum over leaders, E[Σ_i f_i] = Σ_i E[f_i], so
+//! **One tree per leader.** The cost is a sum over leaders, E(Σ_i f_i) = Σ_i E(f_i), so
 //! each leader's trace f_i can have a tree of its own, and the bounds add up. A leader's
 //! width comes mostly from the few uncertain links near it, while a tree over the whole trace
 //! has to branch on every leader's links at once. So a refinement (not a screened root)
