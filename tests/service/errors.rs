@@ -311,6 +311,10 @@ async fn plan_followers_rejects_malformed_teams() {
             Box::new(|r| r.delta = Some(1.5)),
             vec!["delta: must be finite and in [0, 1)"],
         ),
+        (
+            Box::new(|r| r.interval_tolerance = Some(-0.1)),
+            vec!["interval_tolerance: must be finite and in [0, 1)"],
+        ),
     ];
     for (mutate, parts) in cases {
         let mut request = paper_plan_request();

@@ -10,6 +10,7 @@ mod horizon;
 mod load_generator;
 mod ops;
 mod planning_time;
+mod refinement;
 mod simulation_balanced;
 mod simulation_grpc;
 mod tls;

@@ -38,6 +38,7 @@ def test_plan_request_leaves_unset_optionals_absent():
     request = convert.plan_request(_team())
     assert not request.HasField("epsilon")
     assert not request.HasField("delta")
+    assert not request.HasField("interval_tolerance")
     assert not request.HasField("relative_position_noise")
     assert request.range_noise_variance == 0.0
     assert len(request.follower_actions) == 0
@@ -52,6 +53,7 @@ def test_plan_request_maps_every_option():
             tie_break=TieBreak.RANDOM,
             epsilon=0.0,
             delta=1e-3,
+            interval_tolerance=0.0,
             relative_position_noise=np.eye(2) * 0.02,
             range_noise_variance=0.05,
             follower_actions=[(0.5, 0.0), (0.0, 0.0)],
@@ -70,6 +72,7 @@ def test_plan_request_maps_every_option():
     # epsilon = 0 is a real value, distinct from "absent".
     assert request.HasField("epsilon") and request.epsilon == 0.0
     assert request.delta == 1e-3
+    assert request.HasField("interval_tolerance") and request.interval_tolerance == 0.0
     assert request.relative_position_noise.xx == 0.02
     assert request.range_noise_variance == 0.05
     assert [(a.x, a.y) for a in request.follower_actions] == [(0.5, 0.0), (0.0, 0.0)]

@@ -275,6 +275,8 @@ def plan_request(team: Team) -> pb.PlanFollowersRequest:
         request.epsilon = float(team.epsilon)
     if team.delta is not None:
         request.delta = float(team.delta)
+    if team.interval_tolerance is not None:
+        request.interval_tolerance = float(team.interval_tolerance)
     if team.planning_time is not None:
         if not (math.isfinite(team.planning_time) and team.planning_time >= 0):
             raise ValueError(f"planning_time must be a finite number of seconds >= 0, got {team.planning_time}")

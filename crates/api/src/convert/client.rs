@@ -115,6 +115,7 @@ pub fn plan_request_in(
         assume_independent: options.assume_independent,
         epsilon: Some(options.epsilon),
         delta: Some(options.delta),
+        interval_tolerance: Some(options.interval_tolerance),
         state_budget: options.state_budget as u64,
         action_budget: options.action_budget as u64,
         policy: match options.policy {
@@ -446,6 +447,7 @@ mod tests {
                     method: Method::Paper { degree: 120 },
                     assume_independent: true,
                     tie_break: TieBreak::Random { seed: 9 },
+                    interval_tolerance: 0.0,
                     ..PlanOptions::default()
                 },
             ] {

@@ -873,6 +873,7 @@ class PlanFollowersRequest(_message.Message):
     HORIZON_FIELD_NUMBER: _builtins.int
     HORIZON_PRUNE_PROBABILITY_FIELD_NUMBER: _builtins.int
     HORIZON_OBJECTIVE_FIELD_NUMBER: _builtins.int
+    INTERVAL_TOLERANCE_FIELD_NUMBER: _builtins.int
     range: _builtins.float
     """Range rho (m), > 0."""
     measurement_model: Global___MeasurementModel.ValueType
@@ -921,6 +922,11 @@ class PlanFollowersRequest(_message.Message):
     """
     horizon_objective: Global___HorizonObjective.ValueType
     """What the look-ahead minimises (ignored for a horizon of 0 or 1)."""
+    interval_tolerance: _builtins.float
+    """The chosen action's interval is also final once its width is at most this fraction of
+    its lower bound, before delta's width is reached. In [0, 1); absent means 0.005, and 0
+    refines to delta (or the state budget) alone.
+    """
     @_builtins.property
     def robots(self) -> _containers.RepeatedCompositeFieldContainer[Global___Robot]:
         """Leaders and followers; at least one of each."""
@@ -986,10 +992,11 @@ class PlanFollowersRequest(_message.Message):
         horizon: _builtins.int = ...,
         horizon_prune_probability: _builtins.float | None = ...,
         horizon_objective: Global___HorizonObjective.ValueType = ...,
+        interval_tolerance: _builtins.float | None = ...,
     ) -> None: ...
-    _HasFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "_horizon_prune_probability", b"_horizon_prune_probability", "delta", b"delta", "epsilon", b"epsilon", "horizon_prune_probability", b"horizon_prune_probability", "planning_time", b"planning_time", "relative_position_noise", b"relative_position_noise", "workspace", b"workspace"]  # noqa: Y015
+    _HasFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "_horizon_prune_probability", b"_horizon_prune_probability", "_interval_tolerance", b"_interval_tolerance", "delta", b"delta", "epsilon", b"epsilon", "horizon_prune_probability", b"horizon_prune_probability", "interval_tolerance", b"interval_tolerance", "planning_time", b"planning_time", "relative_position_noise", b"relative_position_noise", "workspace", b"workspace"]  # noqa: Y015
     def HasField(self, field_name: _HasFieldArgType) -> _builtins.bool: ...
-    _ClearFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "_horizon_prune_probability", b"_horizon_prune_probability", "action_budget", b"action_budget", "anchors", b"anchors", "assume_independent", b"assume_independent", "covariance", b"covariance", "delta", b"delta", "epsilon", b"epsilon", "follower_actions", b"follower_actions", "horizon", b"horizon", "horizon_objective", b"horizon_objective", "horizon_prune_probability", b"horizon_prune_probability", "link_model", b"link_model", "measurement_model", b"measurement_model", "monte_carlo_samples", b"monte_carlo_samples", "planning_time", b"planning_time", "policy", b"policy", "prediction_method", b"prediction_method", "range", b"range", "range_noise_variance", b"range_noise_variance", "relative_position_noise", b"relative_position_noise", "robots", b"robots", "seed", b"seed", "series_degree", b"series_degree", "state_budget", b"state_budget", "tie_break", b"tie_break", "workspace", b"workspace"]  # noqa: Y015
+    _ClearFieldArgType: _TypeAlias = _typing.Literal["_delta", b"_delta", "_epsilon", b"_epsilon", "_horizon_prune_probability", b"_horizon_prune_probability", "_interval_tolerance", b"_interval_tolerance", "action_budget", b"action_budget", "anchors", b"anchors", "assume_independent", b"assume_independent", "covariance", b"covariance", "delta", b"delta", "epsilon", b"epsilon", "follower_actions", b"follower_actions", "horizon", b"horizon", "horizon_objective", b"horizon_objective", "horizon_prune_probability", b"horizon_prune_probability", "interval_tolerance", b"interval_tolerance", "link_model", b"link_model", "measurement_model", b"measurement_model", "monte_carlo_samples", b"monte_carlo_samples", "planning_time", b"planning_time", "policy", b"policy", "prediction_method", b"prediction_method", "range", b"range", "range_noise_variance", b"range_noise_variance", "relative_position_noise", b"relative_position_noise", "robots", b"robots", "seed", b"seed", "series_degree", b"series_degree", "state_budget", b"state_budget", "tie_break", b"tie_break", "workspace", b"workspace"]  # noqa: Y015
     def ClearField(self, field_name: _ClearFieldArgType) -> None: ...
     _WhichOneofReturnType__delta: _TypeAlias = _typing.Literal["delta"]  # noqa: Y015
     _WhichOneofArgType__delta: _TypeAlias = _typing.Literal["_delta", b"_delta"]  # noqa: Y015
@@ -997,12 +1004,16 @@ class PlanFollowersRequest(_message.Message):
     _WhichOneofArgType__epsilon: _TypeAlias = _typing.Literal["_epsilon", b"_epsilon"]  # noqa: Y015
     _WhichOneofReturnType__horizon_prune_probability: _TypeAlias = _typing.Literal["horizon_prune_probability"]  # noqa: Y015
     _WhichOneofArgType__horizon_prune_probability: _TypeAlias = _typing.Literal["_horizon_prune_probability", b"_horizon_prune_probability"]  # noqa: Y015
+    _WhichOneofReturnType__interval_tolerance: _TypeAlias = _typing.Literal["interval_tolerance"]  # noqa: Y015
+    _WhichOneofArgType__interval_tolerance: _TypeAlias = _typing.Literal["_interval_tolerance", b"_interval_tolerance"]  # noqa: Y015
     @_typing.overload
     def WhichOneof(self, oneof_group: _WhichOneofArgType__delta) -> _WhichOneofReturnType__delta | None: ...
     @_typing.overload
     def WhichOneof(self, oneof_group: _WhichOneofArgType__epsilon) -> _WhichOneofReturnType__epsilon | None: ...
     @_typing.overload
     def WhichOneof(self, oneof_group: _WhichOneofArgType__horizon_prune_probability) -> _WhichOneofReturnType__horizon_prune_probability | None: ...
+    @_typing.overload
+    def WhichOneof(self, oneof_group: _WhichOneofArgType__interval_tolerance) -> _WhichOneofReturnType__interval_tolerance | None: ...
 
 Global___PlanFollowersRequest: _TypeAlias = PlanFollowersRequest  # noqa: Y015
 
