@@ -18,6 +18,11 @@ use crate::link::Method;
 use crate::measurement::MeasurementModel;
 use crate::world::{LinkModel, Workspace};
 
+/// The share of a planning-time budget the search may spend; the chosen action's refinement
+/// has the rest. With the search allowed the whole budget, its pairwise moves spent it all on
+/// the 48-node fleet layouts and the interval stayed the screened root's (4–25 % wide).
+const SEARCH_SHARE: f64 = 0.5;
+
 /// Joint actions priced from the shared state table between two deadline checks.
 const TABLE_ACTIONS_PER_CHECK: usize = 16;
 
@@ -44,10 +49,15 @@ pub fn plan_in(
     options: &PlanOptions,
     cancel: &Cancel,
 ) -> Result<Plan, PlanError> {
-    // The budget counts from here; `checked_add`: an absurd budget is no budget.
+    // The budget counts from here; `checked_add`: an absurd budget is no budget. The search
+    // stops at SEARCH_SHARE of it, leaving the rest to refine the chosen action's interval.
+    let started = Instant::now();
     let stop_at = options
         .planning_time
-        .and_then(|budget| Instant::now().checked_add(budget));
+        .and_then(|budget| started.checked_add(budget));
+    let search_until = options
+        .planning_time
+        .and_then(|budget| started.checked_add(budget.mul_f64(SEARCH_SHARE)));
     let Prepared {
         followers,
         lists,
@@ -121,12 +131,12 @@ pub fn plan_in(
             Ok(estimate)
         };
         if exhaustive {
-            let mut memo = search::Memo::for_exhaustive(evaluate, &radix).until(stop_at);
+            let mut memo = search::Memo::for_exhaustive(evaluate, &radix).until(search_until);
             memo.exhaustive(&radix)?;
             search_cut = memo.out_of_time;
             memo.seen
         } else {
-            let mut memo = search::Memo::new(evaluate).until(stop_at);
+            let mut memo = search::Memo::new(evaluate).until(search_until);
             let mut seeds = vec![all_stay.clone()];
             if options.policy == Policy::ExpectedCost {
                 let baseline = LinkPredictor::in_world(
@@ -139,7 +149,7 @@ pub fn plan_in(
                     sight,
                 );
                 let (seed, evaluated, cut) =
-                    baseline_descent(baseline, &radix, &prior, &all_stay, stop_at, cancel)?;
+                    baseline_descent(baseline, &radix, &prior, &all_stay, search_until, cancel)?;
                 baseline_actions = evaluated;
                 search_cut |= cut;
                 seeds.push(seed);
