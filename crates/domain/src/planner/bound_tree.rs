@@ -78,8 +78,8 @@ pub(super) struct TreeProblem {
     /// The coordinates whose trace is the cost.
     leader_coords: Vec<usize>,
     links: Vec<TreeLink>,
-    /// The sequential upper bound's order: links with p ≥ [`SEQUENTIAL_MIN_PROBABILITY`] by p descending (ties by
-    /// index), the same for every node.
+    /// The sequential upper bound's order: links with p ≥ [`SEQUENTIAL_MIN_PROBABILITY`] by
+    /// p descending (ties by index), the same for every node.
     sequence: Vec<usize>,
     /// base⁻¹: a node's Λ_F⁻¹ follows from it by one Kalman update per fixed-present link.
     /// Of a local problem, the sequential bound's covariance after the outside links: where
@@ -461,12 +461,15 @@ impl TreeProblem {
         })
     }
 
-    /// One local problem per leader (module docs): the leader and the robots its
-    /// branchable links reach, with every link among them (and their anchors); the links
-    /// outside enter the lower bound's base at their mean (Jensen) and the upper bound's
-    /// start through the sequential bound, both once. `None` on a numerical failure.
+    /// One local problem per leader (module docs): the leader and the robots within
+    /// [`NEIGHBOURHOOD_HOPS`] branchable links of it, with every link among them (and their
+    /// anchors); the links outside enter the lower bound's base at their mean (Jensen) and
+    /// the upper bound's start through the sequential bound, both once. A neighbourhood of
+    /// more than two thirds of the team is the whole team: the leader's trace over this
+    /// problem, exact leaves and no factorisation more. `None` on a numerical failure.
     fn per_leader(&self) -> Option<Vec<TreeProblem>> {
         let dim = self.base.nrows();
+        let team = dim / 2;
         self.leader_coords
             .chunks(2)
             .map(|coords| {
@@ -489,9 +492,16 @@ impl TreeProblem {
                     next.dedup();
                     robots = next;
                 }
-                if robots.len() * 3 > 2 * dim / 2 {
-                    // Most of the team anyway: the whole team, nothing left outside (exact).
-                    robots = (0..dim / 2).collect();
+                if 3 * robots.len() > 2 * team {
+                    return Some(TreeProblem {
+                        base: self.base.clone(),
+                        leader_coords: coords.to_vec(),
+                        links: self.links.clone(),
+                        sequence: self.sequence.clone(),
+                        base_inverse: self.base_inverse.clone(),
+                        outside_keep: 1.0,
+                        local: false,
+                    });
                 }
                 let local_index = |robot: usize| robots.binary_search(&robot).ok();
                 let inside = |t: &TreeLink| {
