@@ -335,6 +335,35 @@ fn a_refinement_on_two_threads_equals_one_on_one() {
     }
 }
 
+/// A refinement to `delta` within `state_budget` nodes: no ε-links, no time limit, one
+/// thread, no interval tolerance.
+fn refinement(delta: f64, state_budget: usize) -> StateOptions {
+    StateOptions {
+        epsilon: 0.0,
+        delta,
+        state_budget,
+        screen: false,
+        stop_at: None,
+        threads: 1,
+        interval_tolerance: 0.0,
+    }
+}
+
+/// `est`'s interval contains `brute` (to rounding) and its estimate lies inside it.
+fn assert_brackets(est: &CostEstimate, brute: f64, what: &str) {
+    let slack = 1e-11 * brute;
+    assert!(
+        est.lower <= brute + slack && brute <= est.upper + slack,
+        "{what}: {brute} ∉ [{}, {}]",
+        est.lower,
+        est.upper
+    );
+    assert!(
+        est.lower <= est.expected && est.expected <= est.upper,
+        "{what}"
+    );
+}
+
 /// With several leaders the refinement grows one tree per leader, each bounding its own
 /// trace, the trees sharing one budget: at every budget the summed interval contains the
 /// brute-force expectation (varied teams with one to three leaders, both models).
@@ -348,28 +377,8 @@ fn per_leader_trees_contain_the_exact_expectation_at_every_budget() {
         let brute = brute_force_team(&t, &model, &probs);
         let mut widths = Vec::new();
         for budget in [8, 64, 1024] {
-            let est = estimate(
-                &t,
-                &model,
-                &probs,
-                &StateOptions {
-                    epsilon: 0.0,
-                    delta: 1e-9,
-                    state_budget: budget,
-                    screen: false,
-                    stop_at: None,
-                    threads: 1,
-                    interval_tolerance: 0.0,
-                },
-            );
-            let slack = 1e-11 * brute;
-            assert!(
-                est.lower <= brute + slack && brute <= est.upper + slack,
-                "case {case}, budget {budget}: {brute} ∉ [{}, {}]",
-                est.lower,
-                est.upper
-            );
-            assert!(est.lower <= est.expected && est.expected <= est.upper);
+            let est = estimate(&t, &model, &probs, &refinement(1e-9, budget));
+            assert_brackets(&est, brute, &format!("case {case}, budget {budget}"));
             widths.push(est.upper - est.lower);
         }
         // The trees refine: 1024 nodes close most of the width (2^14 states each).
@@ -429,27 +438,8 @@ fn local_trees_bound_the_links_outside_their_neighbourhood() {
         );
         // 4096 nodes would expand two whole trees of the nine links (2 × 1023 nodes) exactly.
         for budget in [8, 64, 4096] {
-            let est = estimate(
-                &t,
-                &model,
-                &probs,
-                &StateOptions {
-                    epsilon: 0.0,
-                    delta: 1e-12,
-                    state_budget: budget,
-                    screen: false,
-                    stop_at: None,
-                    threads: 1,
-                    interval_tolerance: 0.0,
-                },
-            );
-            let slack = 1e-11 * brute;
-            assert!(
-                est.lower <= brute + slack && brute <= est.upper + slack,
-                "{model:?}, budget {budget}: {brute} ∉ [{}, {}]",
-                est.lower,
-                est.upper
-            );
+            let est = estimate(&t, &model, &probs, &refinement(1e-12, budget));
+            assert_brackets(&est, brute, &format!("{model:?}, budget {budget}"));
             assert!(!est.exact, "{model:?}: local trees bound the outside links");
         }
     }
