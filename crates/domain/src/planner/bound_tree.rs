@@ -136,7 +136,7 @@ const PER_LEADER_MIN_NODES: u64 = 4;
 /// its information's worth. On the fleet layouts, these links are a third of the bound's
 /// sequence, and each costs a d² update: leaving them out made a 48-node plan 20–30 % faster,
 /// and every interval was the same to four digits (`examples/planner_fleet.rs`).
-pub(super) const SEQUENTIAL_MIN_PROBABILITY: f64 = 1e-6;
+const SEQUENTIAL_MIN_PROBABILITY: f64 = 1e-6;
 
 /// Smallest state dimension (2 × robots, of the largest tree) at which a refinement splits
 /// its work over two threads: there a node costs ≥ ~100 µs (d³ factorisations, d² per
@@ -276,7 +276,7 @@ impl TreeProblem {
 
     /// A node's bounds (module docs), or `None` on a numerical failure.
     fn evaluate(&self, fixed: &[(usize, bool)]) -> Option<Bounds> {
-        let leader_coords = &self.leader_coords[..];
+        let leader_coords = &self.leader_coords;
         let mut free = vec![true; self.links.len()];
         let mut lambda_fixed = self.base.clone();
         for &(l, on) in fixed {
@@ -290,13 +290,7 @@ impl TreeProblem {
             // Every local link fixed: Jensen over the outside links below, the sequential
             // bound's covariance after them (and the present local links) above.
             let lower = leader_cost(lambda_fixed, leader_coords)?;
-            let mut p_fixed = self.base_inverse.clone();
-            let mut update = CovarianceUpdate::new(p_fixed.nrows());
-            for &(l, on) in fixed {
-                if on {
-                    update.apply(&mut p_fixed, &self.links[l].jacobian, 1.0)?;
-                }
-            }
+            let p_fixed = self.fixed_covariance(fixed)?;
             let upper = leader_coords
                 .iter()
                 .map(|&c| p_fixed[(c, c)])
@@ -322,14 +316,7 @@ impl TreeProblem {
         for &l in &remaining {
             self.add(&mut mean_information, l, self.links[l].probability);
         }
-        // Λ_F⁻¹ from base⁻¹ by Kalman updates (d² per fixed-present link, not d³).
-        let mut p_fixed = self.base_inverse.clone();
-        let mut update = CovarianceUpdate::new(p_fixed.nrows());
-        for &(l, on) in fixed {
-            if on {
-                update.apply(&mut p_fixed, &self.links[l].jacobian, 1.0)?;
-            }
-        }
+        let p_fixed = self.fixed_covariance(fixed)?;
         let p_mean = spd_inverse(mean_information.clone())?;
         let jensen: f64 = leader_coords.iter().map(|&c| p_mean[(c, c)]).sum();
         let (mut low, mut mid) = (0.0, 0.0);
@@ -381,9 +368,7 @@ impl TreeProblem {
         let decoupled = jensen + low;
         let joint = leader_cost(variational, leader_coords).unwrap_or(decoupled);
         let lower = decoupled.max(joint);
-        let upper = self
-            .sequential_upper(p_fixed, &free, leader_coords)?
-            .max(lower);
+        let upper = self.sequential_upper(p_fixed, &free)?.max(lower);
         let estimate = within(jensen + mid, lower, upper);
         (lower.is_finite() && upper.is_finite()).then_some(Bounds {
             lower,
@@ -393,6 +378,20 @@ impl TreeProblem {
         })
     }
 
+    /// The covariance a node's upper bound starts from: base⁻¹ (of a local problem, the
+    /// sequential bound's start) after a Kalman update per fixed-present link, d² each
+    /// rather than a d³ factorisation. `None` if an update is not positive definite.
+    fn fixed_covariance(&self, fixed: &[(usize, bool)]) -> Option<DMatrix<f64>> {
+        let mut p_fixed = self.base_inverse.clone();
+        let mut update = CovarianceUpdate::new(p_fixed.nrows());
+        for &(l, on) in fixed {
+            if on {
+                update.apply(&mut p_fixed, &self.links[l].jacobian, 1.0)?;
+            }
+        }
+        Some(p_fixed)
+    }
+
     /// Sequential fixed gains: the remaining links in order of p descending, each with the
     /// gain K_l = Ē H_lᵀ(H_l Ē H_lᵀ + R_l)⁻¹ of the expected covariance Ē so far, applied if
     /// the link is present. The gains do not depend on the states, and each link's state is
@@ -400,18 +399,13 @@ impl TreeProblem {
     /// Ē ← Ē − p_l Ē H_lᵀ(H_l Ē H_lᵀ + R_l)⁻¹ H_l Ē; every state's posterior is below it.
     /// Links with p < [`SEQUENTIAL_MIN_PROBABILITY`] are left out (an estimator may ignore a
     /// measurement).
-    fn sequential_upper(
-        &self,
-        mut e: DMatrix<f64>,
-        free: &[bool],
-        leader_coords: &[usize],
-    ) -> Option<f64> {
+    fn sequential_upper(&self, mut e: DMatrix<f64>, free: &[bool]) -> Option<f64> {
         let mut update = CovarianceUpdate::new(e.nrows());
         for l in self.sequence.iter().copied().filter(|&l| free[l]) {
             let t = &self.links[l];
             update.apply(&mut e, &t.jacobian, t.probability)?;
         }
-        let cost: f64 = leader_coords.iter().map(|&c| e[(c, c)]).sum();
+        let cost: f64 = self.leader_coords.iter().map(|&c| e[(c, c)]).sum();
         cost.is_finite().then_some(cost)
     }
 
