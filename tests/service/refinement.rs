@@ -70,7 +70,8 @@ async fn a_refined_plan_is_the_domain_planners_and_stops_at_its_tolerance() {
     let server = TestServer::start().await;
     let mut client = server.client.clone();
     let mut widths = Vec::new();
-    for tolerance in [None, Some(0.0)] {
+    // The default (1 %), a tighter one, and none at all.
+    for tolerance in [None, Some(0.004), Some(0.0)] {
         let request = pb::PlanFollowersRequest {
             interval_tolerance: tolerance,
             ..grid_request()
@@ -94,17 +95,30 @@ async fn a_refined_plan_is_the_domain_planners_and_stops_at_its_tolerance() {
         .unwrap();
         let remote = client::plan_from_response(&input.problem.team, &response).unwrap();
         assert_eq!(remote, client::wire_view(&local), "tolerance {tolerance:?}");
-        assert!(!response.cost_exact && response.states_evaluated > 25);
+        assert!(!response.cost_exact, "tolerance {tolerance:?}");
         widths.push((
             (response.expected_cost_upper - response.expected_cost_lower)
                 / response.expected_cost_lower,
             response.states_evaluated,
         ));
     }
-    let ((default_width, default_states), (exact_width, exact_states)) = (widths[0], widths[1]);
-    assert!(default_width <= 5e-3, "{widths:?}");
+    let [
+        (default_width, default_states),
+        (tight_width, tight_states),
+        (exact_width, exact_states),
+    ] = widths[..]
+    else {
+        unreachable!("three tolerances")
+    };
+    assert!(default_width <= 1e-2, "{widths:?}");
+    // Past the fourteen leaders' roots: the refinement split nodes, on both cores.
+    assert!(tight_width <= 4e-3 && tight_states > 25, "{widths:?}");
     assert!(
-        exact_width < default_width && exact_states > default_states,
+        tight_width < default_width && tight_states > default_states,
+        "{widths:?}"
+    );
+    assert!(
+        exact_width < tight_width && exact_states > tight_states,
         "{widths:?}"
     );
     server.stop().await;

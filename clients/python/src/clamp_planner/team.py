@@ -83,7 +83,7 @@ class Team:
     epsilon: float | None = None
     delta: float | None = None
     # The chosen action's interval is final once its width is at most this fraction of its
-    # lower bound, in [0, 1); None: the server's 0.005. 0 refines to `delta` alone.
+    # lower bound, in [0, 1); None: the server's 0.01. 0 refines to `delta` alone.
     interval_tolerance: float | None = None
     state_budget: int = 0
     action_budget: int = 0

@@ -149,9 +149,9 @@ pub struct PlanOptions {
     /// caller's deadline, through [`crate::cancel::Cancel`], stays the hard limit).
     pub planning_time: Option<Duration>,
     /// The chosen action's refinement also stops once its interval is at most this fraction
-    /// of its lower bound (0: δ alone decides). Measured on the fleet layouts: refining from
-    /// 0.5 % to δ's width (often < 0.1 %) was most of a 20- or 32-node plan's time, for no
-    /// change of action.
+    /// of its lower bound (0: δ alone decides). The default is the 1 % a fleet asked of every
+    /// interval; measured on the fleet layouts, refining further (to 0.5 %, or to δ's width,
+    /// often < 0.1 %) was most of a 32- or 48-node plan's time, for no change of action.
     pub interval_tolerance: f64,
     /// Threads one plan may use (≥ 1; the service gives a plan the cores other requests
     /// leave free). The plan is identical whatever the count: only the chosen action's
@@ -171,7 +171,7 @@ impl Default for PlanOptions {
             action_budget: 625,
             tie_break: TieBreak::First,
             planning_time: None,
-            interval_tolerance: 5e-3,
+            interval_tolerance: 1e-2,
             threads: 1,
         }
     }

@@ -924,7 +924,7 @@ class PlanFollowersRequest(_message.Message):
     """What the look-ahead minimises (ignored for a horizon of 0 or 1)."""
     interval_tolerance: _builtins.float
     """The chosen action's interval is also final once its width is at most this fraction of
-    its lower bound, before delta's width is reached. In [0, 1); absent means 0.005, and 0
+    its lower bound, before delta's width is reached. In [0, 1); absent means 0.01, and 0
     refines to delta (or the state budget) alone.
     """
     @_builtins.property
