@@ -17,7 +17,9 @@
 //!   advance. The remaining links in order of p descending, each applied if present with
 //!   the Kalman gain of the expected covariance so far, give an expected error covariance
 //!   in closed form ([`TreeProblem::sequential_upper`]): E[f | node] ≤ its leaders' trace,
-//!   exact when every remaining link is certain. (Gains fixed once for all links, with the
+//!   exact when every remaining link is certain. A descent's screened candidates take the
+//!   moved follower's links last and share the run over the others
+//!   ([`TreeProblem::share_root_prefix`]). (Gains fixed once for all links, with the
 //!   noise inflated by Λ_F⁻¹, and the second-order identity with Λ⁻¹ ≤ Λ_F⁻¹ are valid too
 //!   and cost no d² update per link, but at the root of a 48-node fleet layout they were
 //!   1.5–1.7× and 3.5–4× the lower bound, where this one was 4–12 % above it.)
@@ -89,6 +91,9 @@ pub(super) struct TreeProblem {
     outside_keep: f64,
     /// A leader's local problem: its leaves bound the outside links instead of being exact.
     local: bool,
+    /// The root's sequential bound shared with sibling candidates ([`Self::share_root_prefix`]):
+    /// how many entries of `sequence` it has run, and the covariance after them.
+    root_prefix: Option<(usize, DMatrix<f64>)>,
 }
 
 /// Where refinement stopped.
@@ -261,7 +266,39 @@ impl TreeProblem {
             base_inverse,
             outside_keep: 1.0,
             local: false,
+            root_prefix: None,
         })
+    }
+
+    /// Candidate actions that differ only in some followers' moves leave every other link as
+    /// it is: those links go first in the sequential bound (by p descending, as before) and
+    /// the moved robots' links (`moved`, per link) last, so the root's run over the first
+    /// part is the same for all of them. `start` holds it: computed here if empty, reused if
+    /// not (the caller keeps it only while the unmoved links, base and base⁻¹ are the same).
+    /// Still rigorous: a fixed-gain estimator may take its links in any order. `None` if an
+    /// update is not positive definite.
+    pub(super) fn share_root_prefix(
+        &mut self,
+        moved: &[bool],
+        start: &mut Option<DMatrix<f64>>,
+    ) -> Option<()> {
+        // A stable sort keeps the p-descending order within each part.
+        self.sequence.sort_by_key(|&l| moved[l]);
+        let unmoved = self.sequence.iter().take_while(|&&l| !moved[l]).count();
+        let prefix = match start {
+            Some(prefix) => prefix.clone(),
+            None => {
+                let mut e = self.base_inverse.clone();
+                let mut update = CovarianceUpdate::new(e.nrows());
+                for &l in &self.sequence[..unmoved] {
+                    let t = &self.links[l];
+                    update.apply(&mut e, &t.jacobian, t.probability)?;
+                }
+                start.insert(e).clone()
+            }
+        };
+        self.root_prefix = Some((unmoved, prefix));
+        Some(())
     }
 
     fn add(&self, lambda: &mut DMatrix<f64>, link: usize, weight: f64) {
@@ -368,7 +405,13 @@ impl TreeProblem {
         let decoupled = jensen + low;
         let joint = leader_cost(variational, leader_coords).unwrap_or(decoupled);
         let lower = decoupled.max(joint);
-        let upper = self.sequential_upper(p_fixed, &free)?.max(lower);
+        let upper = match &self.root_prefix {
+            Some((done, start)) if fixed.is_empty() => {
+                self.sequential_upper(start.clone(), &free, *done)?
+            }
+            _ => self.sequential_upper(p_fixed, &free, 0)?,
+        }
+        .max(lower);
         let estimate = within(jensen + mid, lower, upper);
         (lower.is_finite() && upper.is_finite()).then_some(Bounds {
             lower,
@@ -399,9 +442,10 @@ impl TreeProblem {
     /// Ē ← Ē − p_l Ē H_lᵀ(H_l Ē H_lᵀ + R_l)⁻¹ H_l Ē; every state's posterior is below it.
     /// Links with p < [`SEQUENTIAL_MIN_PROBABILITY`] are left out (an estimator may ignore a
     /// measurement).
-    fn sequential_upper(&self, mut e: DMatrix<f64>, free: &[bool]) -> Option<f64> {
+    /// `e` is the covariance after the first `from` entries of the sequence.
+    fn sequential_upper(&self, mut e: DMatrix<f64>, free: &[bool], from: usize) -> Option<f64> {
         let mut update = CovarianceUpdate::new(e.nrows());
-        for l in self.sequence.iter().copied().filter(|&l| free[l]) {
+        for l in self.sequence[from..].iter().copied().filter(|&l| free[l]) {
             let t = &self.links[l];
             update.apply(&mut e, &t.jacobian, t.probability)?;
         }
@@ -495,6 +539,7 @@ impl TreeProblem {
                         base_inverse: self.base_inverse.clone(),
                         outside_keep: 1.0,
                         local: false,
+                        root_prefix: None,
                     });
                 }
                 let local_index = |robot: usize| robots.binary_search(&robot).ok();

@@ -110,8 +110,11 @@ pub fn plan_in(
     let mut baseline_actions = 0u64;
     let mut table_actions = 0usize;
     let mut search_cut = false;
+    // The moves being tried and the other followers' actions (usize::MAX at the movers)
+    // whose links `shared` is for.
+    let mut shared: Option<(Vec<usize>, Vec<usize>, states::SharedPrefix)> = None;
     let seen = {
-        let evaluate = |joint: &[usize], bar: Option<f64>| {
+        let evaluate = |joint: &[usize], bar: Option<f64>, movers: &[usize]| {
             if let Some(table) = &mut table {
                 // A joint action costs ≤ 8 closed-form links and one contraction here, a
                 // fraction of a microsecond once its links are cached: the clock is read every
@@ -125,8 +128,46 @@ pub fn plan_in(
                 return Ok(table.expected(probabilities, &state_options));
             }
             cancel.check()?;
-            let estimate =
-                evaluate_joint_below(&mut predictor, &prior, joint, &screen_options, bar, cancel)?;
+            if movers.is_empty() {
+                let estimate = evaluate_joint_below(
+                    &mut predictor,
+                    &prior,
+                    joint,
+                    &screen_options,
+                    bar,
+                    cancel,
+                )?;
+                states_evaluated += estimate.states_evaluated;
+                return Ok(estimate);
+            }
+            let mut held = joint.to_vec();
+            for &f in movers {
+                held[f] = usize::MAX;
+            }
+            if shared
+                .as_ref()
+                .is_none_or(|(m, h, _)| m[..] != *movers || *h != held)
+            {
+                let moved_robots: Vec<usize> = movers.iter().map(|&f| followers[f]).collect();
+                let moved = predictor
+                    .links()
+                    .iter()
+                    .map(|l| moved_robots.contains(&l.a) || moved_robots.contains(&l.b))
+                    .collect();
+                let prefix = states::SharedPrefix { moved, start: None };
+                shared = Some((movers.to_vec(), held, prefix));
+            }
+            let (_, _, prefix) = shared.as_mut().expect("set above");
+            let (jacobians, probabilities) = predictor.joint_outcomes(joint, cancel)?;
+            let estimate = states::screened_cost_below(
+                &prior,
+                jacobians,
+                probabilities,
+                &screen_options,
+                bar,
+                prefix,
+                cancel,
+            )?;
             states_evaluated += estimate.states_evaluated;
             Ok(estimate)
         };
@@ -367,7 +408,7 @@ fn baseline_descent(
         threads: 1,
         interval_tolerance: 0.0,
     };
-    let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>| {
+    let mut memo = search::Memo::new(|joint: &[usize], bar: Option<f64>, _: &[usize]| {
         cancel.check()?;
         evaluate_joint_below(&mut predictor, prior, joint, &options, bar, cancel)
     })

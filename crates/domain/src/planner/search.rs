@@ -117,7 +117,9 @@ impl Seen {
 }
 
 /// Evaluates joint actions (memoised), in any order. The evaluator gets a bar: it may stop
-/// refining (a `pruned` estimate) once the action's lower bound is [`beyond`] it.
+/// refining (a `pruned` estimate) once the action's lower bound is [`beyond`] it; and the
+/// followers whose moves are being tried (`movers`, empty if none): candidates with the same
+/// movers and the same other actions may share work.
 pub(super) struct Memo<F> {
     pub evaluate: F,
     pub seen: Seen,
@@ -130,7 +132,7 @@ pub(super) struct Memo<F> {
 
 impl<F> Memo<F>
 where
-    F: FnMut(&[usize], Option<f64>) -> Result<CostEstimate, PlanError>,
+    F: FnMut(&[usize], Option<f64>, &[usize]) -> Result<CostEstimate, PlanError>,
 {
     /// For a search that visits few of the joint actions.
     pub(super) fn new(evaluate: F) -> Self {
@@ -180,11 +182,12 @@ where
     }
 
     /// The estimate of `joint`, refined at least until it is final or beyond `bar`
-    /// (`None`: final).
+    /// (`None`: final), tried as a move of `movers`.
     pub(super) fn get(
         &mut self,
         joint: &[usize],
         bar: Option<f64>,
+        movers: &[usize],
     ) -> Result<CostEstimate, PlanError> {
         if let Some(hit) = self.seen.get(joint) {
             // A pruned estimate only answers a question it already settles.
@@ -192,7 +195,7 @@ where
                 return Ok(*hit);
             }
         }
-        let fresh = (self.evaluate)(joint, bar)?;
+        let fresh = (self.evaluate)(joint, bar, movers)?;
         self.seen.insert(joint, fresh);
         Ok(fresh)
     }
@@ -211,7 +214,7 @@ where
             if self.time_is_up() {
                 return Ok(());
             }
-            let root = self.get(&joint, Some(f64::NEG_INFINITY))?;
+            let root = self.get(&joint, Some(f64::NEG_INFINITY), &[])?;
             best_upper = best_upper.min(root.upper);
             // Increment the last digit first: lexicographic order.
             let mut f = followers;
@@ -239,7 +242,7 @@ where
             if beyond(lower, best_upper) || self.time_is_up() {
                 break;
             }
-            let estimate = self.get(&joint, Some(best_upper))?;
+            let estimate = self.get(&joint, Some(best_upper), &[])?;
             if !estimate.pruned {
                 best_upper = best_upper.min(estimate.upper);
             }
@@ -257,7 +260,7 @@ where
         radix: &[usize],
     ) -> Result<Vec<usize>, PlanError> {
         let mut current = start.to_vec();
-        let mut current_cost = self.get(&current, None)?;
+        let mut current_cost = self.get(&current, None, &[])?;
         for _ in 0..MAX_SWEEPS {
             let mut changed = false;
             for f in 0..current.len() {
@@ -269,7 +272,7 @@ where
                     let mut candidate = current.clone();
                     candidate[f] = a;
                     // Refined only until it is known not to beat the best so far.
-                    let estimate = self.get(&candidate, Some(best.1.upper))?;
+                    let estimate = self.get(&candidate, Some(best.1.upper), &[f])?;
                     let cost = estimate.expected;
                     if !estimate.pruned && cost < best.1.expected && !ties(cost, best.1.expected) {
                         best = (a, estimate);
@@ -302,7 +305,7 @@ pub(super) fn pairs_nearest_first(positions: &[nalgebra::Vector2<f64>]) -> Vec<(
 
 impl<F> Memo<F>
 where
-    F: FnMut(&[usize], Option<f64>) -> Result<CostEstimate, PlanError>,
+    F: FnMut(&[usize], Option<f64>, &[usize]) -> Result<CostEstimate, PlanError>,
 {
     /// Pairwise moves from `start` (a coordinate-descent optimum): two followers change action
     /// at once, which no single best response finds when they must move together (a relay
@@ -318,7 +321,7 @@ where
         budget: usize,
     ) -> Result<Vec<usize>, PlanError> {
         let mut current = start.to_vec();
-        let mut current_cost = self.get(&current, None)?;
+        let mut current_cost = self.get(&current, None, &[])?;
         let limit = self.seen.len().saturating_add(budget);
         loop {
             let mut improved = false;
@@ -332,14 +335,14 @@ where
                         let mut candidate = current.clone();
                         candidate[f] = a;
                         candidate[g] = b;
-                        let estimate = self.get(&candidate, Some(current_cost.upper))?;
+                        let estimate = self.get(&candidate, Some(current_cost.upper), &[f, g])?;
                         let cost = estimate.expected;
                         if !estimate.pruned
                             && cost < current_cost.expected
                             && !ties(cost, current_cost.expected)
                         {
                             current = self.descend(&candidate, radix)?;
-                            current_cost = self.get(&current, None)?;
+                            current_cost = self.get(&current, None, &[])?;
                             improved = true;
                             break 'pair;
                         }
@@ -413,8 +416,8 @@ mod tests {
 
     #[test]
     fn dense_and_sparse_memos_agree_on_order_choice_and_ties() {
-        let mut dense = Memo::for_exhaustive(|j: &[usize], _| cost(j), &[3, 3, 3]);
-        let mut sparse = Memo::new(|j: &[usize], _| cost(j));
+        let mut dense = Memo::for_exhaustive(|j: &[usize], _, _: &[usize]| cost(j), &[3, 3, 3]);
+        let mut sparse = Memo::new(|j: &[usize], _, _: &[usize]| cost(j));
         assert!(matches!(dense.seen, Seen::Dense { .. }));
         // The sparse memo is filled in reverse order: its iteration must not depend on it.
         let mut all = Vec::new();
@@ -423,7 +426,7 @@ mod tests {
             all.push(joint);
         }
         for joint in all.iter().rev() {
-            sparse.get(joint, None).unwrap();
+            sparse.get(joint, None, &[]).unwrap();
         }
         assert_eq!(dense.seen.len(), 27);
         assert_eq!(sparse.seen.len(), 27);
@@ -451,7 +454,7 @@ mod tests {
     /// it to the optimum (1, 2), and respects its evaluation budget.
     #[test]
     fn pairwise_moves_find_what_single_moves_cannot() {
-        let relay = |j: &[usize], _: Option<f64>| {
+        let relay = |j: &[usize], _: Option<f64>, _: &[usize]| {
             Ok(estimate(match (j[0], j[1]) {
                 (0, 0) => 1.0,
                 (1, 1) => 0.5,
@@ -489,9 +492,9 @@ mod tests {
 
     #[test]
     fn too_many_joint_actions_for_dense_slots_fall_back_to_a_map() {
-        let memo = Memo::for_exhaustive(|j: &[usize], _| cost(j), &[2; 17]);
+        let memo = Memo::for_exhaustive(|j: &[usize], _, _: &[usize]| cost(j), &[2; 17]);
         assert!(matches!(memo.seen, Seen::Sparse(_)));
-        let memo = Memo::for_exhaustive(|j: &[usize], _| cost(j), &[25; 64]);
+        let memo = Memo::for_exhaustive(|j: &[usize], _, _: &[usize]| cost(j), &[25; 64]);
         assert!(matches!(memo.seen, Seen::Sparse(_)));
     }
 
@@ -500,7 +503,7 @@ mod tests {
     #[test]
     fn mixed_radix_joint_actions_are_enumerated_once_in_order() {
         let radix = [3, 1, 2];
-        let mut dense = Memo::for_exhaustive(|j: &[usize], _| cost(j), &radix);
+        let mut dense = Memo::for_exhaustive(|j: &[usize], _, _: &[usize]| cost(j), &radix);
         dense.exhaustive(&radix).unwrap();
         let order: Vec<Vec<usize>> = dense.seen.iter().map(|(j, _)| j.to_vec()).collect();
         assert_eq!(
@@ -514,7 +517,7 @@ mod tests {
                 vec![2, 0, 1]
             ]
         );
-        let mut sparse = Memo::new(|j: &[usize], _| cost(j));
+        let mut sparse = Memo::new(|j: &[usize], _, _: &[usize]| cost(j));
         let end = sparse.descend(&[0, 0, 0], &radix).unwrap();
         // Descent never leaves the radix: the second follower stays at its only action.
         assert_eq!(end[1], 0);

@@ -22,7 +22,7 @@ use nalgebra::DMatrix;
 
 use super::bound_tree::{Refinement, TreeLink, TreeProblem};
 use super::cost::PredictedPrior;
-use super::kalman::leader_cost;
+use super::kalman::{CovarianceUpdate, leader_cost};
 use super::outcome::{
     CostEstimate, Enumerated, PlanError, beyond, enumerated_estimate, is_uncertain_probability,
     within,
@@ -102,8 +102,43 @@ pub fn expected_cost_below(
     bar: Option<f64>,
     cancel: &Cancel,
 ) -> Result<CostEstimate, PlanError> {
-    estimate_below(prior, links, probabilities, options, bar, cancel)
+    estimate_below(prior, links, probabilities, options, bar, None, cancel)
         .map(CostEstimate::non_negative)
+}
+
+/// What screened candidates that differ only in some followers' moves share: the root's
+/// sequential upper bound over the links those moves leave unchanged
+/// ([`TreeProblem::share_root_prefix`]). Its owner keeps it only while the unmoved
+/// followers' actions stay the same (measured: that run was most of a 48-node search).
+pub(super) struct SharedPrefix {
+    /// Per link: an end is a moved robot.
+    pub moved: Vec<bool>,
+    /// The root's covariance after the unmoved links, once a candidate has computed it.
+    pub start: Option<DMatrix<f64>>,
+}
+
+/// [`expected_cost_below`] for a screened candidate (`options.screen`) that shares
+/// `shared` with its siblings.
+pub(super) fn screened_cost_below(
+    prior: &PredictedPrior,
+    links: &[LinkJacobian],
+    probabilities: &[f64],
+    options: &StateOptions,
+    bar: Option<f64>,
+    shared: &mut SharedPrefix,
+    cancel: &Cancel,
+) -> Result<CostEstimate, PlanError> {
+    debug_assert!(options.screen, "only a root is shared");
+    estimate_below(
+        prior,
+        links,
+        probabilities,
+        options,
+        bar,
+        Some(shared),
+        cancel,
+    )
+    .map(CostEstimate::non_negative)
 }
 
 fn estimate_below(
@@ -112,6 +147,7 @@ fn estimate_below(
     probabilities: &[f64],
     options: &StateOptions,
     bar: Option<f64>,
+    mut shared: Option<&mut SharedPrefix>,
     cancel: &Cancel,
 ) -> Result<CostEstimate, PlanError> {
     assert_eq!(links.len(), probabilities.len(), "one probability per link");
@@ -121,6 +157,29 @@ fn estimate_below(
         .zip(probabilities)
         .filter(|(j, p)| is_uncertain(j, **p, epsilon))
         .count();
+    let deterministic = links.iter().zip(probabilities).all(|(j, &p)| {
+        let p = crate::link::clamp_probability(p);
+        j.rows == 0 || p == 0.0 || p == 1.0
+    });
+    if deterministic
+        && let Some(information) = prior.information()
+        && let Some(cost) = jensen_bound(information, prior, links, probabilities)
+    {
+        // One link state (every link certainly present or absent, as under the baseline's
+        // mean distances): Jensen's bound is its cost. Measured: the enumeration's four
+        // factorisations for it were 15 % of a 48-node plan.
+        return Ok(CostEstimate {
+            expected: cost,
+            lower: cost,
+            upper: cost,
+            exact: true,
+            states_evaluated: 1,
+            unexplored_mass: 0.0,
+            uncertain_links: 0,
+            pruned: false,
+            budget_exhausted: false,
+        });
+    }
     let budget = options.state_budget.max(1) as u64;
     let fits = branchable < 63 && (1u64 << branchable) <= budget;
     let enumerate = branchable <= ENUMERATE_MAX_LINKS || (fits && options.delta <= 0.0);
@@ -143,10 +202,7 @@ fn estimate_below(
             budget_exhausted: false,
         });
     }
-    if enumerate
-        && let Some(bar) = bar
-        && let Some(information) = prior.information()
-    {
+    if enumerate && let Some(bar) = bar {
         // Before enumerating 2^k states for a caller that only needs to know whether the
         // action can beat `bar`: the bound tree's root bounds are rigorous, so an action
         // whose lower bound is already beyond the bar is answered as pruned at once.
@@ -155,12 +211,12 @@ fn estimate_below(
             ..*options
         };
         if let Some(root) = tree_estimate(
-            information,
             prior,
             links,
             probabilities,
             &screen,
             Some(bar),
+            shared.as_deref_mut(),
             cancel,
         )? && root.pruned
         {
@@ -168,14 +224,13 @@ fn estimate_below(
         }
     }
     if !enumerate
-        && let Some(information) = prior.information()
         && let Some(estimate) = tree_estimate(
-            information,
             prior,
             links,
             probabilities,
             options,
             bar,
+            shared.filter(|_| options.screen),
             cancel,
         )?
     {
@@ -234,19 +289,26 @@ fn jensen_bound(
 
 /// The bound tree's estimate, or `None` on a numerical failure (the caller enumerates).
 fn tree_estimate(
-    information: &DMatrix<f64>,
     prior: &PredictedPrior,
     links: &[LinkJacobian],
     probabilities: &[f64],
     options: &StateOptions,
     bar: Option<f64>,
+    shared: Option<&mut SharedPrefix>,
     cancel: &Cancel,
 ) -> Result<Option<CostEstimate>, PlanError> {
+    let Some(information) = prior.information() else {
+        return Ok(None);
+    };
     let epsilon = options.epsilon.max(0.0);
     let mut base = information.clone();
-    let mut certain = 0;
+    let mut certain_rows = 0;
     let mut tree_links = Vec::new();
-    for (jac, &p) in links.iter().zip(probabilities) {
+    // Per tree link: moved (when shared); a certain moved link changes the base, which
+    // the shared prefix starts from.
+    let mut moved = Vec::new();
+    let mut moved_certain = false;
+    for (index, (jac, &p)) in links.iter().zip(probabilities).enumerate() {
         let p = crate::link::clamp_probability(p);
         if jac.rows == 0 || p == 0.0 {
             continue;
@@ -254,11 +316,14 @@ fn tree_estimate(
         let Some(block) = jac.information_block() else {
             return Ok(None);
         };
+        let is_moved = shared.as_ref().is_some_and(|s| s.moved[index]);
         if p == 1.0 {
             jac.add_information(&mut base, 1.0);
-            certain += 1;
+            certain_rows += jac.rows;
+            moved_certain |= is_moved;
             continue;
         }
+        moved.push(is_moved);
         let q = p.min(1.0 - p);
         tree_links.push(TreeLink {
             jacobian: *jac,
@@ -267,13 +332,33 @@ fn tree_estimate(
             branchable: q >= epsilon,
         });
     }
-    // With no certain link the base is the prior information, whose inverse is the prior
-    // covariance itself: no factorisation (the common case of every root the search screens).
-    let base_inverse = (certain == 0).then(|| prior.covariance.clone());
-    let Some(problem) = TreeProblem::new(base, base_inverse, &prior.leader_coords, tree_links)
+    // base⁻¹: the prior covariance after a Kalman update per certain link, cheaper than
+    // factorising the base while their rows are few (2d² against ~d³ per row; measured: the
+    // factorisation was 12 % of a 48-node range search, whose layouts have a few certain
+    // links). With many, or if an update fails, the base is factorised.
+    let base_inverse = (certain_rows <= prior.covariance.nrows() / 2)
+        .then(|| {
+            let mut inverse = prior.covariance.clone();
+            let mut update = CovarianceUpdate::new(inverse.nrows());
+            for (jac, &p) in links.iter().zip(probabilities) {
+                if jac.rows > 0 && crate::link::clamp_probability(p) == 1.0 {
+                    update.apply(&mut inverse, jac, 1.0)?;
+                }
+            }
+            Some(inverse)
+        })
+        .flatten();
+    let Some(mut problem) = TreeProblem::new(base, base_inverse, &prior.leader_coords, tree_links)
     else {
         return Ok(None);
     };
+    if let Some(shared) = shared.filter(|_| !moved_certain)
+        && problem
+            .share_root_prefix(&moved, &mut shared.start)
+            .is_none()
+    {
+        return Ok(None);
+    }
     // The target needs C_all (one more factorisation); a screened root has no use for it.
     let target_width = if options.screen {
         0.0
@@ -756,6 +841,156 @@ mod tests {
                         "{model:?}: {x} vs {y}"
                     );
                 }
+            }
+        }
+    }
+
+    /// Four robots and two anchors on a line of 2.5 m (14 links, 5 of them robot 1's): the prior, the links (by
+    /// robot end a, other end b, anchors as 4 and 5) and the measurement model.
+    fn chain(model: MeasurementModel) -> (PredictedPrior, Vec<(usize, usize)>, Vec<LinkJacobian>) {
+        let node = |i: usize| Vector2::new(2.5 * i as f64, 0.3 * (i % 2) as f64);
+        let mut covariance = DMatrix::from_fn(8, 8, |i, j| if i == j { 0.2 } else { 0.0 });
+        for (i, j) in [(0, 2), (3, 5), (4, 6)] {
+            covariance[(i, j)] = 0.04;
+            covariance[(j, i)] = 0.04;
+        }
+        let prior = PredictedPrior::new(covariance, [0, 3]);
+        let mut ends = Vec::new();
+        let mut links = Vec::new();
+        for a in 0..4 {
+            for b in a + 1..6 {
+                ends.push((a, b));
+                let other = (b < 4).then_some(b);
+                links.push(model.jacobian(a, other, node(a), node(b)));
+            }
+        }
+        (prior, ends, links)
+    }
+
+    /// Screened roots that share the sequential bound's run over the unmoved links: two
+    /// candidates that differ only in robot 1's links (one of them certain) reuse one run,
+    /// and each answer is the one a fresh run gives, and brackets the exact expectation (all
+    /// 2^k states). A candidate whose moved link is certain does not share (its base differs).
+    #[test]
+    fn shared_prefix_roots_equal_fresh_ones_and_bracket_the_exact_cost() {
+        for model in [
+            MeasurementModel::RelativePosition {
+                noise: Matrix2::new(0.02, 0.004, 0.004, 0.03),
+            },
+            MeasurementModel::Range {
+                noise_variance: 0.01,
+            },
+        ] {
+            let (prior, ends, links) = chain(model);
+            let moved: Vec<bool> = ends.iter().map(|&(a, b)| a == 1 || b == 1).collect();
+            let unmoved = [0.9, 0.4, 0.7, 1.0, 0.3, 0.6, 0.2, 0.5, 0.8];
+            let candidates = [
+                [0.35, 0.8, 0.45, 0.6, 0.25],
+                [0.75, 0.2, 0.55, 0.05, 0.9],
+                [1.0, 0.5, 0.3, 0.7, 0.15],
+            ];
+            let screen = StateOptions {
+                epsilon: 0.0,
+                delta: 0.0,
+                state_budget: 1,
+                screen: true,
+                stop_at: None,
+                threads: 1,
+                interval_tolerance: 0.0,
+            };
+            let exhaustive = StateOptions {
+                state_budget: usize::MAX,
+                screen: false,
+                ..screen
+            };
+            let cancel = Cancel::never();
+            let mut shared = SharedPrefix {
+                moved: moved.clone(),
+                start: None,
+            };
+            for (k, moved_p) in candidates.iter().enumerate() {
+                let (mut u, mut m) = (unmoved.iter(), moved_p.iter());
+                let probabilities: Vec<f64> = moved
+                    .iter()
+                    .map(|&is_moved| *if is_moved { m.next() } else { u.next() }.unwrap())
+                    .collect();
+                let run = |shared: &mut SharedPrefix| {
+                    screened_cost_below(
+                        &prior,
+                        &links,
+                        &probabilities,
+                        &screen,
+                        None,
+                        shared,
+                        &cancel,
+                    )
+                    .unwrap()
+                };
+                let reused = run(&mut shared);
+                assert!(
+                    shared.start.is_some(),
+                    "the first candidate runs the prefix"
+                );
+                let fresh = run(&mut SharedPrefix {
+                    moved: moved.clone(),
+                    start: None,
+                });
+                assert_eq!(reused, fresh, "{model:?} candidate {k}");
+                let exact =
+                    expected_cost(&prior, &links, &probabilities, &exhaustive, &cancel).unwrap();
+                assert!(exact.exact && !reused.exact, "{model:?} candidate {k}");
+                assert!(
+                    reused.lower <= exact.expected * (1.0 + 1e-12)
+                        && exact.expected <= reused.upper * (1.0 + 1e-12),
+                    "{model:?} candidate {k}: {exact:?} outside {reused:?}"
+                );
+            }
+        }
+    }
+
+    /// Every link certainly present or absent (the baseline's mean distances): one state,
+    /// answered exactly by Jensen's bound, equal to that state's Kalman posterior (the
+    /// depth-first walk) to rounding, for both models and with or without a bar.
+    #[test]
+    fn a_single_link_state_is_answered_exactly() {
+        for model in [
+            MeasurementModel::RelativePosition {
+                noise: Matrix2::new(0.02, 0.004, 0.004, 0.03),
+            },
+            MeasurementModel::Range {
+                noise_variance: 0.01,
+            },
+        ] {
+            let (prior, _, links) = chain(model);
+            let probabilities: Vec<f64> = (0..links.len())
+                .map(|l| if l % 3 == 0 { 0.0 } else { 1.0 })
+                .collect();
+            let options = StateOptions {
+                epsilon: 1e-9,
+                delta: 1e-4,
+                state_budget: 4096,
+                screen: true,
+                stop_at: None,
+                threads: 1,
+                interval_tolerance: 0.0,
+            };
+            let cancel = Cancel::never();
+            let walk = enumerate_depth_first(&prior, &links, &probabilities, 0.0, &cancel)
+                .unwrap()
+                .expect("positive definite updates");
+            for bar in [None, Some(0.0), Some(f64::NEG_INFINITY)] {
+                let one =
+                    expected_cost_below(&prior, &links, &probabilities, &options, bar, &cancel)
+                        .unwrap();
+                assert!(
+                    one.exact && !one.pruned && one.states_evaluated == 1,
+                    "{one:?}"
+                );
+                assert_eq!((one.lower, one.upper), (one.expected, one.expected));
+                assert!(
+                    (one.expected - walk.expected).abs() <= 1e-12 * walk.expected,
+                    "{model:?}: {one:?} vs {walk:?}"
+                );
             }
         }
     }
