@@ -5,11 +5,15 @@
 //! and measurement model the wall time per RPC (p50, p95, max) and the widest interval
 //! relative to the expected cost.
 //!
-//! cargo run --release -p clamp-server --example plan_fleet [-- --layouts N] [--sizes 20,32,48]
+//! cargo run --release -p clamp-server --example plan_fleet
+//!   [-- --layouts N] [--sizes 20,32,48] [--planning-time-ms T]
+//!
+//! With `--planning-time-ms` every request carries that `planning_time`; the table then also
+//! counts the answers with `budget_exhausted`.
 //!
 //! Nothing else should be running: the figures are wall-clock times.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use clamp_api::convert::client::plan_request;
 use clamp_api::pb::planner_service_client::PlannerServiceClient;
@@ -31,6 +35,12 @@ async fn main() {
             .and_then(|i| args.get(i + 1).cloned())
     };
     let layouts: u64 = flag("--layouts").map_or(10, |v| v.parse().expect("--layouts N"));
+    let planning_time = flag("--planning-time-ms")
+        .map(|v| Duration::from_secs_f64(v.parse::<f64>().expect("--planning-time-ms T") / 1e3));
+    let options = PlanOptions {
+        planning_time,
+        ..PlanOptions::default()
+    };
     let sizes: Vec<usize> = flag("--sizes").map_or(vec![20, 32, 48], |v| {
         v.split(',')
             .map(|s| s.parse().expect("--sizes 20,32"))
@@ -50,8 +60,10 @@ async fn main() {
         .await
         .expect("the client connects");
 
-    println!("| nodes (L/F/A) | model | layouts | p50 ms | p95 ms | max ms | widest interval |");
-    println!("|---|---|---:|---:|---:|---:|---:|");
+    println!(
+        "| nodes (L/F/A) | model | layouts | p50 ms | p95 ms | max ms | widest interval | exhausted | budget |"
+    );
+    println!("|---|---|---:|---:|---:|---:|---:|---:|---|");
     for (leaders, followers, anchors) in FLEET_SIZES {
         let nodes = leaders + followers + anchors;
         if !sizes.contains(&nodes) {
@@ -60,10 +72,10 @@ async fn main() {
         for (name, model) in fleet_models() {
             let mut times = Vec::new();
             let mut widest = 0.0_f64;
+            let mut exhausted = 0;
             for seed in 0..layouts {
                 let problem = fleet_team(leaders, followers, anchors, model, 1000 + seed);
-                let request = plan_request(&problem, &PlanOptions::default())
-                    .expect("a fleet layout encodes");
+                let request = plan_request(&problem, &options).expect("a fleet layout encodes");
                 let start = Instant::now();
                 let plan = client
                     .plan_followers(request)
@@ -74,14 +86,16 @@ async fn main() {
                 widest = widest.max(
                     (plan.expected_cost_upper - plan.expected_cost_lower) / plan.expected_cost,
                 );
+                exhausted += usize::from(plan.budget_exhausted);
             }
             times.sort_by(f64::total_cmp);
             println!(
-                "| {nodes} ({leaders}/{followers}/{anchors}) | {name} | {layouts} | {:.1} | {:.1} | {:.1} | {:.2} % |",
+                "| {nodes} ({leaders}/{followers}/{anchors}) | {name} | {layouts} | {:.1} | {:.1} | {:.1} | {:.2} % | {exhausted} | {} |",
                 percentile(&times, 0.5),
                 percentile(&times, 0.95),
                 times[times.len() - 1],
                 100.0 * widest,
+                planning_time.map_or("none".to_string(), |t| format!("{t:?}")),
             );
         }
     }
