@@ -129,6 +129,7 @@ pb::PlanFollowersRequest ToProto(const Team& team) {
   request.set_seed(team.seed);
   if (team.epsilon) request.set_epsilon(*team.epsilon);
   if (team.delta) request.set_delta(*team.delta);
+  if (team.interval_tolerance) request.set_interval_tolerance(*team.interval_tolerance);
   request.set_state_budget(team.state_budget);
   request.set_action_budget(team.action_budget);
   request.set_assume_independent(team.assume_independent);

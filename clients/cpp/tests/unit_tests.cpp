@@ -224,18 +224,22 @@ TEST(Convert, TeamOptionalsAndEnumNumbersReachTheWireAsTheyAre) {
   EXPECT_EQ(static_cast<int>(request.robots(1).role()), 9);
   EXPECT_FALSE(request.has_epsilon());
   EXPECT_FALSE(request.has_delta());
+  EXPECT_FALSE(request.has_interval_tolerance());
   EXPECT_FALSE(request.has_relative_position_noise());
   EXPECT_EQ(request.covariance_size(), 16);
   EXPECT_EQ(request.measurement_model(), clamp::v1::MEASUREMENT_MODEL_RELATIVE_POSITION);
   EXPECT_EQ(request.tie_break(), clamp::v1::TIE_BREAK_FIRST);
   team.epsilon = 0.0;  // a value of 0 is sent, not dropped
   team.delta = 1e-3;
+  team.interval_tolerance = 0.0;  // 0 is "refine to delta", not "absent"
   team.relative_position_noise = clamp::Cov2{0.02, 0.0, 0.03};
   team.follower_actions = {{0.5, 0.5}};
   request = clamp::detail::ToProto(team);
   ASSERT_TRUE(request.has_epsilon());
   EXPECT_EQ(request.epsilon(), 0.0);
   EXPECT_EQ(request.delta(), 1e-3);
+  ASSERT_TRUE(request.has_interval_tolerance());
+  EXPECT_EQ(request.interval_tolerance(), 0.0);
   EXPECT_EQ(request.relative_position_noise().yy(), 0.03);
   EXPECT_EQ(request.follower_actions(0).x(), 0.5);
 }

@@ -182,6 +182,9 @@ struct Team {
   std::uint64_t seed = 0;                 // kMonteCarlo and TieBreak::kRandom
   std::optional<double> epsilon;          // none: 1e-9
   std::optional<double> delta;            // none: 1e-4
+  // The chosen action's interval is final once its width is at most this fraction of its
+  // lower bound, in [0, 1). None: the server's 0.01; 0 refines to delta alone.
+  std::optional<double> interval_tolerance;
   std::uint64_t state_budget = 0;         // 0 means 4096
   std::uint64_t action_budget = 0;        // 0 means 625
   bool assume_independent = false;        // ignore the joint covariance's cross terms
