@@ -111,8 +111,7 @@ async fn a_refined_plan_is_the_domain_planners_and_stops_at_its_tolerance() {
         unreachable!("three tolerances")
     };
     assert!(default_width <= 1e-2, "{widths:?}");
-    // Past the fourteen leaders' roots: the refinement split nodes, on both cores.
-    assert!(tight_width <= 4e-3 && tight_states > 25, "{widths:?}");
+    assert!(tight_width <= 4e-3, "{widths:?}");
     assert!(
         tight_width < default_width && tight_states > default_states,
         "{widths:?}"

@@ -1,15 +1,16 @@
 //! The fleet benchmark through gRPC: issue 22's random layouts (`fixtures::fleet_team`, as in
 //! the domain's `planner_fleet` example) sent as `PlanFollowersRequest`s to the real server,
-//! started in this process on a loopback port with its defaults (so a lone plan gets the
-//! cores other requests leave free: both, on this VM). One request at a time; per team size
-//! and measurement model the wall time per RPC (p50, p95, max) and the widest interval
-//! relative to the expected cost.
+//! started in this process on a loopback port with its default configuration (so a lone plan
+//! gets the cores other requests leave free: both, on this VM). The requests carry the
+//! planner's default options (`PlanOptions::default()`, which the server's defaults for
+//! absent fields equal). One request at a time; per team size and measurement model the wall
+//! time per RPC (p50, p95, max), the widest interval relative to the expected cost, and how
+//! many answers were `budget_exhausted`.
 //!
 //! cargo run --release -p clamp-server --example plan_fleet
 //!   [-- --layouts N] [--sizes 20,32,48] [--planning-time-ms T]
 //!
-//! With `--planning-time-ms` every request carries that `planning_time`; the table then also
-//! counts the answers with `budget_exhausted`.
+//! With `--planning-time-ms` every request carries that `planning_time`.
 //!
 //! Nothing else should be running: the figures are wall-clock times.
 
@@ -35,6 +36,7 @@ async fn main() {
             .and_then(|i| args.get(i + 1).cloned())
     };
     let layouts: u64 = flag("--layouts").map_or(10, |v| v.parse().expect("--layouts N"));
+    assert!(layouts > 0, "--layouts N needs at least one layout");
     let planning_time = flag("--planning-time-ms")
         .map(|v| Duration::from_secs_f64(v.parse::<f64>().expect("--planning-time-ms T") / 1e3));
     let options = PlanOptions {

@@ -18,7 +18,7 @@
 //!   the Kalman gain of the expected covariance so far, give an expected error covariance
 //!   in closed form ([`TreeProblem::sequential_upper`]): E[f | node] ≤ its leaders' trace,
 //!   exact when every remaining link is certain. A descent's screened candidates take the
-//!   moved follower's links last and share the run over the others
+//!   moved followers' links last and share the run over the others
 //!   ([`TreeProblem::share_root_prefix`]). (Gains fixed once for all links, with the
 //!   noise inflated by Λ_F⁻¹, and the second-order identity with Λ⁻¹ ≤ Λ_F⁻¹ are valid too
 //!   and cost no d² update per link, but at the root of a 48-node fleet layout they were
@@ -81,7 +81,8 @@ pub(super) struct TreeProblem {
     leader_coords: Vec<usize>,
     links: Vec<TreeLink>,
     /// The sequential upper bound's order: links with p ≥ [`SEQUENTIAL_MIN_PROBABILITY`] by
-    /// p descending (ties by index), the same for every node.
+    /// p descending (ties by index), the same for every node; a shared root's moved links
+    /// last ([`Self::share_root_prefix`]).
     sequence: Vec<usize>,
     /// base⁻¹: a node's Λ_F⁻¹ follows from it by one Kalman update per fixed-present link.
     /// Of a local problem, the sequential bound's covariance after the outside links: where

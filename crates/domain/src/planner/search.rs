@@ -119,7 +119,9 @@ impl Seen {
 /// Evaluates joint actions (memoised), in any order. The evaluator gets a bar: it may stop
 /// refining (a `pruned` estimate) once the action's lower bound is [`beyond`] it; and the
 /// followers whose moves are being tried (`movers`, empty if none): candidates with the same
-/// movers and the same other actions may share work.
+/// movers and the same other actions may share work. Shared work may make an estimate's
+/// upper bound depend on the movers it was first priced for; the memo keeps that first
+/// answer (deterministic, and rigorous either way).
 pub(super) struct Memo<F> {
     pub evaluate: F,
     pub seen: Seen,

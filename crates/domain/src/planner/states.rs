@@ -10,6 +10,9 @@
 //! removing a present one subtracts it, so P_F = P − P Hᵀ (D + H P Hᵀ)⁻¹ H P with
 //! D = diag(+R added, −R removed), and only the leaders' trace is needed.
 //!
+//! With every link certainly present or absent there is one state, and its cost is
+//! answered directly (one factorisation).
+//!
 //! Bounds: the cost is monotone (a link only adds information), so every state's cost lies
 //! in [C_all, C_none] (all possible links present / none). The mass left unexplored —
 //! the ε-fixed links' deviations plus the unenumerated uncertain states — is bounded by
@@ -88,7 +91,9 @@ pub fn expected_cost(
 }
 
 /// [`expected_cost`] that may stop refining (`pruned = true`) once its lower bound exceeds
-/// `bar` beyond the tie tolerance: the caller only needs to know the action is worse.
+/// `bar` beyond the tie tolerance: the caller only needs to know the action is worse. A
+/// single link state (every p is 0 or 1) is never pruned: its exact cost costs no more than
+/// the bound would.
 ///
 /// The k uncertain links' 2^k states are enumerated when k ≤ `ENUMERATE_MAX_LINKS` (all
 /// of them, δ ignored, up to the budget), or when δ = 0 and 2^k fits the state budget; otherwise the bound tree (`bound_tree.rs`)
@@ -308,6 +313,9 @@ fn tree_estimate(
     // the shared prefix starts from.
     let mut moved = Vec::new();
     let mut moved_certain = false;
+    if let Some(shared) = &shared {
+        debug_assert_eq!(shared.moved.len(), links.len(), "one flag per link");
+    }
     for (index, (jac, &p)) in links.iter().zip(probabilities).enumerate() {
         let p = crate::link::clamp_probability(p);
         if jac.rows == 0 || p == 0.0 {
@@ -316,14 +324,14 @@ fn tree_estimate(
         let Some(block) = jac.information_block() else {
             return Ok(None);
         };
-        let is_moved = shared.as_ref().is_some_and(|s| s.moved[index]);
+        let is_moved = shared.as_ref().map(|s| s.moved[index]);
         if p == 1.0 {
             jac.add_information(&mut base, 1.0);
             certain_rows += jac.rows;
-            moved_certain |= is_moved;
+            moved_certain |= is_moved == Some(true);
             continue;
         }
-        moved.push(is_moved);
+        moved.extend(is_moved);
         let q = p.min(1.0 - p);
         tree_links.push(TreeLink {
             jacobian: *jac,
@@ -332,22 +340,14 @@ fn tree_estimate(
             branchable: q >= epsilon,
         });
     }
-    // base⁻¹: the prior covariance after a Kalman update per certain link, cheaper than
-    // factorising the base while their rows are few (2d² against ~d³ per row; measured: the
-    // factorisation was 12 % of a 48-node range search, whose layouts have a few certain
-    // links). With many, or if an update fails, the base is factorised.
-    let base_inverse = (certain_rows <= prior.covariance.nrows() / 2)
-        .then(|| {
-            let mut inverse = prior.covariance.clone();
-            let mut update = CovarianceUpdate::new(inverse.nrows());
-            for (jac, &p) in links.iter().zip(probabilities) {
-                if jac.rows > 0 && crate::link::clamp_probability(p) == 1.0 {
-                    update.apply(&mut inverse, jac, 1.0)?;
-                }
-            }
-            Some(inverse)
-        })
-        .flatten();
+    // base⁻¹ by Kalman updates while the certain links' rows are few (2d² against ~d³ per
+    // row; measured: the factorisation was 12 % of a 48-node range search, whose layouts
+    // have a few certain links). With many, or if an update fails, the base is factorised.
+    let base_inverse = if certain_rows <= prior.covariance.nrows() / 2 {
+        certain_posterior(prior, links, probabilities)
+    } else {
+        None
+    };
     let Some(mut problem) = TreeProblem::new(base, base_inverse, &prior.leader_coords, tree_links)
     else {
         return Ok(None);
@@ -407,6 +407,24 @@ fn tree_estimate(
         pruned: result.pruned,
         budget_exhausted: result.out_of_time,
     }))
+}
+
+/// The prior covariance after a Kalman update per certain (p = 1) informative link: the
+/// inverse of the prior information plus theirs. `None` if an update is not positive
+/// definite.
+fn certain_posterior(
+    prior: &PredictedPrior,
+    links: &[LinkJacobian],
+    probabilities: &[f64],
+) -> Option<DMatrix<f64>> {
+    let mut covariance = prior.covariance.clone();
+    let mut update = CovarianceUpdate::new(covariance.nrows());
+    links
+        .iter()
+        .zip(probabilities)
+        .filter(|(jac, p)| jac.rows > 0 && crate::link::clamp_probability(**p) == 1.0)
+        .try_for_each(|(jac, _)| update.apply(&mut covariance, jac, 1.0))?;
+    Some(covariance)
 }
 
 /// Every state of the k uncertain links, depth first ([`walk_states`]): a state's posterior
@@ -845,8 +863,8 @@ mod tests {
         }
     }
 
-    /// Four robots and two anchors on a line of 2.5 m (14 links, 5 of them robot 1's): the prior, the links (by
-    /// robot end a, other end b, anchors as 4 and 5) and the measurement model.
+    /// Four robots and two anchors in a row 2.5 m apart (14 links, 5 of them robot 1's): the
+    /// prior, each link's ends (robot a, other end b, the anchors as 4 and 5) and the links.
     fn chain(model: MeasurementModel) -> (PredictedPrior, Vec<(usize, usize)>, Vec<LinkJacobian>) {
         let node = |i: usize| Vector2::new(2.5 * i as f64, 0.3 * (i % 2) as f64);
         let mut covariance = DMatrix::from_fn(8, 8, |i, j| if i == j { 0.2 } else { 0.0 });
@@ -867,10 +885,13 @@ mod tests {
         (prior, ends, links)
     }
 
-    /// Screened roots that share the sequential bound's run over the unmoved links: two
-    /// candidates that differ only in robot 1's links (one of them certain) reuse one run,
-    /// and each answer is the one a fresh run gives, and brackets the exact expectation (all
-    /// 2^k states). A candidate whose moved link is certain does not share (its base differs).
+    /// Screened roots that share the sequential bound's run over the unmoved links: candidates
+    /// that differ only in robot 1's links reuse the run the first one made, and each answer
+    /// is the one a fresh run gives and brackets the exact expectation (all 2^k states). A
+    /// candidate whose moved link is certain does not share (its base differs), and the one
+    /// after it reuses the run again. With one certain unmoved link the base inverse comes
+    /// from Kalman updates; with five (more rows than d/2 in both models), from a
+    /// factorisation.
     #[test]
     fn shared_prefix_roots_equal_fresh_ones_and_bracket_the_exact_cost() {
         for model in [
@@ -883,11 +904,13 @@ mod tests {
         ] {
             let (prior, ends, links) = chain(model);
             let moved: Vec<bool> = ends.iter().map(|&(a, b)| a == 1 || b == 1).collect();
-            let unmoved = [0.9, 0.4, 0.7, 1.0, 0.3, 0.6, 0.2, 0.5, 0.8];
+            let one_certain = [0.9, 0.4, 0.7, 1.0, 0.3, 0.6, 0.2, 0.5, 0.8];
+            let five_certain = [1.0, 1.0, 0.7, 1.0, 0.3, 1.0, 1.0, 0.5, 0.8];
             let candidates = [
                 [0.35, 0.8, 0.45, 0.6, 0.25],
                 [0.75, 0.2, 0.55, 0.05, 0.9],
                 [1.0, 0.5, 0.3, 0.7, 0.15],
+                [0.15, 0.65, 0.9, 0.35, 0.5],
             ];
             let screen = StateOptions {
                 epsilon: 0.0,
@@ -904,46 +927,48 @@ mod tests {
                 ..screen
             };
             let cancel = Cancel::never();
-            let mut shared = SharedPrefix {
-                moved: moved.clone(),
-                start: None,
-            };
-            for (k, moved_p) in candidates.iter().enumerate() {
-                let (mut u, mut m) = (unmoved.iter(), moved_p.iter());
-                let probabilities: Vec<f64> = moved
-                    .iter()
-                    .map(|&is_moved| *if is_moved { m.next() } else { u.next() }.unwrap())
-                    .collect();
-                let run = |shared: &mut SharedPrefix| {
-                    screened_cost_below(
-                        &prior,
-                        &links,
-                        &probabilities,
-                        &screen,
-                        None,
-                        shared,
-                        &cancel,
-                    )
-                    .unwrap()
-                };
-                let reused = run(&mut shared);
-                assert!(
-                    shared.start.is_some(),
-                    "the first candidate runs the prefix"
-                );
-                let fresh = run(&mut SharedPrefix {
+            for unmoved in [one_certain, five_certain] {
+                let mut shared = SharedPrefix {
                     moved: moved.clone(),
                     start: None,
-                });
-                assert_eq!(reused, fresh, "{model:?} candidate {k}");
-                let exact =
-                    expected_cost(&prior, &links, &probabilities, &exhaustive, &cancel).unwrap();
-                assert!(exact.exact && !reused.exact, "{model:?} candidate {k}");
-                assert!(
-                    reused.lower <= exact.expected * (1.0 + 1e-12)
-                        && exact.expected <= reused.upper * (1.0 + 1e-12),
-                    "{model:?} candidate {k}: {exact:?} outside {reused:?}"
-                );
+                };
+                for (k, moved_p) in candidates.iter().enumerate() {
+                    let (mut u, mut m) = (unmoved.iter(), moved_p.iter());
+                    let probabilities: Vec<f64> = moved
+                        .iter()
+                        .map(|&is_moved| *if is_moved { m.next() } else { u.next() }.unwrap())
+                        .collect();
+                    let run = |shared: &mut SharedPrefix| {
+                        screened_cost_below(
+                            &prior,
+                            &links,
+                            &probabilities,
+                            &screen,
+                            None,
+                            shared,
+                            &cancel,
+                        )
+                        .unwrap()
+                    };
+                    let reused = run(&mut shared);
+                    assert!(
+                        shared.start.is_some(),
+                        "the first candidate runs the prefix"
+                    );
+                    let fresh = run(&mut SharedPrefix {
+                        moved: moved.clone(),
+                        start: None,
+                    });
+                    assert_eq!(reused, fresh, "{model:?} {unmoved:?} candidate {k}");
+                    let exact = expected_cost(&prior, &links, &probabilities, &exhaustive, &cancel)
+                        .unwrap();
+                    assert!(exact.exact && !reused.exact, "{model:?} candidate {k}");
+                    assert!(
+                        reused.lower <= exact.expected * (1.0 + 1e-12)
+                            && exact.expected <= reused.upper * (1.0 + 1e-12),
+                        "{model:?} candidate {k}: {exact:?} outside {reused:?}"
+                    );
+                }
             }
         }
     }
@@ -991,6 +1016,45 @@ mod tests {
                     (one.expected - walk.expected).abs() <= 1e-12 * walk.expected,
                     "{model:?}: {one:?} vs {walk:?}"
                 );
+            }
+        }
+    }
+
+    /// The base inverse by Kalman updates is the inverse of the base information (prior
+    /// plus the certain links), to rounding, for both models and one to five certain links.
+    #[test]
+    fn the_certain_links_posterior_inverts_the_base() {
+        for model in [
+            MeasurementModel::RelativePosition {
+                noise: Matrix2::new(0.02, 0.004, 0.004, 0.03),
+            },
+            MeasurementModel::Range {
+                noise_variance: 0.01,
+            },
+        ] {
+            let (prior, _, links) = chain(model);
+            for certain in 1..=5 {
+                let probabilities: Vec<f64> = (0..links.len())
+                    .map(|l| {
+                        if l % 3 == 0 && l / 3 < certain {
+                            1.0
+                        } else {
+                            0.5
+                        }
+                    })
+                    .collect();
+                let mut base = prior.information().expect("an SPD prior").clone();
+                for (jac, _) in links.iter().zip(&probabilities).filter(|(_, p)| **p == 1.0) {
+                    jac.add_information(&mut base, 1.0);
+                }
+                let updated = certain_posterior(&prior, &links, &probabilities).unwrap();
+                let inverted = base.try_inverse().expect("an SPD base");
+                let error = (&updated - &inverted).abs().max();
+                assert!(
+                    error <= 1e-12 * inverted.abs().max(),
+                    "{model:?}, {certain} certain: {error:e}"
+                );
+                assert!(updated != prior.covariance, "the updates changed it");
             }
         }
     }
