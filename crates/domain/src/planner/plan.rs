@@ -110,9 +110,7 @@ pub fn plan_in(
     let mut baseline_actions = 0u64;
     let mut table_actions = 0usize;
     let mut search_cut = false;
-    // The moves being tried and the other followers' actions (usize::MAX at the movers)
-    // whose links `shared` is for.
-    let mut shared: Option<(Vec<usize>, Vec<usize>, states::SharedPrefix)> = None;
+    let mut shared: Option<SharedMove> = None;
     let seen = {
         let evaluate = |joint: &[usize], bar: Option<f64>, movers: &[usize]| {
             if let Some(table) = &mut table {
@@ -140,24 +138,7 @@ pub fn plan_in(
                 states_evaluated += estimate.states_evaluated;
                 return Ok(estimate);
             }
-            let mut held = joint.to_vec();
-            for &f in movers {
-                held[f] = usize::MAX;
-            }
-            if shared
-                .as_ref()
-                .is_none_or(|(m, h, _)| m[..] != *movers || *h != held)
-            {
-                let moved_robots: Vec<usize> = movers.iter().map(|&f| followers[f]).collect();
-                let moved = predictor
-                    .links()
-                    .iter()
-                    .map(|l| moved_robots.contains(&l.a) || moved_robots.contains(&l.b))
-                    .collect();
-                let prefix = states::SharedPrefix { moved, start: None };
-                shared = Some((movers.to_vec(), held, prefix));
-            }
-            let (_, _, prefix) = shared.as_mut().expect("set above");
+            let prefix = SharedMove::for_move(&mut shared, movers, joint, &followers, &predictor);
             let (jacobians, probabilities) = predictor.joint_outcomes(joint, cancel)?;
             let estimate = states::screened_cost_below(
                 &prior,
@@ -257,6 +238,48 @@ pub fn plan_in(
         "planned"
     );
     Ok(plan)
+}
+
+/// The screened candidates of one move ([`states::SharedPrefix`]): the followers moved and
+/// the other followers' actions (`usize::MAX` at the movers) that its shared run is for.
+struct SharedMove {
+    movers: Vec<usize>,
+    held: Vec<usize>,
+    prefix: states::SharedPrefix,
+}
+
+impl SharedMove {
+    /// The shared run of the candidates moving `movers` from `joint`'s other actions: the
+    /// one in `slot` if it is for them, otherwise a fresh one (`followers`: robot indices).
+    fn for_move<'s>(
+        slot: &'s mut Option<SharedMove>,
+        movers: &[usize],
+        joint: &[usize],
+        followers: &[usize],
+        predictor: &LinkPredictor<'_>,
+    ) -> &'s mut states::SharedPrefix {
+        let mut held = joint.to_vec();
+        for &f in movers {
+            held[f] = usize::MAX;
+        }
+        if slot
+            .as_ref()
+            .is_none_or(|s| s.movers[..] != *movers || s.held != held)
+        {
+            let moved_robots: Vec<usize> = movers.iter().map(|&f| followers[f]).collect();
+            let moved = predictor
+                .links()
+                .iter()
+                .map(|l| moved_robots.contains(&l.a) || moved_robots.contains(&l.b))
+                .collect();
+            *slot = Some(SharedMove {
+                movers: movers.to_vec(),
+                held,
+                prefix: states::SharedPrefix { moved, start: None },
+            });
+        }
+        &mut slot.as_mut().expect("set above").prefix
+    }
 }
 
 /// Every possible link under the joint action `joint`, with its probability and mean distance.
