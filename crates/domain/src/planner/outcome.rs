@@ -126,6 +126,21 @@ pub struct CostEstimate {
 }
 
 impl CostEstimate {
+    /// A cost known exactly, from `states` link states.
+    pub(super) fn exact(cost: f64, states: u64) -> Self {
+        Self {
+            expected: cost,
+            lower: cost,
+            upper: cost,
+            exact: true,
+            states_evaluated: states,
+            unexplored_mass: 0.0,
+            uncertain_links: 0,
+            pruned: false,
+            budget_exhausted: false,
+        }
+    }
+
     /// The estimate with its interval cut at zero. Every state's cost is the trace of a
     /// covariance, so the exact expected cost is ≥ 0; a negative end is the rounding of a
     /// belief that is positive semi-definite only up to validation's tolerance (the request

@@ -397,17 +397,7 @@ mod tests {
     use super::*;
 
     fn estimate(expected: f64) -> CostEstimate {
-        CostEstimate {
-            expected,
-            lower: expected,
-            upper: expected,
-            exact: true,
-            states_evaluated: 1,
-            unexplored_mass: 0.0,
-            uncertain_links: 0,
-            pruned: false,
-            budget_exhausted: false,
-        }
+        CostEstimate::exact(expected, 1)
     }
 
     /// A cost with ties: three followers, three actions, cost depends on the action sum only.

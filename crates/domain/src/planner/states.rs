@@ -173,17 +173,7 @@ fn estimate_below(
         // One link state (every link certainly present or absent, as under the baseline's
         // mean distances): Jensen's bound is its cost. Measured: the enumeration's four
         // factorisations for it were 15 % of a 48-node plan.
-        return Ok(CostEstimate {
-            expected: cost,
-            lower: cost,
-            upper: cost,
-            exact: true,
-            states_evaluated: 1,
-            unexplored_mass: 0.0,
-            uncertain_links: 0,
-            pruned: false,
-            budget_exhausted: false,
-        });
+        return Ok(CostEstimate::exact(cost, 1));
     }
     let budget = options.state_budget.max(1) as u64;
     let fits = branchable < 63 && (1u64 << branchable) <= budget;
@@ -783,6 +773,18 @@ mod tests {
     use crate::measurement::MeasurementModel;
     use nalgebra::{Matrix2, Vector2};
 
+    /// Both measurement models, with correlated relative-position noise.
+    fn models() -> [MeasurementModel; 2] {
+        [
+            MeasurementModel::RelativePosition {
+                noise: Matrix2::new(0.02, 0.004, 0.004, 0.03),
+            },
+            MeasurementModel::Range {
+                noise_variance: 0.01,
+            },
+        ]
+    }
+
     /// The two full enumerations — depth-first Kalman updates and the ordered Woodbury
     /// flips — are different algorithms for the same 2^k-state sum: they agree to rounding,
     /// with and without ε-fixed links, for both measurement models.
@@ -800,14 +802,7 @@ mod tests {
             covariance[(j, i)] = 0.03;
         }
         let prior = PredictedPrior::new(covariance, [0, 2]);
-        for model in [
-            MeasurementModel::RelativePosition {
-                noise: Matrix2::new(0.02, 0.004, 0.004, 0.03),
-            },
-            MeasurementModel::Range {
-                noise_variance: 0.01,
-            },
-        ] {
+        for model in models() {
             let mut links = Vec::new();
             for a in 0..3 {
                 for b in a + 1..3 {
@@ -894,14 +889,7 @@ mod tests {
     /// factorisation.
     #[test]
     fn shared_prefix_roots_equal_fresh_ones_and_bracket_the_exact_cost() {
-        for model in [
-            MeasurementModel::RelativePosition {
-                noise: Matrix2::new(0.02, 0.004, 0.004, 0.03),
-            },
-            MeasurementModel::Range {
-                noise_variance: 0.01,
-            },
-        ] {
+        for model in models() {
             let (prior, ends, links) = chain(model);
             let moved: Vec<bool> = ends.iter().map(|&(a, b)| a == 1 || b == 1).collect();
             let one_certain = [0.9, 0.4, 0.7, 1.0, 0.3, 0.6, 0.2, 0.5, 0.8];
@@ -978,14 +966,7 @@ mod tests {
     /// depth-first walk) to rounding, for both models and with or without a bar.
     #[test]
     fn a_single_link_state_is_answered_exactly() {
-        for model in [
-            MeasurementModel::RelativePosition {
-                noise: Matrix2::new(0.02, 0.004, 0.004, 0.03),
-            },
-            MeasurementModel::Range {
-                noise_variance: 0.01,
-            },
-        ] {
+        for model in models() {
             let (prior, _, links) = chain(model);
             let probabilities: Vec<f64> = (0..links.len())
                 .map(|l| if l % 3 == 0 { 0.0 } else { 1.0 })
@@ -1024,14 +1005,7 @@ mod tests {
     /// plus the certain links), to rounding, for both models and one to five certain links.
     #[test]
     fn the_certain_links_posterior_inverts_the_base() {
-        for model in [
-            MeasurementModel::RelativePosition {
-                noise: Matrix2::new(0.02, 0.004, 0.004, 0.03),
-            },
-            MeasurementModel::Range {
-                noise_variance: 0.01,
-            },
-        ] {
+        for model in models() {
             let (prior, _, links) = chain(model);
             for certain in 1..=5 {
                 let probabilities: Vec<f64> = (0..links.len())
