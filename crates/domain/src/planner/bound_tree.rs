@@ -40,13 +40,16 @@
 //! has to branch on every leader's links at once. So a refinement (not a screened root)
 //! grows one tree per leader when there are several, with one best-first heap over all
 //! their leaves and one node budget. Each tree is *local*: the robots within
-//! [`NEIGHBOURHOOD_HOPS`] branchable links of its leader, in their own coordinates. The
+//! [`MIN_NEIGHBOURHOOD_HOPS`] branchable links of its leader, in their own coordinates. The
 //! links outside enter once, in closed form: at their mean in the lower bound's base
 //! (Jensen over them, then the Schur complement onto the neighbourhood), and through the
 //! sequential bound in the upper bound's start (a fixed-gain estimator may take its links
-//! in any order). A local leaf therefore bounds rather than being exact. On the 48-node
-//! fleet layouts (8 leaders, ~200 uncertain links), 512 nodes gave a range-model interval
-//! of 1.25 % (0.96 % with every tree over the whole team) instead of 5.1 % for one tree
+//! in any order). A local leaf therefore bounds rather than being exact, and what the
+//! outside links lose no branching wins back: a neighbourhood grows hop by hop while its
+//! root's lower bound is further below the whole team's than [`OUTSIDE_SHARE`] of the
+//! leader's part of the interval the refinement aims at. On the 48-node fleet layouts
+//! (8 leaders, ~200 uncertain links), 512 nodes gave a range-model interval of 1.25 %
+//! (0.96 % with every tree over the whole team) instead of 5.1 % for one tree
 //! (docs/planner.md).
 
 use std::cmp::Ordering;
@@ -70,6 +73,16 @@ pub(super) struct TreeLink {
     pub probability: f64,
     /// May be branched on (false: an ε-link, always bounded).
     pub branchable: bool,
+}
+
+impl TreeLink {
+    /// The relative block of the lower bound's middle matrix (Λ̄ + (1 − 2p) J_l)⁻¹ from
+    /// S, that of Λ̄⁻¹: S (I + c J S)⁻¹ with c = 1 − 2p (Woodbury). `None` if singular.
+    fn lower_middle(&self, s_mean: Matrix2<f64>) -> Option<Matrix2<f64>> {
+        let c = 1.0 - 2.0 * self.probability;
+        let inflate = Matrix2::identity() + self.information * s_mean * c;
+        Some(s_mean * inflate.try_inverse()?)
+    }
 }
 
 /// What the tree needs besides its links.
@@ -128,10 +141,19 @@ pub(super) struct Refinement {
     pub interval_tolerance: f64,
 }
 
-/// A leader's local problem holds the robots within this many branchable links of it. One
-/// hop lost too much (48-node range layout: 5.5 % at 4096 nodes, against 0.31 % with every
-/// robot); two kept most of it (0.70 %) in 22–44 of the 64 dimensions.
-const NEIGHBOURHOOD_HOPS: usize = 2;
+/// A leader's local problem holds at least the robots within this many branchable links of
+/// it. One hop lost too much (48-node range layout: 5.5 % at 4096 nodes, against 0.31 % with
+/// every robot); two kept most of it (0.70 %) in 22–44 of the 64 dimensions.
+const MIN_NEIGHBOURHOOD_HOPS: usize = 2;
+
+/// A neighbourhood grows by a hop while the links it leaves outside cost its root's lower
+/// bound (against the root's lower bound over the whole team) more than this share of the
+/// leader's part of the interval the refinement aims at (the tolerance, or δ's target).
+/// Those links enter every leaf in closed form, so branching never wins back what they
+/// lose. Measured on 40 held-out 48-node range layouts: two ended at 1.23 % and 1.59 % with
+/// two hops always; with this rule every one reached 1 %, with 25 % fewer states evaluated
+/// (a share of 0.25 still left one at 1.08 %).
+const OUTSIDE_SHARE: f64 = 0.1;
 
 /// Nodes per leader a budget needs before the refinement grows one tree per leader: their
 /// roots alone cost one node each.
@@ -380,11 +402,7 @@ impl TreeProblem {
             }
             let term = |s: Matrix2<f64>| (s * w).trace().max(0.0);
             let s_mean = relative_block(&p_mean, j);
-            // The lower bound's middle matrix (Λ̄ + (1 − 2p) J_l)⁻¹ has the relative block
-            // S (I + c J S)⁻¹ (Woodbury), S that of Λ̄⁻¹, c = 1 − 2p.
-            let c = 1.0 - 2.0 * t.probability;
-            let inflate = Matrix2::identity() + t.information * s_mean * c;
-            let s_low = s_mean * inflate.try_inverse()?;
+            let s_low = t.lower_middle(s_mean)?;
             // The decoupled term is valid with S_c alone; taking the smaller of it and the
             // Taylor term only weakens that fallback (the joint bound below dominates) but
             // keeps the split proxy from favouring p > ½ links (measured: the range-model
@@ -468,16 +486,19 @@ impl TreeProblem {
         cancel: &Cancel,
     ) -> Result<Option<TreeResult>, PlanError> {
         let leaders = (self.leader_coords.len() / 2) as u64;
-        let forest = if rules.per_leader
+        let (forest, roots) = if rules.per_leader
             && leaders > 1
             && rules.node_budget >= PER_LEADER_MIN_NODES * leaders
         {
-            match self.per_leader() {
-                Some(forest) => forest,
+            match self.per_leader(rules) {
+                Some(forest) => forest.into_iter().unzip(),
                 None => return Ok(None),
             }
         } else {
-            Vec::new()
+            match self.evaluate(&[]) {
+                Some(root) => (Vec::new(), vec![root]),
+                None => return Ok(None),
+            }
         };
         let forest = if forest.is_empty() {
             std::slice::from_ref(self)
@@ -491,7 +512,7 @@ impl TreeProblem {
                 scope: None,
                 helper: None,
             };
-            return refine_forest(forest, rules, cancel, &mut pricer);
+            return refine_forest(forest, roots, rules, cancel, &mut pricer);
         }
         std::thread::scope(|scope| {
             let mut pricer = ChildPricer {
@@ -500,105 +521,162 @@ impl TreeProblem {
                 helper: None,
             };
             // Dropping the pricer closes the helper's queue, which ends it.
-            refine_forest(forest, rules, cancel, &mut pricer)
+            refine_forest(forest, roots, rules, cancel, &mut pricer)
         })
     }
 
-    /// One local problem per leader (module docs): the leader and the robots within
-    /// [`NEIGHBOURHOOD_HOPS`] branchable links of it, with every link among them (and their
-    /// anchors); the links outside enter the lower bound's base at their mean (Jensen) and
-    /// the upper bound's start through the sequential bound, both once. A neighbourhood of
-    /// more than two thirds of the team is the whole team: the leader's trace over this
-    /// problem, exact leaves and no factorisation more. `None` on a numerical failure.
-    fn per_leader(&self) -> Option<Vec<TreeProblem>> {
-        let dim = self.base.nrows();
-        let team = dim / 2;
+    /// One problem per leader (module docs), each with its root's bounds: the leader and the
+    /// robots within [`MIN_NEIGHBOURHOOD_HOPS`] branchable links of it, one hop more while
+    /// the links outside cost the root's lower bound more than [`OUTSIDE_SHARE`] allows (or
+    /// until no robot is added). A neighbourhood of more than two thirds of the team
+    /// is the whole team: the leader's trace over this problem, exact leaves and no
+    /// factorisation more. `None` on a numerical failure.
+    fn per_leader(&self, rules: &Refinement) -> Option<Vec<(TreeProblem, Bounds)>> {
+        let team = self.base.nrows() / 2;
+        let leaders = self.leader_coords.len() / 2;
+        let whole_lowers = self.whole_team_lowers()?;
         self.leader_coords
             .chunks(2)
-            .map(|coords| {
-                let leader = coords[0] / 2;
-                let mut robots = vec![leader];
-                for _ in 0..NEIGHBOURHOOD_HOPS {
-                    let mut next = robots.clone();
-                    for t in self.links.iter().filter(|t| t.branchable) {
-                        let j = &t.jacobian;
-                        if let Some(b) = j.b {
-                            if robots.contains(&j.a) {
-                                next.push(b);
-                            }
-                            if robots.contains(&b) {
-                                next.push(j.a);
-                            }
-                        }
+            .zip(whole_lowers)
+            .map(|(coords, whole_lower)| {
+                // What the outside links may cost: a share of the leader's part of the
+                // interval the refinement stops at (tolerance or δ's target).
+                let allowed = OUTSIDE_SHARE
+                    * (rules.interval_tolerance * whole_lower)
+                        .max(rules.target_width / leaders as f64);
+                let mut robots = vec![coords[0] / 2];
+                for hop in 1.. {
+                    let grown = self.grow(&robots);
+                    let stalled = grown == robots;
+                    robots = grown;
+                    if hop < MIN_NEIGHBOURHOOD_HOPS && !stalled {
+                        continue;
                     }
-                    next.sort_unstable();
-                    next.dedup();
-                    robots = next;
-                }
-                if 3 * robots.len() > 2 * team {
-                    return Some(TreeProblem {
-                        base: self.base.clone(),
-                        leader_coords: coords.to_vec(),
-                        links: self.links.clone(),
-                        sequence: self.sequence.clone(),
-                        base_inverse: self.base_inverse.clone(),
-                        outside_keep: 1.0,
-                        local: false,
-                        root_prefix: None,
-                    });
-                }
-                let local_index = |robot: usize| robots.binary_search(&robot).ok();
-                let inside = |t: &TreeLink| {
-                    local_index(t.jacobian.a).is_some()
-                        && t.jacobian.b.is_none_or(|b| local_index(b).is_some())
-                };
-                // The lower bound's base: the outside links at their mean, then the Schur
-                // complement onto the neighbourhood's coordinates (the block of the inverse,
-                // inverted).
-                let mut mean = self.base.clone();
-                let mut outside_keep = 1.0;
-                for t in self.links.iter().filter(|t| !inside(t)) {
-                    t.jacobian
-                        .add_block(&mut mean, t.information * t.probability);
-                    outside_keep *= t.probability.max(1.0 - t.probability);
-                }
-                let coords_of = |robots: &[usize]| -> Vec<usize> {
-                    robots.iter().flat_map(|&r| [2 * r, 2 * r + 1]).collect()
-                };
-                let local_coords = coords_of(&robots);
-                let n = local_coords.len();
-                let block = |m: &DMatrix<f64>| {
-                    DMatrix::from_fn(n, n, |i, k| m[(local_coords[i], local_coords[k])])
-                };
-                let base = spd_inverse(block(&spd_inverse(mean)?))?;
-                // The upper bound's start: the sequential bound over the outside links.
-                let mut start = self.base_inverse.clone();
-                let mut update = CovarianceUpdate::new(dim);
-                for &l in &self.sequence {
-                    let t = &self.links[l];
-                    if !inside(t) {
-                        update.apply(&mut start, &t.jacobian, t.probability)?;
+                    if 3 * robots.len() > 2 * team {
+                        break;
+                    }
+                    let local = self.local_problem(coords, &robots)?;
+                    let root = local.evaluate(&[])?;
+                    if stalled || whole_lower - root.lower <= allowed {
+                        return Some((local, root));
                     }
                 }
-                let links: Vec<TreeLink> = self
-                    .links
-                    .iter()
-                    .filter(|t| inside(t))
-                    .map(|t| {
-                        let mut local = t.clone();
-                        local.jacobian.a = local_index(t.jacobian.a).expect("inside");
-                        local.jacobian.b = t.jacobian.b.and_then(local_index);
-                        local
-                    })
-                    .collect();
-                let at = 2 * local_index(leader).expect("the leader is local");
-                let mut problem =
-                    TreeProblem::new(base, Some(block(&start)), &[at, at + 1], links)?;
-                problem.outside_keep = outside_keep;
-                problem.local = true;
-                Some(problem)
+                let whole = TreeProblem {
+                    base: self.base.clone(),
+                    leader_coords: coords.to_vec(),
+                    links: self.links.clone(),
+                    sequence: self.sequence.clone(),
+                    base_inverse: self.base_inverse.clone(),
+                    outside_keep: 1.0,
+                    local: false,
+                    root_prefix: None,
+                };
+                let root = whole.evaluate(&[])?;
+                Some((whole, root))
             })
             .collect()
+    }
+
+    /// Each leader's lower bound at the root over the whole team: the joint (variational)
+    /// bound, or Jensen's if its matrix is numerically not positive definite. One inverse
+    /// of the mean information and one of the variational matrix serve every leader.
+    fn whole_team_lowers(&self) -> Option<Vec<f64>> {
+        let mut mean = self.base.clone();
+        for l in 0..self.links.len() {
+            self.add(&mut mean, l, self.links[l].probability);
+        }
+        let p_mean = spd_inverse(mean.clone())?;
+        let mut variational = mean;
+        for t in &self.links {
+            let v = t.probability * (1.0 - t.probability);
+            let s_low = t.lower_middle(relative_block(&p_mean, &t.jacobian))?;
+            let jsj = t.information * s_low * t.information;
+            t.jacobian
+                .add_block(&mut variational, -(jsj + jsj.transpose()) * (0.5 * v));
+        }
+        let joint = spd_inverse(variational);
+        let trace = |p: &DMatrix<f64>, coords: &[usize]| coords.iter().map(|&c| p[(c, c)]).sum();
+        Some(
+            self.leader_coords
+                .chunks(2)
+                .map(|coords| {
+                    let jensen: f64 = trace(&p_mean, coords);
+                    joint
+                        .as_ref()
+                        .map_or(jensen, |p| jensen.max(trace(p, coords)))
+                })
+                .collect(),
+        )
+    }
+
+    /// `robots` (sorted) and the robots one branchable link from them.
+    fn grow(&self, robots: &[usize]) -> Vec<usize> {
+        let mut next = robots.to_vec();
+        for t in self.links.iter().filter(|t| t.branchable) {
+            let j = &t.jacobian;
+            if let Some(b) = j.b {
+                if robots.contains(&j.a) {
+                    next.push(b);
+                }
+                if robots.contains(&b) {
+                    next.push(j.a);
+                }
+            }
+        }
+        next.sort_unstable();
+        next.dedup();
+        next
+    }
+
+    /// The leader's local problem over `robots` (sorted), with every link among them (and
+    /// their anchors); the links outside enter the lower bound's base at their mean (Jensen)
+    /// and the upper bound's start through the sequential bound, both once. `None` on a
+    /// numerical failure.
+    fn local_problem(&self, coords: &[usize], robots: &[usize]) -> Option<TreeProblem> {
+        let local_index = |robot: usize| robots.binary_search(&robot).ok();
+        let inside = |t: &TreeLink| {
+            local_index(t.jacobian.a).is_some()
+                && t.jacobian.b.is_none_or(|b| local_index(b).is_some())
+        };
+        // The lower bound's base: the outside links at their mean, then the Schur complement
+        // onto the neighbourhood's coordinates (the block of the inverse, inverted).
+        let mut mean = self.base.clone();
+        let mut outside_keep = 1.0;
+        for t in self.links.iter().filter(|t| !inside(t)) {
+            t.jacobian
+                .add_block(&mut mean, t.information * t.probability);
+            outside_keep *= t.probability.max(1.0 - t.probability);
+        }
+        let local_coords: Vec<usize> = robots.iter().flat_map(|&r| [2 * r, 2 * r + 1]).collect();
+        let n = local_coords.len();
+        let block =
+            |m: &DMatrix<f64>| DMatrix::from_fn(n, n, |i, k| m[(local_coords[i], local_coords[k])]);
+        let base = spd_inverse(block(&spd_inverse(mean)?))?;
+        // The upper bound's start: the sequential bound over the outside links.
+        let mut start = self.base_inverse.clone();
+        let mut update = CovarianceUpdate::new(start.nrows());
+        for &l in &self.sequence {
+            let t = &self.links[l];
+            if !inside(t) {
+                update.apply(&mut start, &t.jacobian, t.probability)?;
+            }
+        }
+        let links: Vec<TreeLink> = self
+            .links
+            .iter()
+            .filter(|t| inside(t))
+            .map(|t| {
+                let mut local = t.clone();
+                local.jacobian.a = local_index(t.jacobian.a).expect("inside");
+                local.jacobian.b = t.jacobian.b.and_then(local_index);
+                local
+            })
+            .collect();
+        let at = 2 * local_index(coords[0] / 2).expect("the leader is local");
+        let mut problem = TreeProblem::new(base, Some(block(&start)), &[at, at + 1], links)?;
+        problem.outside_keep = outside_keep;
+        problem.local = true;
+        Some(problem)
     }
 }
 
@@ -606,6 +684,7 @@ impl TreeProblem {
 /// their leaves and one node budget; their costs add up.
 fn refine_forest(
     forest: &[TreeProblem],
+    roots: Vec<Bounds>,
     rules: &Refinement,
     cancel: &Cancel,
     pricer: &mut ChildPricer<'_, '_>,
@@ -613,10 +692,7 @@ fn refine_forest(
     let mut nodes = Vec::new();
     let mut heap = BinaryHeap::new();
     let (mut sum_lower, mut sum_upper) = (0.0, 0.0);
-    for (tree, problem) in forest.iter().enumerate() {
-        let Some(root) = problem.evaluate(&[]) else {
-            return Ok(None);
-        };
+    for (tree, root) in roots.into_iter().enumerate() {
         if root.split.is_some() {
             heap.push(Key(root.upper - root.lower, nodes.len()));
         }

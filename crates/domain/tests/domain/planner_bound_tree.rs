@@ -389,11 +389,13 @@ fn per_leader_trees_contain_the_exact_expectation_at_every_budget() {
     }
 }
 
-/// A chain of eight robots (leaders at both ends) with links only between neighbours: each
-/// leader's local tree holds the three robots within two links of it, and the links beyond
-/// enter its bounds in closed form (Jensen below, the sequential bound above). The summed
-/// interval contains the brute-force expectation at every budget, and, with links outside
-/// every local tree, is never claimed exact.
+/// A chain of eight robots (leaders at both ends) with links only between neighbours. With a
+/// loose tolerance (50 %) each leader's local tree holds the three robots within two links of
+/// it, and the links beyond enter its bounds in closed form (Jensen below, the sequential
+/// bound above): the summed interval contains the brute-force expectation at every budget
+/// and, with links outside every local tree, is never claimed exact, even expanded
+/// completely. With no tolerance the links outside cost more than the target allows,
+/// so each neighbourhood grows to the whole team, and the expanded trees are exact.
 #[test]
 fn local_trees_bound_the_links_outside_their_neighbourhood() {
     let mut rng = ChaCha8Rng::seed_from_u64(41);
@@ -436,11 +438,28 @@ fn local_trees_bound_the_links_outside_their_neighbourhood() {
                 .collect::<Vec<_>>(),
             &uncertain.iter().map(|&l| probs[l]).collect::<Vec<_>>(),
         );
-        // 4096 nodes would expand two whole trees of the nine links (2 × 1023 nodes) exactly.
+        // δ = 1e-15 is a target below rounding: the trees expand completely (δ = 0 would
+        // enumerate the 512 states instead), 4096 nodes being enough for two trees of the
+        // nine links (2 × 1023 nodes).
+        let delta = 1e-15;
         for budget in [8, 64, 4096] {
-            let est = estimate(&t, &model, &probs, &refinement(1e-12, budget));
+            let loose = StateOptions {
+                interval_tolerance: 0.5,
+                ..refinement(delta, budget)
+            };
+            let est = estimate(&t, &model, &probs, &loose);
             assert_brackets(&est, brute, &format!("{model:?}, budget {budget}"));
             assert!(!est.exact, "{model:?}: local trees bound the outside links");
         }
+        let whole = estimate(&t, &model, &probs, &refinement(delta, 4096));
+        assert!(
+            whole.exact,
+            "{model:?}: the neighbourhoods grew to the team"
+        );
+        assert!(
+            (whole.expected - brute).abs() <= 1e-12 * brute,
+            "{model:?}: {} against {brute}",
+            whole.expected
+        );
     }
 }
