@@ -413,13 +413,16 @@ impl TreeProblem {
             low += v * lo;
             mid += v * me;
             if t.branchable {
-                // How much of the width this link causes: its spread times the difference
-                // between knowing nothing more (Λ_F⁻¹) and the lower bound's middle matrix.
-                // The spread as a standard deviation √v rather than the variance v: splits
-                // then favour links nearer p = ½ less strongly (measured on 40 held-out
-                // 48-node range layouts: 7 % fewer nodes for the same intervals, the widest
-                // that the node budget left 1.59 % instead of 1.72 %).
-                let width = v.sqrt() * (term(relative_block(&p_fixed, j)) - lo);
+                // How much of the width this link causes: its variance times the difference
+                // between knowing nothing more (Λ_F⁻¹) and the lower bound's middle matrix,
+                // weighted by p³ for the upper bound. That bound takes the links by p
+                // descending, and a likely link's unknown state spoils the fixed gains of
+                // every link after it: splitting on it fixes them all. Measured on a 32-node
+                // range layout, among the 24 best-scored links the split with this score
+                // closed 74 % of what the best of them did, against 19 % with √v alone, the
+                // previous score; on 80 fleet layouts it took 1–28 % fewer states (p² and
+                // p⁴ between the two, p⁶ worse: docs/planner.md).
+                let width = v * t.probability.powi(3) * (term(relative_block(&p_fixed, j)) - lo);
                 if split.is_none_or(|(best, _)| width > best) {
                     split = Some((width, l));
                 }
