@@ -489,19 +489,26 @@ impl TreeProblem {
         cancel: &Cancel,
     ) -> Result<Option<TreeResult>, PlanError> {
         let leaders = (self.leader_coords.len() / 2) as u64;
-        let (forest, roots) = if rules.per_leader
+        let per_leader = if rules.per_leader
             && leaders > 1
             && rules.node_budget >= PER_LEADER_MIN_NODES * leaders
         {
             match self.per_leader(rules) {
-                Some(forest) => forest.into_iter().unzip(),
+                Some(forest) => forest,
                 None => return Ok(None),
             }
         } else {
+            Vec::new()
+        };
+        // Empty: one tree (also when the planning time ran out while setting up the leaders'
+        // problems, each a factorisation and a sequential run at the team's dimension).
+        let (forest, roots) = if per_leader.is_empty() {
             match self.evaluate(&[]) {
                 Some(root) => (Vec::new(), vec![root]),
                 None => return Ok(None),
             }
+        } else {
+            per_leader.into_iter().unzip()
         };
         let forest = if forest.is_empty() {
             std::slice::from_ref(self)
@@ -528,56 +535,71 @@ impl TreeProblem {
         })
     }
 
-    /// One problem per leader (module docs), each with its root's bounds: the leader and the
-    /// robots within [`MIN_NEIGHBOURHOOD_HOPS`] branchable links of it, one hop more while
-    /// the links outside cost the root's lower bound more than [`OUTSIDE_SHARE`] allows (or
-    /// until no robot is added). A neighbourhood of more than two thirds of the team
-    /// is the whole team: the leader's trace over this problem, exact leaves and no
-    /// factorisation more. `None` on a numerical failure.
+    /// One problem per leader (module docs), each with its root's bounds; empty if the
+    /// planning time runs out before they are all set up (the caller then grows one tree).
+    /// `None` on a numerical failure.
     fn per_leader(&self, rules: &Refinement) -> Option<Vec<(TreeProblem, Bounds)>> {
-        let team = self.base.nrows() / 2;
+        let out_of_time = || rules.stop_at.is_some_and(|at| Instant::now() >= at);
+        if out_of_time() {
+            return Some(Vec::new());
+        }
         let leaders = self.leader_coords.len() / 2;
         let whole_lowers = self.whole_team_lowers()?;
-        self.leader_coords
-            .chunks(2)
-            .zip(whole_lowers)
-            .map(|(coords, whole_lower)| {
-                // What the outside links may cost: a share of the leader's part of the
-                // interval the refinement stops at (tolerance or δ's target).
-                let allowed = OUTSIDE_SHARE
-                    * (rules.interval_tolerance * whole_lower)
-                        .max(rules.target_width / leaders as f64);
-                let mut robots = vec![coords[0] / 2];
-                for hop in 1.. {
-                    let grown = self.grow(&robots);
-                    let stalled = grown == robots;
-                    robots = grown;
-                    if hop < MIN_NEIGHBOURHOOD_HOPS && !stalled {
-                        continue;
-                    }
-                    if 3 * robots.len() > 2 * team {
-                        break;
-                    }
-                    let local = self.local_problem(coords, &robots)?;
-                    let root = local.evaluate(&[])?;
-                    if stalled || whole_lower - root.lower <= allowed {
-                        return Some((local, root));
-                    }
-                }
-                let whole = TreeProblem {
-                    base: self.base.clone(),
-                    leader_coords: coords.to_vec(),
-                    links: self.links.clone(),
-                    sequence: self.sequence.clone(),
-                    base_inverse: self.base_inverse.clone(),
-                    outside_keep: 1.0,
-                    local: false,
-                    root_prefix: None,
-                };
-                let root = whole.evaluate(&[])?;
-                Some((whole, root))
-            })
-            .collect()
+        let mut forest = Vec::with_capacity(leaders);
+        for (coords, whole_lower) in self.leader_coords.chunks(2).zip(whole_lowers) {
+            if out_of_time() {
+                return Some(Vec::new());
+            }
+            // What the outside links may cost: a share of the leader's part of the interval
+            // the refinement stops at (tolerance or δ's target).
+            let allowed = OUTSIDE_SHARE
+                * (rules.interval_tolerance * whole_lower).max(rules.target_width / leaders as f64);
+            forest.push(self.leader_problem(coords, whole_lower, allowed)?);
+        }
+        Some(forest)
+    }
+
+    /// The leader's problem and its root's bounds: the leader and the robots within
+    /// [`MIN_NEIGHBOURHOOD_HOPS`] branchable links of it, one hop more while the root's lower
+    /// bound is more than `allowed` below `whole_lower` (until no robot is added). A
+    /// neighbourhood of more than two thirds of the team is the whole team: the leader's
+    /// trace over this problem, exact leaves and no factorisation more.
+    fn leader_problem(
+        &self,
+        coords: &[usize],
+        whole_lower: f64,
+        allowed: f64,
+    ) -> Option<(TreeProblem, Bounds)> {
+        let team = self.base.nrows() / 2;
+        let mut robots = vec![coords[0] / 2];
+        for hop in 1.. {
+            let grown = self.grow(&robots);
+            let stalled = grown == robots;
+            robots = grown;
+            if hop < MIN_NEIGHBOURHOOD_HOPS && !stalled {
+                continue;
+            }
+            if 3 * robots.len() > 2 * team {
+                break;
+            }
+            let local = self.local_problem(coords, &robots)?;
+            let root = local.evaluate(&[])?;
+            if stalled || whole_lower - root.lower <= allowed {
+                return Some((local, root));
+            }
+        }
+        let whole = TreeProblem {
+            base: self.base.clone(),
+            leader_coords: coords.to_vec(),
+            links: self.links.clone(),
+            sequence: self.sequence.clone(),
+            base_inverse: self.base_inverse.clone(),
+            outside_keep: 1.0,
+            local: false,
+            root_prefix: None,
+        };
+        let root = whole.evaluate(&[])?;
+        Some((whole, root))
     }
 
     /// Each leader's lower bound at the root over the whole team: the joint (variational)

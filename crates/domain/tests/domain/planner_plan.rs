@@ -404,6 +404,50 @@ fn an_exhausted_planning_time_budget_answers_the_best_so_far() {
     assert!(p.cost_upper - p.cost_lower >= full.cost_upper - full.cost_lower);
 }
 
+/// When the search spends the whole budget, the chosen action's refinement prices one root
+/// over the whole team (one node), not a problem per leader (six here), and stops; the
+/// interval is still rigorous, so it contains the refined plan's.
+#[test]
+fn a_budget_spent_by_the_search_leaves_one_root_to_price() {
+    let robots: Vec<(f64, f64, Role)> = (0..9)
+        .map(|i| {
+            let role = if i % 4 == 0 {
+                Role::Follower
+            } else {
+                Role::Leader
+            };
+            (3.0 * (i % 3) as f64, 3.0 * (i / 3) as f64, role)
+        })
+        .collect();
+    let mut t = team(&robots, &[(-2.0, 0.0), (8.0, 4.0)], 0.3, 0.04);
+    correlate(&mut t, 0.02);
+    let problem = PlanningProblem {
+        team: t,
+        range: 5.0,
+        model: linear(),
+        follower_actions: default_follower_actions(),
+    };
+    let full = plan(&problem, &PlanOptions::default(), &Cancel::never()).unwrap();
+    assert!(
+        full.uncertain_links > 12,
+        "the chosen action has a bound tree"
+    );
+    let rushed = PlanOptions {
+        planning_time: Some(Duration::ZERO),
+        ..PlanOptions::default()
+    };
+    let p = plan(&problem, &rushed, &Cancel::never()).unwrap();
+    assert!(p.budget_exhausted, "{p:?}");
+    assert_eq!(p.actions_evaluated, 1, "{p:?}");
+    // The one action's screening stopped at Jensen's pre-check (no node).
+    assert_eq!(p.states_evaluated, 1, "one root: {p:?}");
+    assert!(!p.cost_exact);
+    assert!(p.cost_lower <= p.expected_cost && p.expected_cost <= p.cost_upper);
+    if p.follower_controls == full.follower_controls {
+        assert!(p.cost_lower <= full.cost_lower && full.cost_upper <= p.cost_upper);
+    }
+}
+
 /// A budget that does not run out changes nothing.
 #[test]
 fn an_ample_planning_time_budget_gives_the_unbudgeted_plan() {
