@@ -152,7 +152,7 @@ const MIN_NEIGHBOURHOOD_HOPS: usize = 2;
 /// Those links enter every leaf in closed form, so branching never wins back what they
 /// lose. Measured on 40 held-out 48-node range layouts: two ended at 1.23 % and 1.59 % with
 /// two hops always; with this rule every one reached 1 %, with 25 % fewer states evaluated
-/// (a share of 0.25 still left one at 1.08 %).
+/// (a share of 0.25 still left one at 1.08 %; both with the split score of the time).
 const OUTSIDE_SHARE: f64 = 0.1;
 
 /// Nodes per leader a budget needs before the refinement grows one tree per leader: their
