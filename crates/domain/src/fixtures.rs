@@ -1,6 +1,8 @@
 //! Deterministic teams for the planner's benches, the scaling example and other crates'
 //! tests: the paper's team and generated teams on a jittered grid.
 
+pub mod fleet_bench;
+
 use crate::belief::{Anchor, Robot, Role, TeamBelief};
 use crate::link::Method;
 use crate::measurement::MeasurementModel;
